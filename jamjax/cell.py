@@ -1,0 +1,103 @@
+"""The sheared periodic cell (Lees-Edwards boundaries as a tilted box).
+
+Box matrix ``B(g) = [[L, g L], [0, L]]``; particles live at fractional coordinates ``s`` in
+``[0, 1)^2`` with Cartesian ``x = B s``. An affine strain step keeps ``s`` and adds ``dg`` to the
+tilt ``g``; the accumulated ``strain`` is kept apart from the tilt. Past ``g > 1/2`` the cell is
+remapped to the same lattice with ``g - 1`` and ``s_x -> (s_x + s_y) mod 1`` (no particle moves),
+so minimum image stays valid (``|g| <= 1/2``).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """A sheared square periodic cell.
+
+    Attributes:
+      side: L, box side (length units of the small diameter), scalar or (B,).
+      tilt: g in [-1/2, 1/2], the cell tilt (x offset of the top edge over L), scalar or (B,).
+      strain: accumulated shear strain gamma (not remapped), scalar or (B,).
+    """
+
+    side: jax.Array
+    tilt: jax.Array
+    strain: jax.Array
+
+    @staticmethod
+    def square(side, tilt=0.0, strain=None) -> "Cell":
+        tilt = jnp.asarray(tilt, jnp.float64)
+        strain = tilt if strain is None else jnp.asarray(strain, jnp.float64)
+        return Cell(jnp.asarray(side, jnp.float64), tilt, strain)
+
+    @property
+    def box(self) -> jax.Array:
+        """Box matrix B, shape (2, 2) (or (B, 2, 2) for a batch)."""
+        return box_matrix(self.side, self.tilt)
+
+    @property
+    def area(self) -> jax.Array:
+        return self.side * self.side
+
+
+def box_matrix(side, tilt) -> jax.Array:
+    """``[[L, g L], [0, L]]`` for scalar or batched ``side``/``tilt`` (float64)."""
+    side = jnp.asarray(side, jnp.float64)
+    tilt = jnp.asarray(tilt, jnp.float64)
+    side, tilt = jnp.broadcast_arrays(side, tilt)
+    zero = jnp.zeros_like(side)
+    return jnp.stack([jnp.stack([side, tilt * side], -1), jnp.stack([zero, side], -1)], -2)
+
+
+def remap_fractional(s: jax.Array, tilt: jax.Array):
+    """Bring the tilt back to [-1/2, 1/2] by lattice-preserving remaps.
+
+    Args:
+      s: fractional positions, (N, 2).
+      tilt: scalar cell tilt.
+    Returns:
+      ``(s, tilt)`` with the same Cartesian positions (mod the lattice) and |tilt| <= 1/2.
+    """
+    shift = jnp.round(tilt)  # number of whole remaps: g -> g - k, s_x -> s_x + k s_y
+    tilt = tilt - shift
+    sx = jnp.mod(s[..., 0] + shift * s[..., 1], 1.0)
+    return jnp.stack([sx, s[..., 1]], -1), tilt
+
+
+def shear_cell(cell: Cell, s: jax.Array, dg) -> tuple[Cell, jax.Array]:
+    """Affine shear step: strain and tilt grow by ``dg`` at fixed ``s``, then remap if needed."""
+    tilt = cell.tilt + dg
+    s, tilt = remap_fractional(s, tilt)
+    return Cell(cell.side, tilt, cell.strain + dg), s
+
+
+def to_cartesian(s, side, tilt):
+    """x = B s for fractional ``s`` (..., 2)."""
+    s = jnp.asarray(s)
+    x = side * (s[..., 0] + tilt * s[..., 1])
+    y = side * s[..., 1]
+    return jnp.stack([x, y], -1)
+
+
+def to_fractional(x, side, tilt, wrap: bool = True):
+    """s = B^-1 x, wrapped into [0, 1) unless ``wrap=False``."""
+    x = jnp.asarray(x, jnp.float64)
+    sy = x[..., 1] / side
+    sx = x[..., 0] / side - tilt * sy
+    s = jnp.stack([sx, sy], -1)
+    return jnp.mod(s, 1.0) if wrap else s
+
+
+def min_image_fractional(ds):
+    """Wrap fractional differences into [-1/2, 1/2)."""
+    return ds - jnp.round(ds)
+
+
+def np_box_matrix(side: float, tilt: float) -> np.ndarray:
+    return np.array([[side, tilt * side], [0.0, side]])

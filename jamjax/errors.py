@@ -1,0 +1,34 @@
+"""Errors with messages that name the offending value and what to do about it."""
+import numpy as np
+
+FLOAT64_EPS = float(np.finfo(np.float64).eps)
+
+
+class JamjaxError(Exception):
+    """Base class of every error jamjax raises on purpose."""
+
+
+class InputError(JamjaxError, ValueError):
+    """A user-supplied value is impossible or unreachable; the message names it."""
+
+
+class ConvergenceError(JamjaxError, RuntimeError):
+    """A solver did not converge and the caller asked for an exception."""
+
+
+def check_tolerance(name: str, value: float, scale: float = 1.0, factor: float = 10.0) -> float:
+    """Refuse a tolerance below ``factor * eps(float64) * scale``.
+
+    ``scale`` is the size of the quantity the tolerance is compared against (for forces on
+    harmonic disks with eps = 1 and unit diameters, about 1). Returns ``float(value)``.
+    """
+    value = float(value)
+    floor = factor * FLOAT64_EPS * scale
+    if not np.isfinite(value) or value <= 0:
+        raise InputError(f"{name} = {value!r}: a tolerance must be a positive finite number")
+    if value < floor:
+        raise InputError(
+            f"{name} = {value:g} is below what float64 can resolve here (about {floor:.1e} for a "
+            f"quantity of size {scale:g}); use {name} >= {floor:.1e}"
+        )
+    return value
