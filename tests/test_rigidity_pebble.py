@@ -1,0 +1,192 @@
+"""The (k, l) pebble game against brute force, PyRigi and the published RigidLibrary table."""
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rigidity import NotComputedError, PebbleGame, RigidityError
+
+DATASIM = Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim"
+
+
+def random_multigraph(rng, n, m, max_mult=2):
+    pairs = [p for p in itertools.combinations(range(n), 2)]
+    pick = rng.choice(len(pairs), size=min(m, len(pairs)), replace=False)
+    e = np.array([pairs[i] for i in pick], dtype=np.int64).reshape(-1, 2)
+    mult = rng.integers(1, max_mult + 1, size=len(e))
+    return e, mult
+
+
+def span(copies, nodes_mask):
+    return sum(1 for u, v in copies if nodes_mask[u] and nodes_mask[v])
+
+
+def is_sparse(copies, n, k, l):
+    """Every vertex subset with an edge spans at most k n' - l edges (subset enumeration)."""
+    for r in range(2, n + 1):
+        for sub in itertools.combinations(range(n), r):
+            mask = np.zeros(n, bool)
+            mask[list(sub)] = True
+            s = span(copies, mask)
+            if s and s > k * r - l:
+                return False
+    return True
+
+
+def brute(copies, n, k, l):
+    """Rank by greedy on the (k, l)-sparsity matroid, and maximal tight vertex sets (>= 2 nodes)."""
+    ind = []
+    for c in copies:
+        if is_sparse(ind + [c], n, k, l):
+            ind.append(c)
+    tight = []
+    for r in range(2, n + 1):
+        for sub in itertools.combinations(range(n), r):
+            mask = np.zeros(n, bool)
+            mask[list(sub)] = True
+            if span(ind, mask) == k * r - l:
+                tight.append(frozenset(sub))
+    maximal = {t for t in tight if not any(t < o for o in tight)}
+    return len(ind), maximal
+
+
+@pytest.mark.parametrize("k,l", [(2, 2), (2, 3), (3, 2), (3, 3)])
+def test_brute_force_rank_and_clusters(k, l):
+    rng = np.random.default_rng(100 * k + l)
+    for trial in range(12):
+        n = int(rng.integers(3, 8))
+        m = int(rng.integers(2, n * (n - 1) // 2 + 1))
+        e, mult = random_multigraph(rng, n, m, max_mult=2 if k == 3 else 1 + (trial % 2))
+        copies = [tuple(x) for x, c in zip(e.tolist(), mult) for _ in range(c)]
+        g = PebbleGame(k, l).compute(e, n, mult)
+        rank, comps = brute(copies, n, k, l)
+        assert g.n_independent == rank
+        assert g.n_free == k * n - rank
+        assert g.n_redundant == len(copies) - rank
+        # the independent copies form a sparse set
+        ind = [tuple(x) for x, c in zip(e.tolist(), g.independent) for _ in range(c)]
+        assert is_sparse(ind, n, k, l)
+        assert {frozenset(c.tolist()) for c in g.clusters} == comps
+        assert sorted(g.cluster_sizes.tolist(), reverse=True) == g.cluster_sizes.tolist()
+        if l <= k:  # vertex-disjoint clusters: node labels are exact
+            for c, nodes in enumerate(g.clusters):
+                assert np.all(g.node_cluster[nodes] == c)
+
+
+def test_double_edges_make_pairs_rigid_in_22():
+    # a double edge is (2,2)-tight; a third copy is redundant
+    g = PebbleGame(2, 2).compute([[0, 1], [1, 2]], 3, multiplicity=[3, 1])
+    assert (g.n_independent, g.n_redundant, g.n_clusters) == (3, 1, 1)
+    assert g.clusters[0].tolist() == [0, 1] and g.overconstrained.tolist() == [True]
+    assert g.cluster_bonds.tolist() == [3]
+
+
+def random_simple(rng, n, z):
+    m = int(z * n / 2)
+    e = set()
+    while len(e) < m:
+        i, j = sorted(rng.integers(0, n, 2).tolist())
+        if i != j:
+            e.add((i, j))
+    return np.array(sorted(e))
+
+
+def test_against_pyrigi_laman():
+    pyrigi = pytest.importorskip("pyrigi")
+    rng = np.random.default_rng(7)
+    for n, z in [(40, 3.0), (60, 3.6), (50, 4.2)]:
+        e = random_simple(rng, n, z)
+        g = PebbleGame(2, 3).compute(e, n)
+        G = pyrigi.Graph([tuple(x) for x in e.tolist()])
+        G.add_vertices(range(n))
+        ref = {frozenset(c) for c in G.rigid_components() if len(c) >= 2}
+        assert {frozenset(c.tolist()) for c in g.clusters} == ref
+        sub = pyrigi.Graph([tuple(x) for x, i in zip(e.tolist(), g.independent) if i])
+        assert sub.is_kl_sparse(2, 3)
+        for K, L in [(2, 2), (3, 3)]:
+            gk = PebbleGame(K, L).compute(e, n)
+            sub = pyrigi.Graph([tuple(x) for x, i in zip(e.tolist(), gk.independent) if i])
+            assert sub.is_kl_sparse(K, L)
+            assert gk.n_redundant == 0 or not G.is_kl_sparse(K, L)
+
+
+def load_datasim(snap=5000):
+    d = np.loadtxt(DATASIM / f"Contact{snap}.dat")
+    return d[:, :2].astype(np.int64), d[:, 4] > 0
+
+
+@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.parametrize("k,l,redundant,free,clusters,largest", [
+    (3, 3, 330, 87, 1, 996), (3, 2, 329, 86, 1, 996), (2, 2, 0, 120, 0, 0)])
+def test_rigidlibrary_published(k, l, redundant, free, clusters, largest):
+    e, mob = load_datasim()
+    g = PebbleGame(k, l).compute(e, 1024, np.where(mob, 1, 2) if k == 3 else None)
+    assert (g.n_redundant, g.n_free, g.n_clusters, g.largest_cluster) == \
+        (redundant, free, clusters, largest)
+
+
+@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+def test_rigidlibrary_23():
+    """Published: 0 redundant, 120 free, largest 7, 1380 clusters. RigidLibrary's cluster walk
+    counts part-duplicates (it prints "Found a (part) duplicate cluster" and still counts them);
+    the maximal tight subgraphs number 1376 (PyRigi's rigid_components agrees, slow test)."""
+    e, _ = load_datasim()
+    g = PebbleGame(2, 3).compute(e, 1024)
+    assert (g.n_redundant, g.n_free, g.largest_cluster) == (0, 120, 7)
+    assert 1380 - 4 <= g.n_clusters <= 1380
+    # every cluster is (2,3)-tight and two clusters share at most one node
+    for c, nodes in enumerate(g.clusters):
+        assert g.cluster_bonds[c] == 2 * len(nodes) - 3
+    owner = {}
+    for c, nodes in enumerate(g.clusters):
+        for a, b in itertools.combinations(nodes.tolist(), 2):
+            assert (a, b) not in owner
+            owner[(a, b)] = c
+
+
+@pytest.mark.slow
+def test_rigidlibrary_23_pyrigi():
+    pyrigi = pytest.importorskip("pyrigi")
+    e, _ = load_datasim()
+    g = PebbleGame(2, 3).compute(e, 1024)
+    ref = {frozenset(c) for c in pyrigi.Graph([tuple(x) for x in e.tolist()]).rigid_components()
+           if len(c) >= 2}
+    assert {frozenset(c.tolist()) for c in g.clusters} == ref
+
+
+def isostatic_network(rng, n):
+    """A random (2,2)-tight graph: Henneberg-like growth on a double edge, N_c = 2(N-1)."""
+    e = [(0, 1), (0, 1)]
+    for v in range(2, n):
+        a, b = rng.choice(v, 2, replace=False)
+        e += [(int(a), v), (int(b), v)]
+    return np.array(e)
+
+
+def test_isostatic_fig1():
+    rng = np.random.default_rng(3)
+    e = isostatic_network(rng, 30)
+    # replace the double edge by a simple edge plus an edge elsewhere keeping N_c = 2(N-1)
+    n = 30
+    assert len(e) == 2 * (n - 1)
+    g = PebbleGame(2, 2).compute(e, n)
+    assert g.n_clusters == 1 and g.largest_cluster == n and g.n_redundant == 0
+    for drop in range(len(e)):
+        g2 = PebbleGame(2, 2).compute(np.delete(e, drop, axis=0), n)
+        assert g2.largest_cluster < n
+
+
+def test_errors():
+    with pytest.raises(RigidityError, match=r"\(k, l\) = \(2, 4\)"):
+        PebbleGame(2, 4)
+    with pytest.raises(RigidityError, match=r"shape \(3,\); expected \(any, 2\)"):
+        PebbleGame().compute([1, 2, 3], 4)
+    with pytest.raises(RigidityError, match="edge end 5 is outside"):
+        PebbleGame().compute([[0, 5]], 4)
+    with pytest.raises(RigidityError, match="self loop"):
+        PebbleGame().compute([[1, 1]], 4)
+    with pytest.raises(NotComputedError, match="call compute first"):
+        PebbleGame().largest_cluster
+    with pytest.raises(NotComputedError, match="call compute first"):
+        PebbleGame().summary()
