@@ -3,6 +3,18 @@
 NumPy arrays in, NumPy arrays out; no JAX. See docs/rigidity.md.
 """
 from ._checks import NotComputedError, RigidityError, box_matrix
+from .analysis import analyse, pebble_edges
+from .contacts import Contacts, find_pairs, minimum_image
+from .draw import draw_clusters, to_networkx
 from .pebble import PebbleGame
+from .percolation import Percolation
+from .rattlers import Rattlers
+from .readers import (ReadError, Snapshot, read_edgelist, read_jamjax, read_lammps,
+                      read_rigidlibrary)
 
-__all__ = ["NotComputedError", "RigidityError", "box_matrix", "PebbleGame"]
+__all__ = [
+    "Contacts", "NotComputedError", "PebbleGame", "Percolation", "Rattlers", "ReadError",
+    "RigidityError", "Snapshot", "analyse", "box_matrix", "draw_clusters", "find_pairs",
+    "minimum_image", "pebble_edges", "read_edgelist", "read_jamjax", "read_lammps",
+    "read_rigidlibrary", "to_networkx",
+]
