@@ -93,6 +93,7 @@ def pebble_game(n, k, l, eu, ev, adj_start, adj):
     tmp = np.zeros(max(adj.shape[0], 1), dtype=np.int64)
     independent = np.zeros(m, dtype=np.bool_)
     share_min = 1 if l <= k else 2
+    acc_deg = np.zeros(n, dtype=np.int64)
     stamp = 0
     rnd = 0
     n_comp = 0
@@ -122,7 +123,12 @@ def pebble_game(n, k, l, eu, ev, adj_start, adj):
             out[u, s] = v
         else:
             out[v, _free_slot(out, v, k)] = u
+        acc_deg[u] += 1
+        acc_deg[v] += 1
         if _n_free(out, u, k) + _n_free(out, v, k) != l:
+            continue
+        # for l <= k every node of a tight subgraph has >= k of its edges inside it
+        if l <= k and (acc_deg[u] < k or acc_deg[v] < k):
             continue
         # --- component detection: Reach(u, v) must hold no other free pebble
         rnd += 1

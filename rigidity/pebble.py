@@ -8,7 +8,9 @@ from ._checks import Computed, NotComputedError, RigidityError, array, edges as 
 class PebbleGame(Computed):
     """(k, l) pebble game on a multigraph, with Lee & Streinu component detection.
 
-    ``PebbleGame(k=2, l=2).compute(edges, n_nodes, multiplicity=None)``. Each row of ``edges``
+    ``PebbleGame(k=2, l=2, order="random", seed=0).compute(edges, n_nodes, multiplicity=None)``.
+    Edges are played in a seeded random order (``order="given"``: as listed); counts and clusters
+    do not depend on it, which copies are called redundant does. Each row of ``edges``
     stands for ``multiplicity`` parallel edges (default 1). Rigid clusters are the maximal
     (k, l)-tight subgraphs with two or more nodes; they are disjoint for ``l <= k`` and may share
     single nodes (hinges) for ``k < l < 2k``. Clusters are numbered by size, largest first.
@@ -24,8 +26,11 @@ class PebbleGame(Computed):
         bool; n_clusters; largest_cluster (0 when there is none).
     """
 
-    def __init__(self, k=2, l=2):
+    def __init__(self, k=2, l=2, order="random", seed=0):
         k, l = int(k), int(l)
+        if order not in ("random", "given"):
+            raise RigidityError(f"order = {order!r}; expected 'random' or 'given'")
+        self.order, self.seed = order, seed
         if k < 1 or not 0 <= l < 2 * k:
             raise RigidityError(f"(k, l) = ({k}, {l}): need k >= 1 and 0 <= l < 2k")
         self.k, self.l = k, l
@@ -50,8 +55,14 @@ class PebbleGame(Computed):
         np.cumsum(deg, out=start[1:])
         order = np.argsort(np.concatenate([eu, ev]), kind="stable")
         adj = np.concatenate([ev, eu])[order].astype(np.int64)
-        ind, clist, cstart, ccount, n_comp, anomalies = core.pebble_game(
-            n, self.k, self.l, eu, ev, start, adj)
+        # counts and clusters do not depend on the order; a random order keeps the giant
+        # cluster from forming early and being re-walked at each step (about 2x faster)
+        perm = (np.random.default_rng(self.seed).permutation(len(eu)) if self.order == "random"
+                else np.arange(len(eu)))
+        ind_p, clist, cstart, ccount, n_comp, anomalies = core.pebble_game(
+            n, self.k, self.l, eu[perm], ev[perm], start, adj)
+        ind = np.empty_like(ind_p)
+        ind[perm] = ind_p
         if anomalies:
             raise RuntimeError(f"pebble game: {anomalies} redundant edges outside components (bug)")
         ecomp = core.edge_components(eu, ev, clist, cstart, ccount)

@@ -190,3 +190,14 @@ def test_errors():
         PebbleGame().largest_cluster
     with pytest.raises(NotComputedError, match="call compute first"):
         PebbleGame().summary()
+
+
+def test_order_does_not_change_counts():
+    rng = np.random.default_rng(11)
+    e = random_simple(rng, 300, 4.0)
+    mult = rng.integers(1, 3, len(e))
+    a = PebbleGame(3, 2, order="given").compute(e, 300, mult)
+    for seed in (1, 2):
+        b = PebbleGame(3, 2, seed=seed).compute(e, 300, mult)
+        assert (a.n_redundant, a.n_clusters) == (b.n_redundant, b.n_clusters)
+        assert [c.tolist() for c in a.clusters] == [c.tolist() for c in b.clusters]
