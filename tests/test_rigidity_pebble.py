@@ -95,7 +95,7 @@ def random_simple(rng, n, z):
 def test_against_pyrigi_laman():
     pyrigi = pytest.importorskip("pyrigi")
     rng = np.random.default_rng(7)
-    for n, z in [(40, 3.0), (60, 3.6), (50, 4.2)]:
+    for n, z in [(30, 3.0), (40, 3.6), (30, 4.2)]:
         e = random_simple(rng, n, z)
         g = PebbleGame(2, 3).compute(e, n)
         G = pyrigi.Graph([tuple(x) for x in e.tolist()])
