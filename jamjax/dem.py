@@ -32,7 +32,7 @@ import numpy as np
 
 from jamjax import dem_contacts as dc
 from jamjax.cell import remap_fractional
-from jamjax.dem_forces import ContactLaw, slot_forces
+from jamjax.dem_forces import ContactLaw, LawValues, slot_forces
 from jamjax.errors import InputError
 from jamjax.packing import masses, moments_of_inertia
 
@@ -110,7 +110,7 @@ def _verlet_radius(dt: float, w2: float, c: float) -> float:
 
 
 def _stable_limit(w2: float, c: float) -> float:
-    lo, hi = 0.0, 4.0 / math.sqrt(w2) + 4.0 / max(c, 1e-300)
+    lo, hi = 0.0, 4.0 / math.sqrt(w2) + (4.0 / c if c > 0 else 0.0)
     for _ in range(200):
         mid = 0.5 * (lo + hi)
         if _verlet_radius(mid, w2, c) <= 1.0 + 1e-12:
@@ -231,6 +231,7 @@ class Simulator(NamedTuple):
     affine(states, dg) -> states     strain step + setup, batched, host side (handles overflow)
     run(states, n_steps, chunk=...) -> states   batched host loop (handles overflow)
     diagnostics(state) -> Diagnostics           one sample (vmap for a batch)
+    forces(state, update_history=False) -> state   pure force evaluation on the current list
     """
 
     init: Callable
@@ -242,6 +243,164 @@ class Simulator(NamedTuple):
     params: DEMParams
     dt: float
     radii: np.ndarray
+    forces: Callable
+
+
+class _Consts(NamedTuple):
+    """Per-simulator numbers, passed to the compiled functions as (traced) arguments so that every
+    simulator with the same shapes and static structure shares one compilation."""
+
+    rad: jax.Array       # (N,)
+    mass: jax.Array      # (N,)
+    rad_ext: jax.Array   # (N + 1,) radii with a 0 for the empty-slot index N
+    mass_ext: jax.Array  # (N + 1,)
+    inertia: jax.Array   # (N,)
+    dtfm: jax.Array      # (N,) dt / (2 m)
+    dtirot: jax.Array    # (N,) dt / (2 I)
+    dt: jax.Array
+    eta: jax.Array
+    skin: jax.Array
+    kn: jax.Array
+    kt: jax.Array
+    gn: jax.Array
+    gt: jax.Array
+    mu: jax.Array
+
+
+def _law(c: _Consts, frictional: bool) -> LawValues:
+    return LawValues(c.kn, c.kt, c.gn, c.gt, c.mu, frictional)
+
+
+def _forces(c: _Consts, fr: bool, state: DEMState, update: bool) -> DEMState:
+    cl = state.contacts
+    n = state.position.shape[0]
+    p = cl.partner
+    valid = p < n
+    pj = jnp.minimum(p, n - 1)
+    s = state.position
+    dx, dy = dc.min_image_dr(s[:, None, :] - s[pj], state.side, state.tilt)
+    radi = c.rad[:, None]
+    radj = c.rad_ext[p]
+    mi = c.mass[:, None]
+    mj = c.mass_ext[p]
+    meff = mi * mj / (mi + mj)
+    v = state.velocity
+    vj = v[pj]
+    law = _law(c, fr)
+    if fr:
+        w = state.omega
+        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[:, None, 0], v[:, None, 1],
+                          vj[..., 0], vj[..., 1], w[:, None], w[pj], cl.history, c.dt, update)
+    else:
+        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[:, None, 0], v[:, None, 1],
+                          vj[..., 0], vj[..., 1])
+    f = jnp.stack([jnp.sum(out.fx, 1), jnp.sum(out.fy, 1)], -1)
+    f = f - c.eta * v
+    torque = jnp.sum(out.torque, 1) if fr else None
+    contacts = dataclasses.replace(cl, history=out.history) if fr else cl
+    return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
+
+
+def _kick(c: _Consts, fr: bool, state: DEMState) -> DEMState:
+    v = state.velocity + c.dtfm[:, None] * state.force
+    w = state.omega + c.dtirot * state.torque if fr else None
+    return dataclasses.replace(state, velocity=v, omega=w)
+
+
+def _drift(c: _Consts, state: DEMState) -> DEMState:
+    dxv = c.dt * state.velocity
+    L, g = state.side, state.tilt
+    dsy = dxv[:, 1] / L
+    dsx = dxv[:, 0] / L - g * dsy
+    s = jnp.mod(state.position + jnp.stack([dsx, dsy], -1), 1.0)
+    s = jnp.where(s >= 1.0, 0.0, s)
+    return dataclasses.replace(state, position=s)
+
+
+def _rebuild(c: _Consts, grid: dc.Grid, state: DEMState) -> DEMState:
+    cl = dc.build(state.position, state.side, state.tilt, c.rad, c.skin, grid, state.contacts)
+    bits = jnp.where(cl.overflow, OVERFLOW, 0) | jnp.where(cl.lost, LOST_CONTACT, 0)
+    return dataclasses.replace(state, contacts=cl, status=state.status | bits.astype(jnp.int32))
+
+
+def _need(c: _Consts, state: DEMState):
+    return dc.needs_rebuild(state.position, state.side, state.tilt, state.contacts, c.skin)
+
+
+def _finite(fr: bool, state: DEMState) -> DEMState:
+    ok = jnp.all(jnp.isfinite(state.position)) & jnp.all(jnp.isfinite(state.velocity)) \
+        & jnp.all(jnp.isfinite(state.force))
+    if fr:
+        ok = ok & jnp.all(jnp.isfinite(state.omega))
+    return dataclasses.replace(state, status=state.status | jnp.where(ok, 0, NONFINITE).astype(jnp.int32))
+
+
+def _finish_step(c: _Consts, fr: bool, state: DEMState) -> DEMState:
+    state = _kick(c, fr, _forces(c, fr, state, True))
+    return dataclasses.replace(state, step=state.step + 1)
+
+
+def _step(c: _Consts, fr: bool, grid: dc.Grid, state: DEMState) -> DEMState:
+    state = _drift(c, _kick(c, fr, state))
+    state = jax.lax.cond(_need(c, state), lambda st: _rebuild(c, grid, st), lambda st: st, state)
+    return _finish_step(c, fr, state)
+
+
+def _diagnostics(c: _Consts, fr: bool, state: DEMState) -> Diagnostics:
+    cl = state.contacts
+    n = state.position.shape[0]
+    p = cl.partner
+    pj = jnp.minimum(p, n - 1)
+    s = state.position
+    dx, dy = dc.min_image_dr(s[:, None, :] - s[pj], state.side, state.tilt)
+    radsum = c.rad[:, None] + c.rad_ext[p]
+    rsq = dx * dx + dy * dy
+    touch = (p < n) & (rsq < radsum * radsum)
+    delta = jnp.where(touch, radsum - jnp.sqrt(jnp.where(touch, rsq, 1.0)), 0.0)
+    n_c = jnp.sum(touch) // 2
+    ke = 0.5 * jnp.sum(c.mass[:, None] * state.velocity ** 2)
+    elastic = 0.25 * c.kn * jnp.sum(delta ** 2)
+    if fr:
+        rot = 0.5 * jnp.sum(c.inertia * state.omega ** 2)
+        elastic = elastic + 0.25 * c.kt * jnp.sum(cl.history ** 2)
+    else:
+        rot = jnp.zeros(())
+    fmax = jnp.sqrt(jnp.max(jnp.sum(state.force ** 2, -1)))
+    return Diagnostics(ke, rot, n_c, 2.0 * n_c / n, fmax, elastic)
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(fr: bool, grid: dc.Grid):
+    """Jitted batched functions for one static structure (shared by all simulators)."""
+
+    def body(c, st):
+        st = jax.vmap(lambda x: _drift(c, _kick(c, fr, x)))(st)
+        need = jnp.any(jax.vmap(lambda x: _need(c, x))(st))
+        st = jax.lax.cond(need, jax.vmap(lambda x: _rebuild(c, grid, x)), lambda x: x, st)
+        return jax.vmap(lambda x: _finish_step(c, fr, x))(st)
+
+    @jax.jit
+    def chunk(c, states, n_steps):
+        states = jax.lax.fori_loop(0, n_steps, lambda _, st: body(c, st), states)
+        return jax.vmap(lambda x: _finite(fr, x))(states)
+
+    @jax.jit
+    def affine(c, states, dg):
+        def one(st):
+            tilt = st.tilt + dg
+            s, tilt = remap_fractional(st.position, tilt)
+            st = dataclasses.replace(st, position=s, tilt=tilt, strain=st.strain + dg)
+            st = _rebuild(c, grid, st)
+            return _finite(fr, _forces(c, fr, st, False))
+        return jax.vmap(one)(states)
+
+    @jax.jit
+    def setup(c, states):
+        return jax.vmap(lambda st: _finite(fr, _forces(c, fr, _rebuild(c, grid, st), False)))(states)
+
+    step = jax.jit(lambda c, st: _step(c, fr, grid, st))
+    diagnostics = jax.jit(lambda c, st: _diagnostics(c, fr, st))
+    return chunk, affine, setup, step, diagnostics
 
 
 def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: int | None = None,
@@ -249,7 +408,8 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
     """Build the DEM functions for disks of ``radii`` (N,) in a box of side ``side``.
 
     ``capacity`` (K slots per particle) and ``cell_capacity`` start small and grow on demand;
-    pass them to fix the initial allocation.
+    pass them to fix the initial allocation. Compiled code is shared between simulators of the
+    same N, capacities and structure (frictional or not): parameters and dt are run-time values.
     """
     radii = np.asarray(radii, np.float64)
     if radii.ndim != 1 or radii.shape[0] < 2:
@@ -257,132 +417,33 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
     if not params.skin > 0:
         raise InputError(f"skin = {params.skin}: the neighbour skin must be > 0")
     law = params.law
+    fr = law.frictional
     dt = choose_dt(radii, params)
     n = radii.shape[0]
     skin = float(params.skin)
     side = float(side)
-    rc = dc.cutoff(radii, skin)
     grid0 = dc.make_grid(side, radii, skin, 1)
     if grid0.nx:
         cell_area = (side / grid0.nx) * (side / grid0.ny)
         cell_capacity = cell_capacity or int(math.ceil(2.0 * cell_area / (math.pi * radii.min() ** 2))) + 2
-    capacity = capacity or 8
-    caps = {"K": int(capacity), "cell": int(cell_capacity or 0)}
+    caps = {"K": int(capacity or 8), "cell": int(cell_capacity or 0)}
 
-    rad = jnp.asarray(radii)
-    mass = jnp.asarray(masses(radii))
-    inertia = jnp.asarray(moments_of_inertia(radii))
+    mass = masses(radii)
     dtf = 0.5 * dt
-    dtfm = dtf / mass  # LAMMPS nve/sphere: v += (dtf / m) f
-    dtirot = (dtf / 0.5) / (rad * rad * mass)  # omega += dtf / (0.5 r^2 m) torque (disc inertia)
-    rad_ext = jnp.concatenate([rad, jnp.zeros(1)])
-    mass_ext = jnp.concatenate([mass, jnp.ones(1)])
-    eta = float(params.eta)
+    f64 = lambda x: jnp.asarray(x, jnp.float64)  # noqa: E731
+    consts = _Consts(
+        rad=f64(radii), mass=f64(mass), rad_ext=f64(np.append(radii, 0.0)), mass_ext=f64(np.append(mass, 1.0)),
+        inertia=f64(moments_of_inertia(radii)),
+        dtfm=f64(dtf / mass),  # LAMMPS nve/sphere: v += (dtf / m) f
+        dtirot=f64((dtf / 0.5) / (radii * radii * mass)),  # omega += dtf / (0.5 r^2 m) torque (disc)
+        dt=f64(dt), eta=f64(params.eta), skin=f64(skin), kn=f64(law.kn), kt=f64(law.kt), gn=f64(law.gn),
+        gt=f64(law.gt), mu=f64(law.mu))
 
-    def grid():
+    def grid() -> dc.Grid:
         return dc.Grid(grid0.nx, grid0.ny, caps["cell"]) if grid0.nx else grid0
 
-    def _forces(state: DEMState, update: bool) -> DEMState:
-        c = state.contacts
-        p = c.partner
-        valid = p < n
-        pj = jnp.minimum(p, n - 1)
-        s = state.position
-        dx, dy = dc.min_image_dr(s[:, None, :] - s[pj], state.side, state.tilt)
-        radi = rad[:, None]
-        radj = rad_ext[p]
-        mi = mass[:, None]
-        mj = mass_ext[p]
-        meff = mi * mj / (mi + mj)
-        v = state.velocity
-        vj = v[pj]
-        if law.frictional:
-            w = state.omega
-            out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[:, None, 0], v[:, None, 1],
-                              vj[..., 0], vj[..., 1], w[:, None], w[pj], c.history, dt, update)
-        else:
-            out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[:, None, 0], v[:, None, 1],
-                              vj[..., 0], vj[..., 1])
-        f = jnp.stack([jnp.sum(out.fx, 1), jnp.sum(out.fy, 1)], -1)
-        if eta:
-            f = f - eta * v
-        torque = jnp.sum(out.torque, 1) if law.frictional else None
-        contacts = dataclasses.replace(c, history=out.history) if law.frictional else c
-        return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
-
-    def _kick(state: DEMState) -> DEMState:
-        v = state.velocity + dtfm[:, None] * state.force
-        w = state.omega + dtirot * state.torque if law.frictional else None
-        return dataclasses.replace(state, velocity=v, omega=w)
-
-    def _drift(state: DEMState) -> DEMState:
-        dxv = dt * state.velocity
-        L, g = state.side, state.tilt
-        dsy = dxv[:, 1] / L
-        dsx = dxv[:, 0] / L - g * dsy
-        s = jnp.mod(state.position + jnp.stack([dsx, dsy], -1), 1.0)
-        s = jnp.where(s >= 1.0, 0.0, s)
-        return dataclasses.replace(state, position=s)
-
-    def _rebuild(state: DEMState, g: dc.Grid) -> DEMState:
-        c = dc.build(state.position, state.side, state.tilt, rad, skin, g, state.contacts)
-        bits = jnp.where(c.overflow, OVERFLOW, 0) | jnp.where(c.lost, LOST_CONTACT, 0)
-        return dataclasses.replace(state, contacts=c, status=state.status | bits.astype(jnp.int32))
-
-    def _need(state: DEMState):
-        return dc.needs_rebuild(state.position, state.side, state.tilt, state.contacts, skin)
-
-    def _finite(state: DEMState) -> DEMState:
-        ok = jnp.all(jnp.isfinite(state.position)) & jnp.all(jnp.isfinite(state.velocity)) \
-            & jnp.all(jnp.isfinite(state.force))
-        if law.frictional:
-            ok = ok & jnp.all(jnp.isfinite(state.omega))
-        return dataclasses.replace(state, status=state.status | jnp.where(ok, 0, NONFINITE).astype(jnp.int32))
-
-    def _finish_step(state: DEMState) -> DEMState:
-        state = _kick(_forces(state, True))
-        return dataclasses.replace(state, step=state.step + 1)
-
-    def step(state: DEMState) -> DEMState:
-        """One time step of one sample (rebuild through ``lax.cond``)."""
-        g = grid()
-        state = _drift(_kick(state))
-        state = jax.lax.cond(_need(state), lambda st: _rebuild(st, g), lambda st: st, state)
-        return _finish_step(state)
-
-    @functools.lru_cache(maxsize=None)
-    def _chunk_fn(k_cap: int, cell_cap: int):
-        g = dc.Grid(grid0.nx, grid0.ny, cell_cap) if grid0.nx else grid0
-        v_rebuild = jax.vmap(lambda st: _rebuild(st, g))
-        v_need = jax.vmap(_need)
-        v_start = jax.vmap(lambda st: _drift(_kick(st)))
-        v_finish = jax.vmap(_finish_step)
-
-        def body(_, st):
-            st = v_start(st)
-            st = jax.lax.cond(jnp.any(v_need(st)), v_rebuild, lambda x: x, st)
-            return v_finish(st)
-
-        @jax.jit
-        def chunk(states, n_steps):
-            states = jax.lax.fori_loop(0, n_steps, body, states)
-            return jax.vmap(_finite)(states)
-
-        @jax.jit
-        def affine(states, dg):
-            def one(st):
-                tilt = st.tilt + dg
-                s, tilt = remap_fractional(st.position, tilt)
-                st = dataclasses.replace(st, position=s, tilt=tilt, strain=st.strain + dg)
-                st = _rebuild(st, g)
-                return _finite(_forces(st, False))
-            return jax.vmap(one)(states)
-
-        @jax.jit
-        def setup_b(states):
-            return jax.vmap(lambda st: _finite(_forces(_rebuild(st, g), False)))(states)
-
-        return chunk, affine, setup_b
+    def fns():
+        return _compiled(fr, grid())
 
     def _grow(states: DEMState, bad) -> None:
         need_k = int(np.max(np.asarray(states.contacts.max_candidates)[bad]))
@@ -398,9 +459,9 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
 
     def _guarded(fn, states: DEMState, *args) -> DEMState:
         """Run ``fn`` on a batch; on overflow grow the capacities and redo from ``states``."""
-        for _ in range(64):
+        for _ in range(12):
             states = _fit(states)
-            out = fn(_chunk_fn(caps["K"], caps["cell"]), states, *args)
+            out = fn(fns(), states, *args)
             st = np.asarray(out.status)
             bad = ((st & (OVERFLOW | LOST_CONTACT)) != 0) & ((st & NONFINITE) == 0)
             if not bad.any():
@@ -416,20 +477,20 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
             raise InputError(f"n_steps = {n_steps}: must be >= 0")
         done = 0
         while done < n_steps:
-            m = min(chunk, n_steps - done)
-            states = _guarded(lambda fns, st, m_: fns[0](st, m_), states, m)
+            m = min(int(chunk), n_steps - done)
+            states = _guarded(lambda f, st, m_: f[0](consts, st, m_), states, jnp.int32(m))
             done += m
         return states
 
     def affine(states: DEMState, dg) -> DEMState:
         """Affine strain step ``dg`` of a batch (positions only), remap, rebuild, setup forces."""
-        return _guarded(lambda fns, st, d: fns[1](st, d), states, jnp.asarray(dg, jnp.float64))
+        return _guarded(lambda f, st, d: f[1](consts, st, d), states, jnp.asarray(dg, jnp.float64))
 
     def setup(state: DEMState) -> DEMState:
         """Setup forces (rebuilds the list first); one sample or a batch (leading B)."""
         batched = state.step.ndim == 1
         states = state if batched else jax.tree_util.tree_map(lambda a: a[None], state)
-        out = _guarded(lambda fns, st: fns[2](st), states)
+        out = _guarded(lambda f, st: f[2](consts, st), states)
         return out if batched else jax.tree_util.tree_map(lambda a: a[0], out)
 
     def init(position, tilt=0.0, velocity=None, omega=None, strain=None) -> DEMState:
@@ -443,40 +504,32 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         if v.shape != (n, 2):
             raise InputError(f"velocity shape {v.shape}: expected ({n}, 2)")
         w = None
-        if law.frictional:
+        if fr:
             w = jnp.zeros(n) if omega is None else jnp.asarray(omega, jnp.float64)
             if w.shape != (n,):
                 raise InputError(f"omega shape {w.shape}: expected ({n},)")
+        s = jnp.mod(s, 1.0)
         state = DEMState(
-            position=jnp.mod(s, 1.0), velocity=v, omega=w, force=jnp.zeros((n, 2)),
-            torque=jnp.zeros(n) if law.frictional else None, side=jnp.float64(side),
+            position=jnp.where(s >= 1.0, 0.0, s), velocity=v, omega=w, force=jnp.zeros((n, 2)),
+            torque=jnp.zeros(n) if fr else None, side=jnp.float64(side),
             tilt=jnp.float64(tilt), strain=jnp.float64(tilt if strain is None else strain),
-            contacts=dc.empty(n, caps["K"], law.frictional), step=jnp.int64(0), status=jnp.int32(0))
+            contacts=dc.empty(n, caps["K"], fr), step=jnp.int64(0), status=jnp.int32(0))
         return setup(state)
 
-    def diagnostics(state: DEMState) -> Diagnostics:
-        c = state.contacts
-        p = c.partner
-        pj = jnp.minimum(p, n - 1)
-        s = state.position
-        dx, dy = dc.min_image_dr(s[:, None, :] - s[pj], state.side, state.tilt)
-        radsum = rad[:, None] + rad_ext[p]
-        rsq = dx * dx + dy * dy
-        touch = (p < n) & (rsq < radsum * radsum)
-        delta = jnp.where(touch, radsum - jnp.sqrt(jnp.where(touch, rsq, 1.0)), 0.0)
-        n_c = jnp.sum(touch) // 2
-        ke = 0.5 * jnp.sum(mass[:, None] * state.velocity ** 2)
-        elastic = 0.25 * params.kn * jnp.sum(delta ** 2)
-        if law.frictional:
-            rot = 0.5 * jnp.sum(inertia * state.omega ** 2)
-            elastic = elastic + 0.25 * params.kt * jnp.sum(c.history ** 2)
-        else:
-            rot = jnp.zeros(())
-        fmax = jnp.sqrt(jnp.max(jnp.sum(state.force ** 2, -1)))
-        return Diagnostics(ke, rot, n_c, 2.0 * n_c / n, fmax, elastic)
+    def step(state: DEMState) -> DEMState:
+        """One time step of one sample (jitted; a rebuild through ``lax.cond``; no overflow
+        handling: check ``state.status`` or use :func:`run`)."""
+        return fns()[3](consts, state)
 
-    jax_diag = jax.jit(diagnostics)
-    return Simulator(init, setup, jax.jit(step), affine, run, jax_diag, params, dt, radii)
+    def diagnostics(state: DEMState) -> Diagnostics:
+        return fns()[4](consts, state)
+
+    def forces(state: DEMState, update_history: bool = False) -> DEMState:
+        """Forces and torques of one sample on its current candidate list (pure, differentiable
+        where the force law is smooth; no rebuild, so the list must be current)."""
+        return _forces(consts, fr, state, update_history)
+
+    return Simulator(init, setup, step, affine, run, diagnostics, params, dt, radii, forces)
 
 
 def contact_forces(sim: Simulator, state: DEMState) -> dict:

@@ -149,7 +149,12 @@ def build(s, side, tilt, radii, skin: float, grid: Grid, old: ContactList) -> Co
     if old.history is not None:
         match = (partner[:, :, None] == old.partner[:, None, :]) & (partner[:, :, None] < n)
         history = jnp.sum(jnp.where(match[..., None], old.history[:, None, :, :], 0.0), axis=2)
-        held = jnp.any(old.history != 0.0, axis=-1) & (old.partner < n)
+        # a touching pair (non-zero history) still within reach must have found its slot; one
+        # that moved out of reach (a large affine step) has broken and is dropped, as in LAMMPS
+        oj = jnp.minimum(old.partner, n - 1)
+        odx, ody = min_image_dr(s[:, None, :] - s[oj], side, tilt)
+        oreach = radii[:, None] + radii[oj] + skin
+        held = jnp.any(old.history != 0.0, axis=-1) & (old.partner < n) & (odx * odx + ody * ody < oreach * oreach)
         found = jnp.any(match, axis=1)
         lost = jnp.any(held & ~found)
     return ContactList(partner, history, s, max_candidates, max_cell, overflow, lost)

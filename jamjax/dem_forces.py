@@ -41,6 +41,9 @@ class ContactLaw:
     mu: float = 1.0
     frictional: bool = True
 
+    def values(self) -> LawValues:
+        return LawValues(self.kn, self.kt, self.gn, self.gt, self.mu, self.frictional)
+
     def __post_init__(self):
         for name in ("kn", "kt", "gn", "gt", "mu"):
             v = getattr(self, name)
@@ -56,6 +59,17 @@ class ContactLaw:
             raise InputError(
                 f"kt = {self.kt}: a frictional contact law needs kt > 0 (the history is rescaled by "
                 f"1/kt); use frictional=False for a frictionless model")
+
+
+class LawValues(NamedTuple):
+    """The numbers of a :class:`ContactLaw` as (possibly traced) arrays, ``frictional`` static."""
+
+    kn: jnp.ndarray
+    kt: jnp.ndarray
+    gn: jnp.ndarray
+    gt: jnp.ndarray
+    mu: jnp.ndarray
+    frictional: bool
 
 
 class SlotForces(NamedTuple):
@@ -86,7 +100,7 @@ def slot_forces(law: ContactLaw, dx, dy, valid, radi, radj, meff, vix, viy, vjx,
     """Contact forces on ``i`` from ``j`` for every slot.
 
     Args:
-      law: the contact law.
+      law: the contact law (:class:`ContactLaw` or :class:`LawValues`).
       dx, dy: ``x_i - x_j`` (minimum image), shape S.
       valid: bool S, the slot holds a real partner.
       radi, radj, meff: radii and effective mass ``m_i m_j / (m_i + m_j)``, shape S.
