@@ -232,6 +232,7 @@ class Simulator(NamedTuple):
     run(states, n_steps, chunk=...) -> states   batched host loop (handles overflow)
     diagnostics(state) -> Diagnostics           one sample (vmap for a batch)
     forces(state, update_history=False) -> state   pure force evaluation on the current list
+    capacities() -> {"K": slots per particle, "cell": grid-cell capacity} (as grown so far)
     """
 
     init: Callable
@@ -244,6 +245,7 @@ class Simulator(NamedTuple):
     dt: float
     radii: np.ndarray
     forces: Callable
+    capacities: Callable
 
 
 class _Consts(NamedTuple):
@@ -529,7 +531,7 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         where the force law is smooth; no rebuild, so the list must be current)."""
         return _forces(consts, fr, state, update_history)
 
-    return Simulator(init, setup, step, affine, run, diagnostics, params, dt, radii, forces)
+    return Simulator(init, setup, step, affine, run, diagnostics, params, dt, radii, forces, lambda: dict(caps))
 
 
 def contact_forces(sim: Simulator, state: DEMState) -> dict:
