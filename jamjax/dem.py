@@ -296,9 +296,10 @@ def _forces(c: _Consts, fr: bool, state: DEMState, update: bool) -> DEMState:
     else:
         out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[:, None, 0], v[:, None, 1],
                           vj[..., 0], vj[..., 1])
-    f = jnp.stack([jnp.sum(out.fx, 1), jnp.sum(out.fy, 1)], -1)
+    fij = jnp.stack([out.fx, out.fy], -1)
+    f = jnp.sum(fij, 1) + jnp.zeros((n, 2)).at[p].add(-fij, mode="drop")  # empty slots (p = N) drop
     f = f - c.eta * v
-    torque = jnp.sum(out.torque, 1) if fr else None
+    torque = jnp.sum(out.torque, 1) + jnp.zeros(n).at[p].add(out.torque_j, mode="drop") if fr else None
     contacts = dataclasses.replace(cl, history=out.history) if fr else cl
     return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
 
@@ -359,12 +360,12 @@ def _diagnostics(c: _Consts, fr: bool, state: DEMState) -> Diagnostics:
     rsq = dx * dx + dy * dy
     touch = (p < n) & (rsq < radsum * radsum)
     delta = jnp.where(touch, radsum - jnp.sqrt(jnp.where(touch, rsq, 1.0)), 0.0)
-    n_c = jnp.sum(touch) // 2
+    n_c = jnp.sum(touch)
     ke = 0.5 * jnp.sum(c.mass[:, None] * state.velocity ** 2)
-    elastic = 0.25 * c.kn * jnp.sum(delta ** 2)
+    elastic = 0.5 * c.kn * jnp.sum(delta ** 2)
     if fr:
         rot = 0.5 * jnp.sum(c.inertia * state.omega ** 2)
-        elastic = elastic + 0.25 * c.kt * jnp.sum(cl.history ** 2)
+        elastic = elastic + 0.5 * c.kt * jnp.sum(cl.history ** 2)
     else:
         rot = jnp.zeros(())
     fmax = jnp.sqrt(jnp.max(jnp.sum(state.force ** 2, -1)))

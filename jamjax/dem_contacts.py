@@ -1,7 +1,8 @@
 """DEM contact state: candidate partners per particle with the tangential history of each pair.
 
-Every particle ``i`` has K slots; slot ``k`` holds a partner index ``partner[i, k]`` (``N`` marks
-an empty slot) and, for frictional models, the history ``xi`` of the pair (i, partner). Slots are
+Every particle ``i`` has K slots; slot ``k`` holds a partner index ``partner[i, k] > i`` (``N``
+marks an empty slot; a half list: each pair is held once, by its lower index) and, for
+frictional models, the history ``xi`` of the pair (i, partner). Slots are
 sorted by partner index, so the state (and the order of every force sum) depends only on which
 pairs are candidates, never on when the list was rebuilt: a rebuild changes no result bit.
 
@@ -34,7 +35,7 @@ class ContactList:
     """Candidate partners and tangential history of one sample (add a leading (B,) when batched).
 
     Attributes:
-      partner: (N, K) int32 partner indices sorted ascending, ``N`` in empty slots.
+      partner: (N, K) int32 partner indices j > i sorted ascending, ``N`` in empty slots.
       history: (N, K, 2) tangential displacement xi of pair (i, partner[i, k]), zero when the pair
         is not touching; ``None`` for frictionless models.
       reference: (N, 2) fractional positions at the last build (for the skin test).
@@ -42,6 +43,7 @@ class ContactList:
       max_cell: () int32, the largest grid-cell occupancy at the last build (0 for all pairs).
       overflow: () bool, the last build ran out of slots or cell capacity (list truncated).
       lost: () bool, a touching pair's history found no slot at the last build.
+      builds: () int32, number of builds so far (for profiling).
     """
 
     partner: jax.Array
@@ -51,6 +53,7 @@ class ContactList:
     max_cell: jax.Array
     overflow: jax.Array
     lost: jax.Array
+    builds: jax.Array
 
     @property
     def capacity(self) -> int:
@@ -132,7 +135,7 @@ def build(s, side, tilt, radii, skin: float, grid: Grid, old: ContactList) -> Co
     cj = jnp.minimum(cand, n - 1)
     dx, dy = min_image_dr(s[:, None, :] - s[cj], side, tilt)
     reach = radii[:, None] + radii[cj] + skin
-    ok = (cand < n) & (cand != idx) & (dx * dx + dy * dy < reach * reach)
+    ok = (cand < n) & (cand > idx) & (dx * dx + dy * dy < reach * reach)
     key = jnp.where(ok, cand, n)
     count = jnp.sum(ok, axis=1)
     key = jnp.sort(key, axis=1)
@@ -157,7 +160,7 @@ def build(s, side, tilt, radii, skin: float, grid: Grid, old: ContactList) -> Co
         held = jnp.any(old.history != 0.0, axis=-1) & (old.partner < n) & (odx * odx + ody * ody < oreach * oreach)
         found = jnp.any(match, axis=1)
         lost = jnp.any(held & ~found)
-    return ContactList(partner, history, s, max_candidates, max_cell, overflow, lost)
+    return ContactList(partner, history, s, max_candidates, max_cell, overflow, lost, old.builds + 1)
 
 
 def empty(n: int, capacity: int, frictional: bool) -> ContactList:
@@ -165,7 +168,7 @@ def empty(n: int, capacity: int, frictional: bool) -> ContactList:
     partner = jnp.full((n, capacity), n, jnp.int32)
     history = jnp.zeros((n, capacity, 2), jnp.float64) if frictional else None
     return ContactList(partner, history, jnp.zeros((n, 2), jnp.float64), jnp.int32(0), jnp.int32(0),
-                       jnp.bool_(False), jnp.bool_(False))
+                       jnp.bool_(False), jnp.bool_(False), jnp.int32(0))
 
 
 def resize(contacts: ContactList, capacity: int) -> ContactList:

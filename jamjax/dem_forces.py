@@ -6,9 +6,8 @@ with tangential dashpot, Coulomb cap and torques. The arithmetic follows LAMMPS'
 jamjax and LAMMPS agree to round-off.
 
 Everything here is elementwise over contact *slots*: arrays of any shape (in jamjax, (N, K): K
-candidate partners per particle). ``d = x_i - x_j`` is the minimum-image separation. Each pair is
-evaluated from both sides (a full list); the results are exactly antisymmetric, so the force on
-``i`` is the plain sum over its slots (no scatter).
+candidate partners per particle, each pair held once). ``d = x_i - x_j`` is the minimum-image
+separation; j gets the opposite force and the torque ``torque_j``.
 """
 from __future__ import annotations
 
@@ -75,7 +74,8 @@ class LawValues(NamedTuple):
 class SlotForces(NamedTuple):
     """Per-slot results, all of the slot array shape S.
 
-    fx, fy: force on i from j. torque: torque on i (about z). history: (S + (2,)) new xi, zero
+    fx, fy: force on i from j (j gets -fx, -fy). torque, torque_j: torques on i and j (about z)
+    (LAMMPS: tau_i = -R_i (n x F_t), tau_j = -R_j (n x F_t)). history: (S + (2,)) new xi, zero
     where not touching, or None (frictionless). touch: bool, in contact. fn_mag, ft_mag: normal
     and tangential force magnitudes (|ccel r|, |F_t|).
     """
@@ -83,6 +83,7 @@ class SlotForces(NamedTuple):
     fx: jnp.ndarray
     fy: jnp.ndarray
     torque: jnp.ndarray | None
+    torque_j: jnp.ndarray | None
     history: jnp.ndarray | None
     touch: jnp.ndarray
     fn_mag: jnp.ndarray
@@ -129,7 +130,7 @@ def slot_forces(law: ContactLaw, dx, dy, valid, radi, radj, meff, vix, viy, vjx,
     if not law.frictional:
         fx = dx * ccel
         fy = dy * ccel
-        return SlotForces(fx, fy, None, None, touch, fn_mag, jnp.zeros_like(fn_mag))
+        return SlotForces(fx, fy, None, None, None, touch, fn_mag, jnp.zeros_like(fn_mag))
 
     vn1 = dx * vnnr * rsqinv
     vn2 = dy * vnnr * rsqinv
@@ -170,5 +171,6 @@ def slot_forces(law: ContactLaw, dx, dy, valid, radi, radj, meff, vix, viy, vjx,
     fy = dy * ccel + fs2
     tor3 = rinv * (dx * fs2 - dy * fs1)
     torque = -(radi * tor3)
+    torque_j = -(radj * tor3)
     ft_mag = _safe_norm(fs1, fs2)
-    return SlotForces(fx, fy, torque, jnp.stack([s1, s2], -1), touch, fn_mag, ft_mag)
+    return SlotForces(fx, fy, torque, torque_j, jnp.stack([s1, s2], -1), touch, fn_mag, ft_mag)

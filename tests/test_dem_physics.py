@@ -116,19 +116,21 @@ def test_momentum_conservation_without_drag(mu):
     # exactly -sum_contacts delta (n x F_t). Check that identity on the forces of this state.
     x = np.asarray(st.cartesian())
     out = _slot_outputs(sim, st)
-    f = np.stack([np.asarray(out.fx).sum(1), np.asarray(out.fy).sum(1)], -1)
-    rate = np.sum(x[:, 0] * f[:, 1] - x[:, 1] * f[:, 0]) + np.sum(np.asarray(out.torque))
-    p = np.asarray(st.contacts.partner)
     n = len(radii)
+    p = np.asarray(st.contacts.partner)
     pj = np.minimum(p, n - 1)
-    d = x[:, None, :] - x[pj]
-    r = np.linalg.norm(d, axis=-1)
-    # tangential force per slot from the torque contributions: tau_i = -R_i (n x F_t)
+    real = p < n
+    fx, fy = np.where(real, np.asarray(out.fx), 0.0), np.where(real, np.asarray(out.fy), 0.0)
+    f = np.stack([fx.sum(1), fy.sum(1)], -1)
+    np.add.at(f[:, 0], pj[real], -fx[real])
+    np.add.at(f[:, 1], pj[real], -fy[real])
+    tq_i, tq_j = np.asarray(out.torque), np.asarray(out.torque_j)
+    rate = np.sum(x[:, 0] * f[:, 1] - x[:, 1] * f[:, 0]) + np.sum(np.where(real, tq_i + tq_j, 0.0))
+    r = np.linalg.norm(x[:, None, :] - x[pj], axis=-1)
     touch = np.asarray(out.touch)
-    tq = np.asarray(out.torque)  # = -R_i (n x F_t)
-    nxft = -tq / radii[:, None]
+    nxft = -tq_i / radii[:, None]  # tau_i = -R_i (n x F_t)
     delta = np.where(touch, radii[:, None] + radii[pj] - r, 0.0)
-    expected = 0.5 * np.sum(np.where(touch, -delta * nxft, 0.0))
+    expected = np.sum(np.where(touch, -delta * nxft, 0.0))
     assert abs(rate - expected) < 1e-12 + 1e-9 * abs(expected)
     if mu > 0:
         assert abs(expected) > 1e-8  # the identity was not trivially 0 = 0
