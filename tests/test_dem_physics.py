@@ -344,5 +344,5 @@ def test_forces_are_differentiable_in_positions():
     def fx_sum(s):
         return jnp.sum(sim.forces(dataclasses_replace(st, position=s)).force[:, 0] ** 2)
 
-    g = jax.grad(fx_sum)(st.position)
+    g = jax.jit(jax.grad(fx_sum))(st.position)
     assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.max(jnp.abs(g))) > 0

@@ -94,3 +94,14 @@ def test_bundled_scene_validates():
     path = pathlib.Path(dem_run.__file__).parent / "scenes" / "dem-run-small.toml"
     sc = make_scene(path.read_text(), path)
     assert sc["system"]["n"] == 256 and sc["protocol"]["steps"] >= 1000
+
+
+def test_frictionless_scene_carries_no_rotations(tmp_path):
+    text = SCENE.format(steps=100) + "[dem]\nfrictional = false\n"
+    s = dem_run.run(make_scene(text), tmp_path, progress=False)
+    assert s["all_ok"]
+    with h5py.File(tmp_path / "trajectory.h5") as f:
+        np.testing.assert_array_equal(f["omega"][:], 0.0)
+    rows = read_steps(tmp_path / "steps.csv")
+    np.testing.assert_array_equal(rows["rotational_energy"], 0.0)
+    assert np.all(rows["n_contacts"] > 0)
