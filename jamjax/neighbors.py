@@ -1,0 +1,104 @@
+"""Dense candidate lists for batches of configurations in tilted periodic cells.
+
+Two modes, chosen per scene (``auto`` picks by N, see :data:`ALL_PAIRS_BELOW`):
+
+* all-pairs: the constant index of every other particle; never stale, never rebuilt;
+* cell-list: jax-md's ``partition.neighbor_list`` (dense format, fractional coordinates,
+  cutoff = 2 R_max + skin, always rebuilt when asked: staleness is tracked by the minimiser).
+
+After every (vmapped, jitted) rebuild the host checks jax-md's overflow and cell-size flags; on
+either it reallocates with a larger capacity (and cells sized for the current, possibly more
+tilted box) and rebuilds again. A list is never handed out truncated.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jamjax.cell import box_matrix
+from jamjax.errors import InputError
+
+# Measured with benchmarks/bench_neighbors.py on 2 CPU cores: all-pairs wins below this N.
+ALL_PAIRS_BELOW = 400
+
+
+@dataclasses.dataclass
+class NeighborStats:
+    builds: int = 0
+    reallocations: int = 0
+
+
+class NeighborManager:
+    """Owns the candidate list of a batch of B configurations of the same N disks.
+
+    Args:
+      radii: (N,) radii (the same for every sample).
+      skin: extra distance beyond the largest contact distance 2 R_max.
+      mode: ``"auto"``, ``"all-pairs"`` or ``"cell-list"``.
+      capacity_multiplier: jax-md's head room on the measured occupancy; doubled on overflow.
+    """
+
+    def __init__(self, radii, skin: float = 0.4, mode: str = "auto", capacity_multiplier: float = 1.25):
+        radii = np.asarray(radii, np.float64)
+        self.n = radii.shape[0]
+        if mode not in ("auto", "all-pairs", "cell-list"):
+            raise InputError(f"neighbor mode {mode!r}: choose 'auto', 'all-pairs' or 'cell-list'")
+        if mode == "auto":
+            mode = "all-pairs" if self.n < ALL_PAIRS_BELOW else "cell-list"
+        if skin <= 0:
+            raise InputError(f"skin = {skin}: the neighbour skin must be positive")
+        self.mode = mode
+        self.skin = float(skin) if mode == "cell-list" else float("inf")
+        self.r_cut = 2.0 * float(radii.max()) + float(skin)
+        self.capacity_multiplier = float(capacity_multiplier)
+        self.stats = NeighborStats()
+        self._template = None
+        self._fns = None
+        self._update = None
+
+    # -- cell-list internals -------------------------------------------------------------------
+    def _allocate(self, s: np.ndarray, sides: np.ndarray):
+        from jax_md import partition, space
+
+        b = int(np.argmin(sides))
+        box_alloc = box_matrix(float(sides[b]), 0.5)  # cells sized for the most tilted cell
+        disp, _ = space.periodic_general(box_alloc, fractional_coordinates=True)
+        side_min = float(sides[b]) / np.sqrt(1.25)
+        if side_min < 3.0 * self.r_cut:
+            raise InputError(
+                f"box side {float(sides[b]):.4g} is too small for a cell list with cutoff {self.r_cut:.4g}; "
+                "use neighbor = 'all-pairs' for this scene"
+            )
+        self._fns = partition.neighbor_list(
+            disp, box_alloc, self.r_cut, dr_threshold=0.0, capacity_multiplier=self.capacity_multiplier,
+            fractional_coordinates=True, format=partition.Dense,
+        )
+        self._template = self._fns.allocate(jnp.asarray(s[b]), box=box_alloc)
+        fns, template = self._fns, self._template
+        self._update = jax.jit(jax.vmap(lambda si, bi: fns.update(si, template, box=bi)))
+        self.stats.reallocations += 1
+
+    def build(self, x, sides, tilts) -> jax.Array | None:
+        """Candidate index (B, N, M), or None in all-pairs mode, for Cartesian positions ``x`` (B, N, 2) in cells (sides, tilts)."""
+        B = x.shape[0]
+        self.stats.builds += 1
+        if self.mode == "all-pairs":
+            return None
+        boxes = box_matrix(jnp.asarray(sides), jnp.asarray(tilts))
+        s = jnp.mod(jnp.einsum("bij,bnj->bni", jnp.linalg.inv(boxes), x), 1.0)
+        sides_np = np.asarray(sides, np.float64)
+        if self._template is None:
+            self._allocate(np.asarray(s), sides_np)
+        for _ in range(20):
+            nbrs = self._update(s, boxes)
+            overflow = bool(jnp.any(nbrs.did_buffer_overflow))
+            too_small = bool(jnp.any(nbrs.cell_size_too_small))
+            if not (overflow or too_small):
+                return nbrs.idx
+            if overflow:
+                self.capacity_multiplier *= 2.0
+            self._allocate(np.asarray(s), sides_np)
+        raise RuntimeError("neighbour list still overflowing after 20 reallocations")
