@@ -22,7 +22,7 @@ from jamjax.cell import box_matrix
 from jamjax.errors import InputError
 
 # Measured with benchmarks/bench_neighbors.py on 2 CPU cores: all-pairs wins below this N.
-ALL_PAIRS_BELOW = 400
+ALL_PAIRS_BELOW = 128
 
 
 @dataclasses.dataclass
@@ -58,28 +58,46 @@ class NeighborManager:
         self._template = None
         self._fns = None
         self._update = None
+        self._alloc = None  # (fractional positions, side) the template was allocated at
 
     # -- cell-list internals -------------------------------------------------------------------
     def _allocate(self, s: np.ndarray, sides: np.ndarray):
+        b = int(np.argmin(sides))
+        self._allocate_at(np.asarray(s[b]), float(sides[b]))
+
+    def _allocate_at(self, s_b: np.ndarray, side: float):
         from jax_md import partition, space
 
-        b = int(np.argmin(sides))
-        box_alloc = box_matrix(float(sides[b]), 0.5)  # cells sized for the most tilted cell
+        self._alloc = (np.array(s_b), float(side))
+        box_alloc = box_matrix(side, 0.5)  # cells sized for the most tilted cell
         disp, _ = space.periodic_general(box_alloc, fractional_coordinates=True)
-        side_min = float(sides[b]) / np.sqrt(1.25)
+        side_min = side / np.sqrt(1.25)
         if side_min < 3.0 * self.r_cut:
             raise InputError(
-                f"box side {float(sides[b]):.4g} is too small for a cell list with cutoff {self.r_cut:.4g}; "
+                f"box side {side:.4g} is too small for a cell list with cutoff {self.r_cut:.4g}; "
                 "use neighbor = 'all-pairs' for this scene"
             )
         self._fns = partition.neighbor_list(
             disp, box_alloc, self.r_cut, dr_threshold=0.0, capacity_multiplier=self.capacity_multiplier,
             fractional_coordinates=True, format=partition.Dense,
         )
-        self._template = self._fns.allocate(jnp.asarray(s[b]), box=box_alloc)
+        self._template = self._fns.allocate(jnp.asarray(s_b), box=box_alloc)
         fns, template = self._fns, self._template
         self._update = jax.jit(jax.vmap(lambda si, bi: fns.update(si, template, box=bi)))
         self.stats.reallocations += 1
+
+    def state_dict(self) -> dict:
+        """What a checkpoint needs to rebuild the same lists (same capacity, same cells) on resume."""
+        d = {"capacity_multiplier": np.array(self.capacity_multiplier)}
+        if self._alloc is not None:
+            d["alloc_positions"], d["alloc_side"] = self._alloc[0], np.array(self._alloc[1])
+        return d
+
+    def load_state_dict(self, d: dict):
+        self.capacity_multiplier = float(d["capacity_multiplier"])
+        if self.mode == "cell-list" and "alloc_positions" in d:
+            self._allocate_at(np.asarray(d["alloc_positions"]), float(d["alloc_side"]))
+            self.stats.reallocations -= 1
 
     def build(self, x, sides, tilts) -> jax.Array | None:
         """Candidate index (B, N, M), or None in all-pairs mode, for Cartesian positions ``x`` (B, N, 2) in cells (sides, tilts)."""

@@ -1,0 +1,69 @@
+"""Command line: ``jamjax run SCENE --out DIR [--set section.key=value ...] [--resume]``,
+``jamjax demo``, ``jamjax scenes``, ``jamjax rigidity FILE ...``."""
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+DEMO_SCENE = "frictionless-aqs-small"
+
+
+def _parser() -> argparse.ArgumentParser:
+    from protocols import cli_rigidity
+
+    p = argparse.ArgumentParser(prog="jamjax", description="Shear jamming and rigidity of sheared disks")
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run a scene (a TOML file or a bundled scene name)")
+    r.add_argument("scene", help="path to a scene .toml or a bundled scene name (see `jamjax scenes`)")
+    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one scene value (TOML syntax); repeatable")
+    r.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
+    d = sub.add_parser("demo", help=f"run the bundled {DEMO_SCENE} scene and say where the results are")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    sub.add_parser("scenes", help="list the bundled scenes")
+    cli_rigidity.add_parser(sub)
+    return p
+
+
+def _run_scene(name, out, overrides, resume, progress) -> dict:
+    import jamjax  # noqa: F401  (float64 on)
+    from protocols import scene as scene_mod
+
+    sc = scene_mod.load(name, overrides)
+    return scene_mod.runner(sc)(sc, pathlib.Path(out), resume=resume, progress=progress)
+
+
+def main(argv=None) -> int:
+    args = _parser().parse_args(argv)
+    from jamjax.errors import JamjaxError
+
+    try:
+        if args.command == "scenes":
+            from protocols.scene import bundled_scenes, load
+            for name in bundled_scenes():
+                print(f"{name:28s} {load(name).config['scene']['description']}")
+            return 0
+        if args.command == "rigidity":
+            from protocols import cli_rigidity
+            return cli_rigidity.run(args)
+        if args.command == "run":
+            summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress)
+        else:
+            summary = _run_scene(DEMO_SCENE, args.out, args.set, False, True)
+        out = pathlib.Path(args.out)
+        print(f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, "
+              f"{out / 'summary.json'}")
+        if summary.get("figure"):
+            print(f"figure:  {summary['figure']}")
+        return 0
+    except (JamjaxError, ValueError) as e:
+        print(f"jamjax: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
