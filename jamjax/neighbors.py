@@ -48,6 +48,8 @@ class NeighborManager:
             raise InputError(f"neighbor mode {mode!r}: choose 'auto', 'all-pairs' or 'cell-list'")
         if mode == "auto":
             mode = "all-pairs" if self.n < ALL_PAIRS_BELOW else "cell-list"
+        if not capacity_multiplier > 0:
+            raise InputError(f"capacity_multiplier = {capacity_multiplier}: must be positive (1.25 is jax-md's default)")
         if skin <= 0:
             raise InputError(f"skin = {skin}: the neighbour skin must be positive")
         self.mode = mode

@@ -7,7 +7,7 @@ whose phi_j is below the target starts jammed (reported in summary.json, not an 
 
 Shear: step 0 is the prepared state; every later step is an affine strain step ``dg`` followed by
 FIRE to ``max|F| < f_tol``. The run stops at ``gamma_max`` or, if ``stop_after_jammed > 0``, once
-every sample has been jammed (E/N > e_tol) for that much strain. Outputs: ``steps.csv`` (one row
+every sample has been jammed (E/N > e_tol) without a break for that much strain. Outputs: ``steps.csv`` (one row
 per sample and step), ``trajectory.h5`` (every ``save_every`` steps and the last), ``summary.json``,
 and ``checkpoint.npz`` every ``checkpoint_every`` steps, from which ``resume=True`` continues with
 bit-for-bit the same rows and frames.
@@ -169,7 +169,7 @@ def run(scene, out_dir, *, resume: bool = False, progress: bool = True, log=prin
         s, tilt, strain = jnp.asarray(arr["s"]), arr["tilt"], arr["strain"]
         side = float(meta["side"])
         info, step0 = meta["info"], meta["step"] + 1
-        jam_strain = arr["jam_strain"]
+        jam_strain, first_jam = arr["jam_strain"], arr["first_jam"]
         neighbors.load_state_dict({k[4:]: v for k, v in arr.items() if k.startswith("nbr_")})
         table = StepsTable(out_dir / "steps.csv", COLUMNS, keep_rows=meta["rows"])
         traj = TrajectoryFile(out_dir / "trajectory.h5", radii, np.full(B, side), scene.source, keep_frames=meta["frames"])
@@ -178,7 +178,8 @@ def run(scene, out_dir, *, resume: bool = False, progress: bool = True, log=prin
         s, side, tilt0, info = _prepared(cfg, scene.directory, minimizer, radii, log)
         tilt = np.full(B, float(tilt0))
         strain = tilt.copy()
-        jam_strain = np.full(B, np.nan)
+        jam_strain = np.full(B, np.nan)  # strain since which the sample has been jammed without a break
+        first_jam = np.full(B, np.nan)
         table = StepsTable(out_dir / "steps.csv", COLUMNS)
         traj = TrajectoryFile(out_dir / "trajectory.h5", radii, np.full(B, side), scene.source)
         step0 = 0
@@ -198,7 +199,8 @@ def run(scene, out_dir, *, resume: bool = False, progress: bool = True, log=prin
         obs = {k: np.asarray(v) for k, v in obs.items()}
         s = to_fractional(res.x, sides[:, None], tilts[:, None])
         jammed = obs["energy_per_particle"] > me["e_tol"]
-        jam_strain = np.where(np.isnan(jam_strain) & jammed, strain, jam_strain)
+        first_jam = np.where(np.isnan(first_jam) & jammed, strain, first_jam)
+        jam_strain = np.where(jammed, np.where(np.isnan(jam_strain), strain, jam_strain), np.nan)
         n_failed += ~res.converged
         table.append(dict(sample=b, step=step, strain=strain[b], tilt=tilt[b], phi=float(np.sum(np.pi * radii**2) / side**2),
                           energy_per_particle=obs["energy_per_particle"][b], pressure=obs["pressure"][b],
@@ -213,7 +215,7 @@ def run(scene, out_dir, *, resume: bool = False, progress: bool = True, log=prin
             nbr = {f"nbr_{k}": v for k, v in neighbors.state_dict().items()}
             save_checkpoint(ck_path, dict(scene=scene.to_toml(), side=side, info=info, step=step, rows=table.n_rows,
                                           frames=traj.n_frames),
-                            s=np.asarray(s), tilt=tilt, strain=strain, jam_strain=jam_strain, **nbr)
+                            s=np.asarray(s), tilt=tilt, strain=strain, jam_strain=jam_strain, first_jam=first_jam, **nbr)
         bar.update(1)
         bar.set_postfix(strain=f"{strain[0]:.4f}", z_nr=f"{obs['z_nr'].mean():.3f}", jammed=int(jammed.sum()))
         last_step = step
@@ -223,7 +225,8 @@ def run(scene, out_dir, *, resume: bool = False, progress: bool = True, log=prin
 
     summary = dict(scene=scene.config["scene"]["name"], protocol="aqs", samples=B, n=N, phi=sy["phi"],
                    last_step=last_step, final_strain=np.asarray(strain).tolist(),
-                   jamming_strain=[None if np.isnan(v) else float(v) for v in jam_strain],
+                   first_jamming_strain=[None if np.isnan(v) else float(v) for v in first_jam],
+                   jammed_since_strain=[None if np.isnan(v) else float(v) for v in jam_strain],
                    unconverged_minimisations_this_session=n_failed.tolist(), neighbor_mode=neighbors.mode,
                    neighbor_builds=neighbors.stats.builds, neighbor_reallocations=neighbors.stats.reallocations,
                    wall_seconds_this_session=time.time() - t_start, versions=versions(), **info)

@@ -1,0 +1,166 @@
+"""Frictionless mechanics: forces, stress, remap invariance, neighbour lists, rattlers."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jamjax
+from jamjax import soft_disks
+from jamjax.cell import box_matrix, remap_fractional, to_cartesian
+from jamjax.neighbors import NeighborManager
+
+
+def _config(n=48, phi=0.9, seed=3, tilt=0.23):
+    p = jamjax.random_packing(n, phi, seed=seed)
+    radii = jnp.asarray(p.radii)
+    x = to_cartesian(jnp.asarray(p.positions), p.side, tilt)
+    return x, radii, box_matrix(p.side, tilt), p
+
+
+def test_float64_is_on():
+    assert jamjax.X64 and jnp.zeros(1).dtype == jnp.float64
+
+
+def test_forces_are_minus_grad_energy():
+    x, radii, box, _ = _config()
+    f = soft_disks.forces(x, radii, box, None)
+    g = jax.grad(soft_disks.energy)(x, radii, box, None)
+    assert float(jnp.max(jnp.abs(f))) > 0.01  # overlapping: forces are not trivially zero
+    np.testing.assert_allclose(f, -g, rtol=0, atol=1e-13)
+
+
+def test_energy_matches_brute_force_over_images():
+    x, radii, box, p = _config(n=12, phi=0.8)
+    e = 0.0
+    xn, rn, bn = np.asarray(x), np.asarray(radii), np.asarray(box)
+    for i in range(12):
+        for j in range(i + 1, 12):
+            for a in range(-2, 3):
+                for b in range(-2, 3):
+                    r = np.linalg.norm(xn[i] - xn[j] + bn @ np.array([a, b]))
+                    s = rn[i] + rn[j]
+                    if r < s:
+                        e += 0.5 * (1 - r / s) ** 2
+    assert e > 0
+    np.testing.assert_allclose(float(soft_disks.energy(x, radii, box, None)), e, rtol=1e-13)
+
+
+def test_energy_and_stress_invariant_under_strain_remap():
+    # tilt 0.7 and the remapped tilt -0.3 describe the same lattice
+    p = jamjax.random_packing(64, 0.88, seed=5)
+    s = jnp.asarray(p.positions)
+    radii = jnp.asarray(p.radii)
+    s2, t2 = remap_fractional(s, jnp.asarray(0.7))
+    assert abs(float(t2) + 0.3) < 1e-15
+    def obs(s, t):
+        x = to_cartesian(s, p.side, t)
+        b = box_matrix(p.side, t)
+        return soft_disks.energy(x, radii, b, None), soft_disks.stress_terms(x, radii, b, None)[:2]
+    e1, (p1, tau1) = obs(s, 0.7)
+    e2, (p2, tau2) = obs(s2, t2)
+    assert float(e1) > 0
+    np.testing.assert_allclose([e2, p2, tau2], [e1, p1, tau1], rtol=1e-12)
+
+
+def test_shear_stress_is_dU_dgamma_and_pressure_is_minus_dU_dV():
+    x, radii, box, p = _config(n=40, phi=0.9, tilt=0.1)
+    s = jnp.linalg.solve(box, x.T).T
+    L = p.side
+    def u_of_tilt(g):
+        return soft_disks.energy(to_cartesian(s, L, g), radii, box_matrix(L, g), None)
+    def u_of_scale(lam):
+        return soft_disks.energy(to_cartesian(s, lam * L, 0.1), radii, box_matrix(lam * L, 0.1), None)
+    pres, tau, _ = soft_disks.stress_terms(x, radii, box, None)
+    V = L * L
+    np.testing.assert_allclose(float(tau), float(jax.grad(u_of_tilt)(0.1)) / V, rtol=1e-10)
+    # V = lam^2 L^2: dU/dV = dU/dlam / (2 V) at lam = 1
+    np.testing.assert_allclose(float(pres), -float(jax.grad(u_of_scale)(1.0)) / (2 * V), rtol=1e-10)
+    assert float(pres) > 0
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.5, -0.37])
+def test_cell_list_equals_all_pairs(tilt):
+    p = jamjax.random_packing(400, 0.86, seed=1)
+    radii = p.radii
+    x = to_cartesian(jnp.asarray(p.positions), p.side, tilt)[None]
+    sides, tilts = jnp.array([p.side]), jnp.array([tilt])
+    nm = NeighborManager(radii, mode="cell-list")
+    idx = nm.build(x, sides, tilts)[0]
+    box = box_matrix(p.side, tilt)
+    f_cl = soft_disks.forces(x[0], jnp.asarray(radii), box, idx)
+    f_ap = soft_disks.forces(x[0], jnp.asarray(radii), box, None)
+    np.testing.assert_allclose(f_cl, f_ap, rtol=0, atol=1e-14)
+
+
+def test_overflowing_list_is_reallocated_and_gives_the_same_minimum():
+    """An AQS step relaxed with a list forced to overflow equals the one with ample capacity."""
+    from jamjax.minimize import Minimizer
+
+    p = jamjax.random_packing(400, 0.86, seed=2)
+    sides = jnp.array([p.side])
+    x0 = to_cartesian(jnp.asarray(p.positions), p.side, 0.0)[None]
+    start = Minimizer(p.radii, 1e-12, 50_000).minimize(x0, sides, jnp.zeros(1))
+    assert start.converged.all()
+    # affine strain step dg = 1e-3 at fixed fractional coordinates
+    s = jnp.linalg.solve(box_matrix(p.side, 0.0), start.x[0].T).T
+    x = to_cartesian(s, p.side, 1e-3)[None]
+    tilts = jnp.array([1e-3])
+    tiny = NeighborManager(p.radii, mode="cell-list", capacity_multiplier=0.3)
+    ample = NeighborManager(p.radii, mode="cell-list", capacity_multiplier=3.0)
+    r_tiny = Minimizer(p.radii, 1e-12, 50_000, tiny).minimize(x, sides, tilts)
+    r_ample = Minimizer(p.radii, 1e-12, 50_000, ample).minimize(x, sides, tilts)
+    assert tiny.stats.reallocations >= 2  # the tiny list overflowed and was reallocated
+    assert ample.stats.reallocations == 1
+    assert r_tiny.idx.shape[-1] < r_ample.idx.shape[-1]
+    assert r_tiny.converged.all() and r_ample.converged.all()
+    box = box_matrix(p.side, 1e-3)
+    e_t = soft_disks.energy(r_tiny.x[0], jnp.asarray(p.radii), box, None)
+    e_a = soft_disks.energy(r_ample.x[0], jnp.asarray(p.radii), box, None)
+    assert float(e_a) > 0
+    np.testing.assert_allclose(float(e_t), float(e_a), rtol=1e-9)
+    np.testing.assert_allclose(r_tiny.x, r_ample.x, rtol=0, atol=1e-8)
+
+
+def test_cell_list_refused_for_a_tiny_box():
+    p = jamjax.random_packing(8, 0.8, seed=0)
+    nm = NeighborManager(p.radii, mode="cell-list")
+    with pytest.raises(jamjax.InputError, match="all-pairs"):
+        nm.build(jnp.asarray(p.cartesian())[None], jnp.array([p.side]), jnp.zeros(1))
+
+
+def test_rattler_removal_on_a_hand_built_network():
+    # a rigid core (0-5, each with >= 3 contacts), particle 6 hangs on 2 core contacts,
+    # particle 7 on 6 and one core particle: removing 6 leaves 7 with 1 -> both rattlers, recursively.
+    edges = [(0, 1), (0, 2), (1, 2), (1, 3), (2, 3), (3, 4), (2, 4), (4, 5), (3, 5), (0, 5), (0, 3),
+             (6, 0), (6, 1), (7, 6), (7, 4), (8, 7)]
+    n = 9
+    c = np.zeros((n, n), bool)
+    for i, j in edges:
+        c[i, j] = c[j, i] = True
+    nr, counts = soft_disks.remove_rattlers(jnp.asarray(c), None, 3)
+    nr = np.asarray(nr)
+    assert nr.tolist() == [True] * 6 + [False] * 3
+    # counts are among non-rattlers only: 0 has 1,2,5,3 (6 removed)
+    assert np.asarray(counts)[0] == 4 and np.asarray(counts)[6] == 0
+    # same answer from the rigidity package's independent NumPy implementation
+    import rigidity
+    r = rigidity.Rattlers("frictionless").compute(np.array(edges), n)
+    assert np.array_equal(~np.asarray(r.rattler), nr)
+
+
+def test_observables_on_a_relaxed_packing_agree_with_rigidity_package():
+    from jamjax.minimize import Minimizer
+    from jamjax.observables import frictionless_observables
+    import rigidity
+
+    p = jamjax.random_packing(64, 0.88, seed=7)
+    x = jnp.asarray(p.cartesian())[None]
+    res = Minimizer(p.radii, 1e-12).minimize(x, jnp.array([p.side]), jnp.zeros(1))
+    box = box_matrix(p.side, 0.0)
+    o = frictionless_observables(res.x[0], jnp.asarray(p.radii), box, None, 1e-11)
+    c = rigidity.Contacts(contact_tol=1e-11).compute(np.asarray(res.x[0]), p.radii, np.asarray(box))
+    r = rigidity.Rattlers("frictionless").compute(c)
+    assert int(o["n_contacts"]) == c.n_contacts
+    assert int(o["n_rattlers"]) == int(np.sum(r.rattler))
+    np.testing.assert_allclose(float(o["z_nr"]), r.z_nr, rtol=1e-14)
+    assert float(o["z_nr"]) > 4.0  # jammed at phi = 0.88: above isostaticity
