@@ -1,0 +1,128 @@
+"""AQS protocol end to end: outputs, resume bit for bit, scene validation, CLI."""
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+import jamjax
+from protocols import aqs, scene
+from protocols.cli import main
+from protocols.outputs import StepsTable, read_steps
+
+TINY = ["system.n=32", "system.samples=2", "system.phi=0.83", "prepare.anneal_steps=2000",
+        "prepare.search_dphi_min=1e-4", "protocol.dg=0.002", "protocol.gamma_max=0.02",
+        "outputs.save_every=2", "outputs.checkpoint_every=4", "outputs.plot=false"]
+
+
+def _run(out, overrides=(), resume=False):
+    sc = scene.load("frictionless-aqs-small", TINY + list(overrides))
+    return aqs.run(sc, out, resume=resume, progress=False, log=lambda *a: None)
+
+
+def test_outputs_have_the_contract_columns_and_shapes(tmp_path):
+    summary = _run(tmp_path)
+    d = read_steps(tmp_path / "steps.csv")
+    for col in ["sample", "step", "strain", "energy_per_particle", "pressure", "shear_stress", "z", "z_nr",
+                "n_rattlers", "max_force", "iterations", "converged", "jammed"]:
+        assert col in d
+    assert len(d["step"]) == 2 * 11  # samples x (step 0 .. 10)
+    np.testing.assert_allclose(d["strain"][d["sample"] == 0], np.arange(11) * 0.002, atol=1e-15)
+    assert np.all(d["converged"] == 1) and np.all(d["max_force"] < 1e-12)
+    assert np.all((d["jammed"] == 1) == (d["energy_per_particle"] > 1e-16))
+    with h5py.File(tmp_path / "trajectory.h5") as h:
+        assert h.attrs["format"] == "jamjax-trajectory-1"
+        assert "jax" in json.loads(h.attrs["versions"])
+        assert "frictionless-aqs-small" in h.attrs["scene"]
+        assert h["positions"].shape == (2, 6, 32, 2)
+        assert h["saved_steps"][:].tolist() == [0, 2, 4, 6, 8, 10]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["samples"] == 2 and len(s["phi_j"]) == 2 and s == json.loads(json.dumps(summary, default=str))
+
+
+def test_resume_after_a_kill_gives_bit_identical_results(tmp_path, monkeypatch):
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    _run(full)
+    calls = {"n": 0}
+    orig = StepsTable.append
+
+    def dying_append(self, rows):
+        calls["n"] += 1
+        if calls["n"] == 7:  # after the checkpoint at step 4, before step 6 is written
+            raise KeyboardInterrupt("killed")
+        return orig(self, rows)
+
+    monkeypatch.setattr(StepsTable, "append", dying_append)
+    with pytest.raises(KeyboardInterrupt):
+        _run(killed)
+    monkeypatch.setattr(StepsTable, "append", orig)
+    assert len(read_steps(killed / "steps.csv")["step"]) == 2 * 6
+    _run(killed, resume=True)
+    assert (killed / "steps.csv").read_bytes() == (full / "steps.csv").read_bytes()
+    with h5py.File(full / "trajectory.h5") as a, h5py.File(killed / "trajectory.h5") as b:
+        for name in ("positions", "strain", "tilt", "saved_steps"):
+            np.testing.assert_array_equal(a[name][:], b[name][:])
+
+
+def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch):
+    opts = ["system.n=200", "system.samples=1", "mechanics.neighbor=\"cell-list\"", "system.phi=0.86",
+            "prepare.anneal=false", "prepare.search_dphi_min=1e-3", "protocol.gamma_max=0.012"]
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    _run(full, opts)
+    orig = StepsTable.append
+    calls = {"n": 0}
+
+    def dying_append(self, rows):
+        calls["n"] += 1
+        if calls["n"] == 6:
+            raise KeyboardInterrupt("killed")
+        return orig(self, rows)
+
+    monkeypatch.setattr(StepsTable, "append", dying_append)
+    with pytest.raises(KeyboardInterrupt):
+        _run(killed, opts)
+    monkeypatch.setattr(StepsTable, "append", orig)
+    _run(killed, opts, resume=True)
+    assert (killed / "steps.csv").read_bytes() == (full / "steps.csv").read_bytes()
+
+
+@pytest.mark.parametrize("override, key", [
+    ("system.phi=1.2", "system.phi"), ("system.phi=0", "system.phi"), ("system.n=1", "system.n"),
+    ("system.ratio=-1.4", "system.ratio"), ("mechanics.f_tol=1e-17", "mechanics.f_tol"),
+    ("protocol.dg=-0.001", "protocol.dg"), ("system.bogus=3", "system.bogus"),
+    ("system.n=\"many\"", "system.n"), ("mechanics.neighbor=\"octree\"", "mechanics.neighbor"),
+])
+def test_impossible_scene_values_are_refused_naming_the_key(override, key):
+    with pytest.raises(jamjax.InputError, match=key.replace(".", r"\.")):
+        scene.load("frictionless-aqs-small", [override])
+
+
+def test_unknown_section_and_scene_are_refused(tmp_path):
+    with pytest.raises(jamjax.InputError, match=r"unknown section \[sytem\]"):
+        scene.load("frictionless-aqs-small", ["sytem.n=4"])
+    with pytest.raises(jamjax.InputError, match="bundled scenes"):
+        scene.load("no-such-scene")
+    bad = tmp_path / "s.toml"
+    bad.write_text("[protocol]\nkind = 'aqs'\n[system]\nn = 10\nn_samples = 2\n")
+    with pytest.raises(jamjax.InputError, match=r"system\.n_samples"):
+        scene.load(bad)
+
+
+def test_bundled_scenes_load_and_paper_scene_matches_the_paper():
+    names = scene.bundled_scenes()
+    assert {"frictionless-aqs-small", "frictionless-aqs-paper"} <= set(names)
+    for name in names:
+        scene.load(name)
+    small = scene.load("frictionless-aqs-small")
+    assert small["system"]["n"] <= 256
+    paper = scene.load("frictionless-aqs-paper")
+    assert (paper["system"]["n"], paper["system"]["samples"], paper["system"]["phi"], paper["protocol"]["dg"]) == \
+        (16384, 3, 0.8485, 5e-4)
+
+
+def test_cli_reports_errors_without_traceback(tmp_path, capsys):
+    rc = main(["run", "frictionless-aqs-small", "--out", str(tmp_path), "--set", "system.phi=1.5"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "system.phi" in err and "Traceback" not in err
+    rc = main(["run", "frictionless-aqs-small", "--out", str(tmp_path), "--set", "nodot"])
+    assert rc == 2 and "section.key=value" in capsys.readouterr().err
