@@ -232,7 +232,8 @@ class Simulator(NamedTuple):
     run(states, n_steps, chunk=...) -> states   batched host loop (handles overflow)
     diagnostics(state) -> Diagnostics           one sample (vmap for a batch)
     forces(state, update_history=False) -> state   pure force evaluation on the current list
-    capacities() -> {"K": slots per particle, "cell": grid-cell capacity} (as grown so far)
+    capacities() -> {"K": slots per particle, "cell": grid-cell capacity, "P": occupied slots
+        evaluated per step} (as grown so far)
     """
 
     init: Callable
@@ -273,34 +274,63 @@ def _law(c: _Consts, frictional: bool) -> LawValues:
     return LawValues(c.kn, c.kt, c.gn, c.gt, c.mu, frictional)
 
 
-def _forces(c: _Consts, fr: bool, state: DEMState, update: bool) -> DEMState:
+def select_slots(partner, n_pairs: int):
+    """Flat indices (P,) of the occupied slots of ``partner`` (N, K) in row order, padded with
+    ``N K``, and whether more than ``n_pairs`` = P slots are occupied (the list does not fit)."""
+    n, k = partner.shape
+    occupied = partner.reshape(n * k) < n
+    sel = jnp.nonzero(occupied, size=n_pairs, fill_value=n * k)[0].astype(jnp.int32)
+    return sel, jnp.sum(occupied) > n_pairs
+
+
+def _forces(c: _Consts, fr: bool, state: DEMState, update: bool, sel=None) -> DEMState:
+    """Forces on the occupied slots ``sel`` (from :func:`select_slots`; None: every slot).
+
+    The slots are evaluated as one flat list of pairs (only the occupied ones when ``sel`` is
+    given), the force on i summed and the reaction on j scattered, and the new history written
+    back into the (N, K) slots (empty slots hold zero history)."""
     cl = state.contacts
-    n = state.position.shape[0]
-    p = cl.partner
-    valid = p < n
-    pj = jnp.minimum(p, n - 1)
+    n, k = cl.partner.shape
+    pflat = cl.partner.reshape(n * k)
+    if sel is None:
+        pf = pflat
+        i = jnp.repeat(jnp.arange(n, dtype=jnp.int32), k)
+        hist = cl.history.reshape(n * k, 2) if fr else None
+    else:
+        pf = jnp.concatenate([pflat, jnp.full((1,), n, pflat.dtype)])[sel]
+        i = jnp.minimum(sel // k, n - 1)
+        hist = jnp.concatenate([cl.history.reshape(n * k, 2), jnp.zeros((1, 2), cl.history.dtype)])[sel] \
+            if fr else None
+    valid = pf < n
+    pj = jnp.minimum(pf, n - 1)
     s = state.position
-    dx, dy = dc.min_image_dr(s[:, None, :] - s[pj], state.side, state.tilt)
-    radi = c.rad[:, None]
-    radj = c.rad_ext[p]
-    mi = c.mass[:, None]
-    mj = c.mass_ext[p]
+    dx, dy = dc.min_image_dr(s[i] - s[pj], state.side, state.tilt)
+    radi = c.rad[i]
+    radj = c.rad_ext[pf]
+    mi = c.mass[i]
+    mj = c.mass_ext[pf]
     meff = mi * mj / (mi + mj)
     v = state.velocity
-    vj = v[pj]
     law = _law(c, fr)
     if fr:
         w = state.omega
-        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[:, None, 0], v[:, None, 1],
-                          vj[..., 0], vj[..., 1], w[:, None], w[pj], cl.history, c.dt, update)
+        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[i, 0], v[i, 1], v[pj, 0], v[pj, 1],
+                          w[i], w[pj], hist, c.dt, update)
     else:
-        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[:, None, 0], v[:, None, 1],
-                          vj[..., 0], vj[..., 1])
+        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[i, 0], v[i, 1], v[pj, 0], v[pj, 1])
     fij = jnp.stack([out.fx, out.fy], -1)
-    f = jnp.sum(fij, 1) + jnp.zeros((n, 2)).at[p].add(-fij, mode="drop")  # empty slots (p = N) drop
+    # i is sorted (row order); empty slots (pf = N) drop, padding slots add exact zeros to N - 1
+    f = jnp.zeros((n, 2)).at[i].add(fij, indices_are_sorted=True).at[pf].add(-fij, mode="drop")
     f = f - c.eta * v
-    torque = jnp.sum(out.torque, 1) + jnp.zeros(n).at[p].add(out.torque_j, mode="drop") if fr else None
-    contacts = dataclasses.replace(cl, history=out.history) if fr else cl
+    torque = None
+    contacts = cl
+    if fr:
+        torque = jnp.zeros(n).at[i].add(out.torque, indices_are_sorted=True).at[pf].add(out.torque_j, mode="drop")
+        if sel is None:
+            history = out.history
+        else:
+            history = jnp.zeros((n * k, 2), out.history.dtype).at[sel].set(out.history, mode="drop")
+        contacts = dataclasses.replace(cl, history=history.reshape(n, k, 2))
     return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
 
 
@@ -338,8 +368,8 @@ def _finite(fr: bool, state: DEMState) -> DEMState:
     return dataclasses.replace(state, status=state.status | jnp.where(ok, 0, NONFINITE).astype(jnp.int32))
 
 
-def _finish_step(c: _Consts, fr: bool, state: DEMState) -> DEMState:
-    state = _kick(c, fr, _forces(c, fr, state, True))
+def _finish_step(c: _Consts, fr: bool, state: DEMState, sel=None) -> DEMState:
+    state = _kick(c, fr, _forces(c, fr, state, True, sel))
     return dataclasses.replace(state, step=state.step + 1)
 
 
@@ -372,20 +402,41 @@ def _diagnostics(c: _Consts, fr: bool, state: DEMState) -> Diagnostics:
     return Diagnostics(ke, rot, n_c, 2.0 * n_c / n, fmax, elastic)
 
 
-@functools.lru_cache(maxsize=None)
-def _compiled(fr: bool, grid: dc.Grid):
-    """Jitted batched functions for one static structure (shared by all simulators)."""
+def _select(n_pairs: int, state: DEMState):
+    """(state with OVERFLOW set if the occupied slots exceed P, flat occupied-slot indices)."""
+    sel, over = select_slots(state.contacts.partner, n_pairs)
+    status = state.status | jnp.where(over, OVERFLOW, 0).astype(jnp.int32)
+    return dataclasses.replace(state, status=status), sel
 
-    def body(c, st):
+
+@functools.lru_cache(maxsize=None)
+def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
+    """The jitted batched chunk of time steps for one static structure.
+
+    ``n_pairs`` (P) is the length of the flat list of occupied slots the time steps evaluate;
+    it is recomputed at every rebuild (and at the start of a chunk) and carried in the loop."""
+
+    select = jax.vmap(lambda x: _select(n_pairs, x))
+
+    def body(c, carry):
+        st, sel = carry
         st = jax.vmap(lambda x: _drift(c, _kick(c, fr, x)))(st)
         need = jnp.any(jax.vmap(lambda x: _need(c, x))(st))
-        st = jax.lax.cond(need, jax.vmap(lambda x: _rebuild(c, grid, x)), lambda x: x, st)
-        return jax.vmap(lambda x: _finish_step(c, fr, x))(st)
+        st, sel = jax.lax.cond(need, lambda a: select(jax.vmap(lambda x: _rebuild(c, grid, x))(a[0])),
+                               lambda a: a, (st, sel))
+        return jax.vmap(lambda x, q: _finish_step(c, fr, x, q))(st, sel), sel
 
     @jax.jit
     def chunk(c, states, n_steps):
-        states = jax.lax.fori_loop(0, n_steps, lambda _, st: body(c, st), states)
+        states, _ = jax.lax.fori_loop(0, n_steps, lambda _, a: body(c, a), select(states))
         return jax.vmap(lambda x: _finite(fr, x))(states)
+
+    return chunk
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(fr: bool, grid: dc.Grid):
+    """Jitted batched functions for one static structure (shared by all simulators)."""
 
     @jax.jit
     def affine(c, states, dg):
@@ -403,7 +454,7 @@ def _compiled(fr: bool, grid: dc.Grid):
 
     step = jax.jit(lambda c, st: _step(c, fr, grid, st))
     diagnostics = jax.jit(lambda c, st: _diagnostics(c, fr, st))
-    return chunk, affine, setup, step, diagnostics
+    return None, affine, setup, step, diagnostics
 
 
 def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: int | None = None,
@@ -429,7 +480,7 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
     if grid0.nx:
         cell_area = (side / grid0.nx) * (side / grid0.ny)
         cell_capacity = cell_capacity or int(math.ceil(2.0 * cell_area / (math.pi * radii.min() ** 2))) + 2
-    caps = {"K": int(capacity or 8), "cell": int(cell_capacity or 0)}
+    caps = {"K": int(capacity or 8), "cell": int(cell_capacity or 0), "P": 0}
 
     mass = masses(radii)
     dtf = 0.5 * dt
@@ -446,16 +497,26 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         return dc.Grid(grid0.nx, grid0.ny, caps["cell"]) if grid0.nx else grid0
 
     def fns():
-        return _compiled(fr, grid())
+        return (_compiled_chunk(fr, grid(), caps["P"]),) + _compiled(fr, grid())[1:]
+
+    def _fit_pairs(states: DEMState) -> None:
+        """Size P (flat occupied slots) for these states: 1.25 x the largest count, rounded up."""
+        count = int(np.max(np.sum(np.asarray(states.contacts.partner) < n, axis=(-2, -1))))
+        if count > caps["P"]:
+            caps["P"] = int(math.ceil((1.25 * count + 16) / 64.0)) * 64
 
     def _grow(states: DEMState, bad) -> None:
         need_k = int(np.max(np.asarray(states.contacts.max_candidates)[bad]))
         caps["K"] = max(caps["K"] + 2, int(math.ceil(1.25 * need_k)) + 1)
+        # the occupied-slot count may have peaked earlier in the chunk: grow P as well
+        caps["P"] = int(math.ceil(1.25 * caps["P"] / 64.0)) * 64
+        _fit_pairs(jax.tree_util.tree_map(lambda a: a[bad], states))
         if grid0.nx:
             need_c = int(np.max(np.asarray(states.contacts.max_cell)[bad]))
             caps["cell"] = max(caps["cell"] + 1, int(math.ceil(1.25 * need_c)) + 1)
 
     def _fit(states: DEMState) -> DEMState:
+        _fit_pairs(states)
         if states.contacts.capacity < caps["K"]:
             states = dataclasses.replace(states, contacts=dc.resize(states.contacts, caps["K"]))
         return states
