@@ -50,7 +50,7 @@ SCHEMA = {
         "anneal_phi": Field(float, 0.90, **_frac, doc="packing fraction of the annealing run"),
         "anneal_temperature": Field(float, 1e-3, lo=0.0, doc="temperature (units of eps)"),
         "anneal_steps": Field(int, 100_000, lo=0, doc="Brownian steps"),
-        "anneal_dt": Field(float, 0.05, **_pos, doc="Brownian time step"),
+        "anneal_dt": Field(float, 0.1, lo=0.0, hi=0.2, lo_open=True, doc="Brownian time step (stable below ~0.17)"),
         "search_phi_start": Field(float, 0.80, **_frac, doc="start of the O'Hern search"),
         "search_dphi": Field(float, 1e-2, **_pos, doc="initial compression step"),
         "search_dphi_min": Field(float, 1e-6, **_pos, doc="stop when the step falls below this"),

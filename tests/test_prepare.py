@@ -25,18 +25,21 @@ def test_jamming_search_brackets_the_jamming_density():
 def test_annealing_raises_phi_j_above_the_quench_value():
     """Statistical test, fixed seeds: 8 paired samples of N = 64.
 
-    Margin: the mean phi_j rises by more than 0.002 (measured +0.0043 for 4e4 steps, +0.0062
-    for 1e5) and at least 6 of the 8 samples rise (7 measured). A sign test puts 6/8 or better
-    at p = 0.14 under no effect; with the mean criterion the joint chance is far lower.
+    Brownian annealing at phi = 0.90, T = 1e-3, 4e4 steps of dt = 0.1. Margins: the mean phi_j
+    rises by more than 0.002 (measured: +0.0070, from 0.8360 to 0.8431), at least 6 of the 8
+    samples rise (7 measured), and Welch's t of the two means exceeds 1.9 (one-sided p < 0.05 for
+    about 10 degrees of freedom; measured 2.28).
     """
     n, B = 64, 8
     radii = jamjax.bidisperse_radii(n)
     s0 = jnp.stack([jamjax.random_packing(n, 0.8, seed=100 + b).positions for b in range(B)])
     m = Minimizer(radii, 1e-12, 100_000)
     quench = jamming_search(m, s0, radii, 0.80)
-    s_ann = anneal_at(s0, radii, 0.90, 1e-3, 40_000, seed=0)
+    s_ann = anneal_at(s0, radii, 0.90, 1e-3, 40_000, seed=0, dt=0.1)
     annealed = jamming_search(m, s_ann, radii, 0.80)
     assert quench.converged.all() and annealed.converged.all()
     gain = annealed.phi_j - quench.phi_j
     assert gain.mean() > 0.002, (quench.phi_j, annealed.phi_j)
     assert np.sum(gain > 0) >= 6, gain
+    welch_t = gain.mean() / np.sqrt(quench.phi_j.var(ddof=1) / B + annealed.phi_j.var(ddof=1) / B)
+    assert welch_t > 1.9, welch_t
