@@ -426,12 +426,24 @@ def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
                                lambda a: a, (st, sel))
         return jax.vmap(lambda x, q: _finish_step(c, fr, x, q))(st, sel), sel
 
-    @jax.jit
-    def chunk(c, states, n_steps):
+    def run_chunk(c, states, n_steps):
         states, _ = jax.lax.fori_loop(0, n_steps, lambda _, a: body(c, a), select(states))
         return jax.vmap(lambda x: _finite(fr, x))(states)
 
-    return chunk
+    return jax.jit(run_chunk), run_chunk
+
+
+@functools.lru_cache(maxsize=None)
+def _sharded_chunk(fr: bool, grid: dc.Grid, n_pairs: int, n_devices: int):
+    """The chunk with the batch split over ``n_devices`` local devices (e.g. CPU devices from
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=D``): each device runs its samples
+    independently (its own rebuild decisions; no communication inside the chunk)."""
+    from jax.sharding import Mesh, PartitionSpec
+
+    inner = _compiled_chunk(fr, grid, n_pairs)[1]
+    mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
+    return jax.jit(jax.shard_map(inner, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec("batch"), PartitionSpec()),
+                                 out_specs=PartitionSpec("batch"), check_vma=False))
 
 
 @functools.lru_cache(maxsize=None)
@@ -497,7 +509,13 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         return dc.Grid(grid0.nx, grid0.ny, caps["cell"]) if grid0.nx else grid0
 
     def fns():
-        return (_compiled_chunk(fr, grid(), caps["P"]),) + _compiled(fr, grid())[1:]
+        return (_compiled_chunk(fr, grid(), caps["P"])[0],) + _compiled(fr, grid())[1:]
+
+    def _chunk_fn(batch: int):
+        d = jax.local_device_count()
+        if d > 1 and batch >= d and batch % d == 0:
+            return _sharded_chunk(fr, grid(), caps["P"], d)
+        return fns()[0]
 
     def _fit_pairs(states: DEMState) -> None:
         """Size P (flat occupied slots) for these states: 1.25 x the largest count, rounded up."""
@@ -542,7 +560,7 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         done = 0
         while done < n_steps:
             m = min(int(chunk), n_steps - done)
-            states = _guarded(lambda f, st, m_: f[0](consts, st, m_), states, jnp.int32(m))
+            states = _guarded(lambda f, st, m_: _chunk_fn(st.step.shape[0])(consts, st, m_), states, jnp.int32(m))
             done += m
         return states
 
