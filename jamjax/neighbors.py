@@ -21,8 +21,9 @@ import numpy as np
 from jamjax.cell import box_matrix
 from jamjax.errors import InputError
 
-# Measured with benchmarks/bench_neighbors.py on 2 CPU cores: all-pairs wins below this N.
-ALL_PAIRS_BELOW = 128
+# benchmarks/bench_neighbors.py (B = 4, phi = 0.86, 2 shared cores): the two cost the same near
+# N = 128-256 (e.g. N = 192: cell list 0.77x, N = 256: 1.5x of all-pairs); cell lists win by 7x at 512.
+ALL_PAIRS_BELOW = 256
 
 
 @dataclasses.dataclass

@@ -21,7 +21,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="override one scene value (TOML syntax); repeatable")
     r.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    d = sub.add_parser("demo", help=f"run the bundled {DEMO_SCENE} scene and say where the results are")
+    d = sub.add_parser("demo", help=f"run the bundled {DEMO_SCENE} scene, analyse the rigidity of every saved "
+                                    "frame, and say where the results and figures are")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     sub.add_parser("scenes", help="list the bundled scenes")
@@ -54,6 +55,12 @@ def main(argv=None) -> int:
             summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress)
         else:
             summary = _run_scene(DEMO_SCENE, args.out, args.set, False, True)
+            from protocols import rigidity_steps
+            out = pathlib.Path(args.out)
+            rows = rigidity_steps.analyse_trajectory(out / "trajectory.h5", out / "rigidity.csv")
+            figs = rigidity_steps.plot_rigidity(rows, out / "trajectory.h5", out)
+            print(f"rigidity: {out / 'rigidity.csv'} ((2,2) pebble game on every saved frame)")
+            print("figures: " + ", ".join(map(str, figs)))
         out = pathlib.Path(args.out)
         print(f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, "
               f"{out / 'summary.json'}")

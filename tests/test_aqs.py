@@ -126,3 +126,23 @@ def test_cli_reports_errors_without_traceback(tmp_path, capsys):
     assert rc == 2 and "system.phi" in err and "Traceback" not in err
     rc = main(["run", "frictionless-aqs-small", "--out", str(tmp_path), "--set", "nodot"])
     assert rc == 2 and "section.key=value" in capsys.readouterr().err
+
+
+def test_rigidity_of_every_saved_frame(tmp_path):
+    from protocols.rigidity_steps import COLUMNS, analyse_trajectory
+
+    _run(tmp_path, ["system.phi=0.86", "prepare.anneal=false"])  # jammed from the start
+    rows = analyse_trajectory(tmp_path / "trajectory.h5", tmp_path / "rigidity.csv")
+    steps = read_steps(tmp_path / "steps.csv")
+    assert len(rows) == 2 * 6 and list(read_steps(tmp_path / "rigidity.csv")) == COLUMNS
+    assert steps["jammed"].any()
+    for r in rows:
+        k = (steps["sample"] == r["sample"]) & (steps["step"] == r["step"])
+        # the NumPy analysis of the saved positions agrees with the engine's own counts
+        assert r["n_contacts"] == steps["n_contacts"][k][0]
+        assert r["n_rattlers"] == steps["n_rattlers"][k][0]
+        np.testing.assert_allclose(r["z_nr"], steps["z_nr"][k][0], rtol=1e-12)
+        if steps["jammed"][k][0]:
+            # jammed above isostaticity: one (2,2) cluster spans every non-rattler
+            assert r["z_nr"] > 4.0
+            assert r["largest_cluster"] == 32 - r["n_rattlers"] and r["p_inf"] > 0

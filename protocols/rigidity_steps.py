@@ -1,0 +1,86 @@
+"""Rigidity analysis of every saved frame of a jamjax trajectory (one row per sample and frame).
+
+Uses the NumPy ``rigidity`` package: contacts from positions, recursive rattler removal, the
+(k, l) pebble game (default (2, 2) as in the paper) and the wrapping test. Writes
+``rigidity.csv`` with columns :data:`COLUMNS` (``z_nr`` is 0 when every particle is a rattler,
+as in ``steps.csv``), and draws the paper's figures at laptop scale.
+"""
+from __future__ import annotations
+
+import pathlib
+
+import h5py
+import numpy as np
+
+import rigidity
+from protocols.outputs import StepsTable
+
+COLUMNS = ["sample", "step", "strain", "n_contacts", "z", "z_nr", "n_rattlers", "n_independent",
+           "n_redundant", "n_free", "n_clusters", "largest_cluster", "largest_fraction", "p_inf"]
+
+
+def analyse_trajectory(path, out_csv=None, k: int = 2, l: int = 2, rattlers: str = "frictionless",
+                       contact_tol: float = 1e-11) -> list[dict]:
+    """Analyse every (sample, frame) of ``trajectory.h5``; optionally write the rows to ``out_csv``."""
+    path = pathlib.Path(path)
+    with h5py.File(path) as h:
+        n_samples, n_frames = h["strain"].shape
+        steps = h["saved_steps"][:]
+        strain = h["strain"][:]
+    rows = []
+    for b in range(n_samples):
+        for f in range(n_frames):
+            snap = rigidity.read_jamjax(path, sample=b, frame=f)
+            d = rigidity.analyse(snap, k, l, rattlers=rattlers, contact_tol=contact_tol, wrapping=True)
+            n = snap.n_particles
+            rows.append(dict(sample=b, step=int(steps[f]), strain=float(strain[b, f]),
+                             n_contacts=d["n_contacts"], z=d["z"],
+                             z_nr=0.0 if d["n_rattlers"] == n else d["z_nr"], n_rattlers=d["n_rattlers"],
+                             n_independent=d["n_independent"], n_redundant=d["n_redundant"], n_free=d["n_free"],
+                             n_clusters=d["n_clusters"], largest_cluster=d["largest_cluster"],
+                             largest_fraction=d["largest_cluster"] / n, p_inf=d["p_inf"]))
+    if out_csv is not None:
+        StepsTable(out_csv, COLUMNS).append(rows)
+    return rows
+
+
+def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
+    """N_largest/N and P_inf against Z_NR (all frames), and a cluster picture of one jammed frame."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = pathlib.Path(out_dir)
+    z = np.array([r["z_nr"] for r in rows])
+    frac = np.array([r["largest_fraction"] for r in rows])
+    pinf = np.array([r["p_inf"] for r in rows])
+    fig, ax = plt.subplots(figsize=(4.5, 3.5))
+    ax.plot(z, frac, "o", ms=3, label="$N_{largest}/N$")
+    ax.plot(z, pinf, "x", ms=3, label="$P_\\infty$")
+    ax.axvline(4.0, color="k", lw=0.8, ls="--")
+    ax.set(xlabel="$Z_{NR}$", ylabel="fraction of particles", title="(2,2) rigid clusters, frictionless AQS")
+    ax.legend()
+    fig.tight_layout()
+    p1 = out_dir / "largest_cluster_vs_z.png"
+    fig.savefig(p1, dpi=120)
+    plt.close(fig)
+    paths = [p1]
+    jammed = [r for r in rows if r["largest_cluster"] > 0]
+    if jammed:
+        r = max(jammed, key=lambda r: (r["z_nr"] < 4.2, r["largest_cluster"]))
+        with h5py.File(trajectory) as h:
+            frame = int(np.flatnonzero(h["saved_steps"][:] == r["step"])[0])
+        snap = rigidity.read_jamjax(trajectory, sample=r["sample"], frame=frame)
+        d = rigidity.analyse(snap, 2, 2, rattlers="frictionless", wrapping=True)
+        objs = d["_objects"]
+        c = rigidity.Contacts().compute(snap.positions, snap.radii, snap.box)
+        fig, ax = plt.subplots(figsize=(5, 5))
+        rigidity.draw_clusters(ax, snap.positions, snap.radii, c.pairs, objs["pebble"].node_cluster,
+                               rattler=objs["rattlers"].rattler, box=snap.box, branch=c.branch)
+        ax.set_title(f"sample {r['sample']}, strain {r['strain']:.3f}, $Z_{{NR}}$ = {r['z_nr']:.3f}")
+        fig.tight_layout()
+        p2 = out_dir / "rigid_clusters.png"
+        fig.savefig(p2, dpi=120)
+        plt.close(fig)
+        paths.append(p2)
+    return paths
