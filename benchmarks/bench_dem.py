@@ -1,11 +1,14 @@
 """DEM throughput: jamjax (B = 1 and batched) against LAMMPS gran/hooke/history, same machine,
-same run, same core (the process pins itself to one CPU before JAX or LAMMPS start).
+same run, same cores.
 
 N = 2000 and 16384 bidisperse disks at phi = 0.81, mu = 1, kn = kt = 2, gn = 3, gt = 1.5,
 eta = 3, dt = t_c / 50, skin 0.3. The start is the same for both codes: random positions
 relaxed by 200 frictionless DEM steps, with small random velocities and spins, written to a
-LAMMPS data file. Writes ``benchmarks/results/dem_throughput.json`` (particle-steps per second
-and a profile of the jamjax step). Usage: ``python benchmarks/bench_dem.py [--quick]``.
+LAMMPS data file. The driver runs one worker process per core count C (1 and 2): the worker
+pins itself to C cores before JAX or LAMMPS start, gives JAX C CPU devices
+(``--xla_force_host_platform_device_count=C``, one thread each; ``sim.run`` splits a batch over
+them) and runs LAMMPS serially (C = 1) or with ``-sf omp -pk omp C``, in the same process.
+Writes ``benchmarks/results/dem_throughput.json``. Usage: ``python benchmarks/bench_dem.py [--quick]``.
 """
 from __future__ import annotations
 
@@ -13,13 +16,19 @@ import json
 import os
 import pathlib
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 
-CORE = sorted(os.sched_getaffinity(0))[0]
-os.sched_setaffinity(0, {CORE})
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+WORKER = "--worker" in sys.argv
+CORES = int(sys.argv[sys.argv.index("--cores") + 1]) if "--cores" in sys.argv else 1
+if WORKER:
+    _cpus = sorted(os.sched_getaffinity(0))[:CORES]
+    os.sched_setaffinity(0, set(_cpus))
+    os.environ["XLA_FLAGS"] = (f"--xla_force_host_platform_device_count={CORES} "
+                               "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    os.environ["OMP_NUM_THREADS"] = str(CORES)
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -74,56 +83,81 @@ def bench_jamjax(pk, v, w, batch, steps):
 
 
 def profile(sim, st, pk, step_wall):
-    """Cost of one force evaluation, one rebuild and one full step (one sample)."""
+    """Cost of one rebuild and of one step inside the jitted loop (occupied slots only), and of
+    a force evaluation and a single jitted step on all K slots (``sim.forces``, ``sim.step``)."""
     forces = jax.jit(lambda s: sim.forces(s, True))
     grid = dc.make_grid(pk.side, pk.radii, sim.params.skin, sim.capacities()["cell"])
     rad = jnp.asarray(pk.radii)
     build = jax.jit(lambda s: dc.build(s.position, s.side, s.tilt, rad, sim.params.skin, grid, s.contacts))
     step = sim.step
-    return {"force_eval_s": timed(forces, st), "rebuild_s": timed(build, st), "single_step_s": timed(step, st),
-            "run_step_s": step_wall}
+    return {"force_eval_all_slots_s": timed(forces, st), "rebuild_s": timed(build, st),
+            "single_step_all_slots_s": timed(step, st), "run_step_s": step_wall}
 
 
-def bench_lammps(pk, v, w, steps, dt):
+def bench_lammps(pk, v, w, steps, dt, cores):
     import lammps_helpers
     if not lammps_helpers.available():
         return None
+    lammps = lammps_helpers.load_lammps()
+    args = ["-log", "none", "-screen", "none", "-nocite"]
+    if cores > 1:
+        args += ["-sf", "omp", "-pk", "omp", str(cores)]
     with tempfile.TemporaryDirectory() as d:
         path = pathlib.Path(d) / "start.data"
         lammps_io.write_data(path, pk, v, w)
-        deck = lammps_helpers.GranularDeck(path, dt=dt, **PARAMS)
-        deck.run(50)
+        lmp = lammps(cmdargs=args)
+        for line in lammps_helpers.deck(path, dt=dt, **PARAMS):
+            if line:
+                lmp.command(line)
+        lmp.command("run 50")
         t = time.perf_counter()
-        deck.run(steps)
+        lmp.command(f"run {steps}")
         wall = time.perf_counter() - t
-        deck.close()
-    return {"steps": steps, "wall_s": wall, "particle_steps_per_s": pk.n * steps / wall}
+        lmp.close()
+    return {"steps": steps, "wall_s": wall, "particle_steps_per_s": pk.n * steps / wall,
+            "mode": "serial" if cores == 1 else f"-sf omp -pk omp {cores}"}
+
+
+def worker(quick):
+    c = CORES
+    batches = {1: ([1, 4, 16], [1, 4]), 2: ([2, 4, 16], [2, 4])}[min(c, 2)]
+    cases = [(2000, 2000 if not quick else 200, batches[0]), (16384, 300 if not quick else 30, batches[1])]
+    out = {"cores": c, "cpus": sorted(os.sched_getaffinity(0)), "devices": jax.local_device_count(), "cases": []}
+    for n, steps, bs in cases:
+        pk, v, w = start(n)
+        case = {"n": n, "jamjax": []}
+        for b in bs:
+            s = max(steps // b, 20)
+            sim, st, r = bench_jamjax(pk, v, w, b, s)
+            print(f"[{c} core(s)] jamjax N={n} B={b}: {r['particle_steps_per_s']:.3g} particle-steps/s "
+                  f"({r['rebuilds']} rebuilds in {s} steps, K={r['capacity_K']}, P={sim.capacities()['P']})",
+                  file=sys.stderr, flush=True)
+            r["capacity_P"] = sim.capacities()["P"]
+            case["jamjax"].append(r)
+            if b == bs[0] and c == 1:
+                case["profile"] = profile(sim, st, pk, r["wall_s"] / s)
+        lmp = bench_lammps(pk, v, w, steps * 2, sim.dt, c)
+        case["lammps"] = lmp
+        if lmp:
+            print(f"[{c} core(s)] LAMMPS N={n}: {lmp['particle_steps_per_s']:.3g} particle-steps/s",
+                  file=sys.stderr, flush=True)
+            best = max(r["particle_steps_per_s"] for r in case["jamjax"])
+            case["best_jamjax_over_lammps"] = best / lmp["particle_steps_per_s"]
+        out["cases"].append(case)
+    print(json.dumps(out))
 
 
 def main():
     quick = "--quick" in sys.argv
-    cases = [(2000, 2000 if not quick else 200, [1, 4, 16]), (16384, 300 if not quick else 30, [1, 4])]
-    results = {"machine": platform.processor() or platform.machine(), "cores_used": 1, "core": CORE,
-               "jax": jax.__version__, "params": PARAMS, "phi": 0.81, "cases": []}
-    for n, steps, batches in cases:
-        pk, v, w = start(n)
-        case = {"n": n, "jamjax": []}
-        for b in batches:
-            s = max(steps // b, 20)
-            sim, st, r = bench_jamjax(pk, v, w, b, s)
-            print(f"jamjax N={n} B={b}: {r['particle_steps_per_s']:.3g} particle-steps/s "
-                  f"({r['rebuilds']} rebuilds in {s} steps, K={r['capacity_K']})", flush=True)
-            case["jamjax"].append(r)
-            if b == 1:
-                case["profile"] = profile(sim, st, pk, r["wall_s"] / s)
-                print("  profile:", case["profile"], flush=True)
-        lmp = bench_lammps(pk, v, w, steps * 2, sim.dt)
-        case["lammps"] = lmp
-        if lmp:
-            print(f"LAMMPS N={n}: {lmp['particle_steps_per_s']:.3g} particle-steps/s", flush=True)
-            best = max(r["particle_steps_per_s"] for r in case["jamjax"])
-            case["best_jamjax_over_lammps"] = best / lmp["particle_steps_per_s"]
-        results["cases"].append(case)
+    if WORKER:
+        return worker(quick)
+    results = {"machine": platform.processor() or platform.machine(), "jax": jax.__version__, "params": PARAMS,
+               "phi": 0.81, "runs": []}
+    ncpu = len(os.sched_getaffinity(0))
+    for cores in [c for c in (1, 2) if c <= ncpu]:
+        args = [sys.executable, __file__, "--worker", "--cores", str(cores)] + (["--quick"] if quick else [])
+        res = subprocess.run(args, check=True, stdout=subprocess.PIPE, text=True)
+        results["runs"].append(json.loads(res.stdout.strip().splitlines()[-1]))
     out = ROOT / "benchmarks" / "results" / "dem_throughput.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     if not quick:

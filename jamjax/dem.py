@@ -334,6 +334,53 @@ def _forces(c: _Consts, fr: bool, state: DEMState, update: bool, sel=None) -> DE
     return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
 
 
+def _forces_batch(c: _Consts, fr: bool, states: DEMState, sel) -> DEMState:
+    """Time-step forces (history increment) of a batch (leading B) on the occupied slots ``sel``
+    (B, P): the same arithmetic as :func:`_forces`, with the B lists joined into one flat list of
+    B P pairs over B N particles, so that the gathers and scatters are plain 1-D ones (batched
+    gathers and scatters of ``vmap`` are several times slower on XLA:CPU)."""
+    cl = states.contacts
+    b, n, k = cl.partner.shape
+    nk = n * k
+    base = jnp.arange(b, dtype=jnp.int32)[:, None]
+    gsel = jnp.where(sel < nk, sel + base * nk, b * nk).reshape(-1)          # (B P) global slot
+    pflat = jnp.where(cl.partner < n, cl.partner + base[:, :, None] * n, b * n).reshape(b * nk)
+    pf = jnp.concatenate([pflat, jnp.full((1,), b * n, pflat.dtype)])[gsel]   # global partner, B N = empty
+    sample = jnp.minimum(gsel // nk, b - 1)
+    i = jnp.minimum(gsel // k, b * n - 1)
+    valid = pf < b * n
+    pj = jnp.minimum(pf, b * n - 1)
+    s = states.position.reshape(b * n, 2)
+    v = states.velocity.reshape(b * n, 2)
+    dx, dy = dc.min_image_dr(s[i] - s[pj], states.side[sample], states.tilt[sample])
+    il = i - sample * n
+    jl = jnp.where(valid, pj - sample * n, n)
+    radi = c.rad[il]
+    radj = c.rad_ext[jl]
+    mi = c.mass[il]
+    mj = c.mass_ext[jl]
+    meff = mi * mj / (mi + mj)
+    law = _law(c, fr)
+    if fr:
+        w = states.omega.reshape(b * n)
+        hist = jnp.concatenate([cl.history.reshape(b * nk, 2), jnp.zeros((1, 2), cl.history.dtype)])[gsel]
+        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[i, 0], v[i, 1], v[pj, 0], v[pj, 1],
+                          w[i], w[pj], hist, c.dt, True)
+    else:
+        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[i, 0], v[i, 1], v[pj, 0], v[pj, 1])
+    fij = jnp.stack([out.fx, out.fy], -1)
+    f = jnp.zeros((b * n, 2)).at[i].add(fij, indices_are_sorted=True).at[pf].add(-fij, mode="drop")
+    f = (f - c.eta * v).reshape(b, n, 2)
+    torque = None
+    contacts = cl
+    if fr:
+        torque = jnp.zeros(b * n).at[i].add(out.torque, indices_are_sorted=True) \
+            .at[pf].add(out.torque_j, mode="drop").reshape(b, n)
+        history = jnp.zeros((b * nk, 2), out.history.dtype).at[gsel].set(out.history, mode="drop")
+        contacts = dataclasses.replace(cl, history=history.reshape(b, n, k, 2))
+    return dataclasses.replace(states, force=f, torque=torque, contacts=contacts)
+
+
 def _kick(c: _Consts, fr: bool, state: DEMState) -> DEMState:
     v = state.velocity + c.dtfm[:, None] * state.force
     w = state.omega + c.dtirot * state.torque if fr else None
@@ -424,7 +471,8 @@ def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
         need = jnp.any(jax.vmap(lambda x: _need(c, x))(st))
         st, sel = jax.lax.cond(need, lambda a: select(jax.vmap(lambda x: _rebuild(c, grid, x))(a[0])),
                                lambda a: a, (st, sel))
-        return jax.vmap(lambda x, q: _finish_step(c, fr, x, q))(st, sel), sel
+        st = jax.vmap(lambda x: _kick(c, fr, x))(_forces_batch(c, fr, st, sel))
+        return dataclasses.replace(st, step=st.step + 1), sel
 
     def run_chunk(c, states, n_steps):
         states, _ = jax.lax.fori_loop(0, n_steps, lambda _, a: body(c, a), select(states))
