@@ -22,7 +22,8 @@ from jamjax.neighbors import NeighborManager
 
 @dataclasses.dataclass(frozen=True)
 class MinimizeResult:
-    """x: (B, N, 2) relaxed positions; idx: (B, N, M) a valid candidate list at x;
+    """x: (B, N, 2) relaxed positions; idx: the candidate pairs valid at x ((B, 2, P) half lists,
+    or None for all pairs);
     max_force, iterations, converged: (B,) per sample."""
 
     x: jax.Array

@@ -7,7 +7,7 @@ import jax.numpy as jnp
 from jamjax import soft_disks
 
 
-def frictionless_observables(x, radii, box, idx, contact_tol: float = 1e-11):
+def frictionless_observables(x, radii, box, pairs, contact_tol: float = 1e-11):
     """Observables of one relaxed configuration.
 
     Returns a dict of scalars: energy_per_particle, pressure, shear_stress (see
@@ -16,12 +16,12 @@ def frictionless_observables(x, radii, box, idx, contact_tol: float = 1e-11):
     rattlers), n_rattlers (fewer than 3 contacts, removed recursively).
     """
     n = x.shape[0]
-    e = soft_disks.energy(x, radii, box, idx)
-    p, tau, _ = soft_disks.stress_terms(x, radii, box, idx)
-    f = soft_disks.forces(x, radii, box, idx)
-    c = soft_disks.contact_matrix(x, radii, box, idx, contact_tol)
-    n_c = jnp.sum(c) // 2
-    nr, counts = soft_disks.remove_rattlers(c, idx, 3)
+    e = soft_disks.energy(x, radii, box, pairs)
+    p, tau, _ = soft_disks.stress_terms(x, radii, box, pairs)
+    f = soft_disks.forces(x, radii, box, pairs)
+    c = soft_disks.contacts(x, radii, box, pairs, contact_tol)
+    n_c = soft_disks.count_contacts(c, pairs)
+    nr, counts = soft_disks.remove_rattlers(c, pairs, n, 3)
     n_nr = jnp.sum(nr)
     z_nr = jnp.where(n_nr > 0, jnp.sum(counts) / jnp.maximum(n_nr, 1), 0.0)
     return dict(

@@ -87,9 +87,18 @@ def test_cell_list_equals_all_pairs(tilt):
     nm = NeighborManager(radii, mode="cell-list")
     idx = nm.build(x, sides, tilts)[0]
     box = box_matrix(p.side, tilt)
-    f_cl = soft_disks.forces(x[0], jnp.asarray(radii), box, idx)
-    f_ap = soft_disks.forces(x[0], jnp.asarray(radii), box, None)
+    assert idx.shape[0] == 2 and int(jnp.sum(idx[0] < 400)) > 400  # a padded half list
+    assert bool(jnp.all((idx[0] < idx[1]) | (idx[0] == 400)))  # each pair once
+    r = jnp.asarray(radii)
+    f_cl = soft_disks.forces(x[0], r, box, idx)
+    f_ap = soft_disks.forces(x[0], r, box, None)
     np.testing.assert_allclose(f_cl, f_ap, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(soft_disks.energy(x[0], r, box, idx), soft_disks.energy(x[0], r, box, None), rtol=1e-13)
+    np.testing.assert_allclose(soft_disks.stress_terms(x[0], r, box, idx)[2],
+                               soft_disks.stress_terms(x[0], r, box, None)[2], rtol=1e-12)
+    c_cl = soft_disks.contacts(x[0], r, box, idx, 1e-11)
+    c_ap = soft_disks.contacts(x[0], r, box, None, 1e-11)
+    assert int(soft_disks.count_contacts(c_cl, idx)) == int(soft_disks.count_contacts(c_ap, None)) > 0
 
 
 def test_overflowing_list_is_reallocated_and_gives_the_same_minimum():
@@ -137,11 +146,20 @@ def test_rattler_removal_on_a_hand_built_network():
     c = np.zeros((n, n), bool)
     for i, j in edges:
         c[i, j] = c[j, i] = True
-    nr, counts = soft_disks.remove_rattlers(jnp.asarray(c), None, 3)
+    # the all-pairs form (an N x N contact matrix) ...
+    nr, counts = soft_disks.remove_rattlers(jnp.asarray(c), None, n, 3)
     nr = np.asarray(nr)
     assert nr.tolist() == [True] * 6 + [False] * 3
     # counts are among non-rattlers only: 0 has 1,2,5,3 (6 removed)
     assert np.asarray(counts)[0] == 4 and np.asarray(counts)[6] == 0
+    # ... and the half-list form with padding (pairs (2, P), padded with n) agree
+    pairs = np.full((2, len(edges) + 3), n)
+    pairs[:, :len(edges)] = np.array(edges).T
+    contact = np.zeros(pairs.shape[1], bool)
+    contact[:len(edges)] = True
+    nr2, counts2 = soft_disks.remove_rattlers(jnp.asarray(contact), jnp.asarray(pairs), n, 3)
+    np.testing.assert_array_equal(nr2, nr)
+    np.testing.assert_array_equal(counts2, counts)
     # same answer from the rigidity package's independent NumPy implementation
     import rigidity
     r = rigidity.Rattlers("frictionless").compute(np.array(edges), n)
