@@ -231,9 +231,9 @@ def force_profile(pk, minimizer, repeats=500):
     t = time.perf_counter()
     jax.block_until_ready(loop(x))
     wall = time.perf_counter() - t
-    n_pairs = int(np.sum(soft_disks.contact_matrix(x, r, box, idx, 0.0))) // 2
-    return {"force_eval_s": wall / repeats, "list_width_M": int(idx.shape[1]),
-            "candidate_pairs_dense": int(idx.shape[0] * idx.shape[1]), "overlapping_pairs": n_pairs}
+    n_pairs = int(soft_disks.count_contacts(soft_disks.contacts(x, r, box, idx, 0.0), idx))
+    return {"force_eval_s": wall / repeats, "half_list_capacity_P": int(idx.shape[1]),
+            "candidate_pairs": int(np.sum(np.asarray(idx[0]) < x.shape[0])), "overlapping_pairs": n_pairs}
 
 
 def rel_diff(a, b):

@@ -78,9 +78,9 @@ def fire(force_fn, f_tol: float = 1e-12, skin: float = jnp.inf, dt_start: float 
         alpha = jnp.where(power > 0, jnp.where(up, st.alpha * f_alpha, st.alpha), alpha_start)
         n_pos = jnp.where(power > 0, st.n_pos + 1, 0)
         v = jnp.where(power > 0, v_mix, jnp.zeros_like(v))
-        new = FireState(x_new, v, f_new, dt, alpha, n_pos, st.it + 1, st.x_ref, jnp.array(False))
-        old = dataclasses.replace(st, stale=jnp.array(True))
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(stale, a, b), old, new)
+        keep = lambda a, b: jnp.where(stale, a, b)  # a stale trial step is not taken
+        return FireState(keep(st.x, x_new), keep(st.v, v), keep(st.f, f_new), keep(st.dt, dt),
+                         keep(st.alpha, alpha), keep(st.n_pos, n_pos), keep(st.it, st.it + 1), st.x_ref, stale)
 
     def converged(st: FireState):
         return jnp.max(jnp.sum(st.f * st.f, -1)) < f_tol * f_tol
