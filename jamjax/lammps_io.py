@@ -188,3 +188,31 @@ def write_dump(f, timestep: int, packing: Packing, velocities=None, omega=None, 
             f"{i + 1} {types[i]} {p.radii[i]:.17g} {x[i, 0]:.17g} {x[i, 1]:.17g} {v[i, 0]:.17g} "
             f"{v[i, 1]:.17g} {w[i]:.17g} {fo[i, 0]:.17g} {fo[i, 1]:.17g}\n"
         )
+
+
+def harmonic_deck(data_file, radii, timestep: float = 0.1, tmax: float = 4.0, dmax: float = 0.1,
+                  skin: float = 0.4) -> list[str]:
+    """LAMMPS commands for jamjax's frictionless model on a data file written by :func:`write_data`.
+
+    ``pair_style harmonic/cut`` is E = k (r_c - r)^2 for r < r_c; with k_ij = eps / (2 s_ij^2) and
+    r_c = s_ij = R_i + R_j per type pair it equals (eps/2)(1 - r/s_ij)^2 (eps = 1). Unit masses,
+    as jamjax's FIRE; ``min_style fire`` with ``min_modify norm max`` (max per-atom |F|), start
+    step ``timestep``, largest step ``tmax * timestep`` and step cap ``dmax`` (jamjax's FIRE
+    defaults: 0.1, 0.4, 0.1). Computes ``c_epot`` and the virial pressure tensor ``c_press``.
+    """
+    radii = np.asarray(radii)
+    types = radius_types(radii)
+    rad = {int(t): float(radii[types == t][0]) for t in np.unique(types)}
+    lines = ["units lj", "dimension 2", "atom_style sphere", "boundary p p p", "atom_modify map array",
+             f"read_data {data_file}", "set type * mass 1.0", "pair_style harmonic/cut"]
+    for i in rad:
+        for j in rad:
+            if i <= j:
+                s = rad[i] + rad[j]
+                lines.append(f"pair_coeff {i} {j} {1.0 / (2.0 * s * s)!r} {s!r}")
+    lines += [f"neighbor {skin!r} bin", "neigh_modify delay 0 every 1 check yes", "fix twod all enforce2d",
+              "compute epot all pe", "compute press all pressure NULL virial",
+              "thermo_style custom step c_epot c_press[1] c_press[2] c_press[4] fmax fnorm",
+              "thermo 0", "thermo_modify norm no",
+              "min_style fire", f"min_modify norm max dmax {dmax!r} tmax {tmax!r}", f"timestep {timestep!r}"]
+    return lines

@@ -29,20 +29,7 @@ F_TOL = 1e-10
 
 
 def deck(data_file, radii):
-    types = lammps_io.radius_types(radii)
-    rad = {int(t): float(radii[types == t][0]) for t in np.unique(types)}
-    lines = ["units lj", "dimension 2", "atom_style sphere", "boundary p p p", "atom_modify map array",
-             f"read_data {data_file}", "set type * mass 1.0", "pair_style harmonic/cut"]
-    for i in rad:
-        for j in rad:
-            if i <= j:
-                s = rad[i] + rad[j]
-                lines.append(f"pair_coeff {i} {j} {1.0 / (2.0 * s * s)!r} {s!r}")
-    lines += ["neighbor 0.4 bin", "neigh_modify delay 0 every 1 check yes", "fix twod all enforce2d",
-              "compute epot all pe", "compute press all pressure NULL virial",
-              "thermo_style custom step c_epot c_press[1] c_press[2] c_press[4]", "thermo_modify norm no",
-              "min_style fire", "min_modify norm max dmax 0.1 tmax 4.0", "timestep 0.1"]
-    return lines
+    return lammps_io.harmonic_deck(data_file, radii, timestep=0.1, tmax=4.0, dmax=0.1)
 
 
 class Lammps:
