@@ -60,6 +60,7 @@ class NeighborManager:
         self.mode = mode
         self.skin = float(skin) if mode == "cell-list" else float("inf")
         self.r_cut = 2.0 * float(radii.max()) + float(skin)
+        self._radii = jnp.asarray(radii)
         self.capacity_multiplier = float(capacity_multiplier)
         self.stats = NeighborStats()
         self._template = None
@@ -96,11 +97,18 @@ class NeighborManager:
         self.stats.reallocations += 1
 
     def _compactor(self, capacity: int):
-        n = self.n
+        n, radii, skin = self.n, self._radii, self.skin
 
-        def compact(idx):
+        def compact(idx, s, box):
             i = jnp.broadcast_to(jnp.arange(n, dtype=idx.dtype)[:, None], idx.shape)
-            keep = (idx < n) & (idx > i)
+            # keep pairs within their own contact distance R_i + R_j plus the skin: a pair left
+            # out cannot come into contact before some particle moves skin/2 (then we rebuild)
+            j = jnp.minimum(idx, n - 1)
+            ds = s[:, None, :] - s[j]
+            ds = ds - jnp.round(ds)
+            dr = jnp.einsum("ab,nmb->nma", box, ds)
+            reach = radii[:, None] + radii[j] + skin
+            keep = (idx < n) & (idx > i) & (jnp.sum(dr * dr, -1) < reach * reach)
             sel = jnp.nonzero(keep.ravel(), size=capacity, fill_value=idx.size)[0]
             pad = jnp.array([n], idx.dtype)
             half = jnp.stack([jnp.concatenate([i.ravel(), pad])[sel], jnp.concatenate([idx.ravel(), pad])[sel]])
@@ -139,19 +147,18 @@ class NeighborManager:
             overflow = bool(jnp.any(nbrs.did_buffer_overflow))
             too_small = bool(jnp.any(nbrs.cell_size_too_small))
             if not (overflow or too_small):
-                if self._compact is not None:
-                    half, count = self._compact(nbrs.idx)
-                    n_pairs = int(jnp.max(count))
-                    if n_pairs <= self.pair_capacity:
-                        return half
-                else:
-                    n_pairs = int(jnp.max(jnp.sum(nbrs.idx < self.n, axis=(1, 2)))) // 2
-                # the half list's capacity: measured pairs plus head room; grown, never truncated
-                if self.pair_capacity == 0:
-                    self.pair_capacity = int(n_pairs * self.capacity_multiplier) + 16
-                else:
-                    self.pair_capacity = max(int(n_pairs * 1.25) + 16, 2 * self.pair_capacity)
-                    self.stats.reallocations += 1
+                if self._compact is None:  # first build: size the half list from the real count
+                    self._compact = self._compactor(int(nbrs.idx.shape[1] * nbrs.idx.shape[2]))
+                    _, count = self._compact(nbrs.idx, s, boxes)
+                    self.pair_capacity = int(int(jnp.max(count)) * self.capacity_multiplier) + 16
+                    self._compact = self._compactor(self.pair_capacity)
+                half, count = self._compact(nbrs.idx, s, boxes)
+                n_pairs = int(jnp.max(count))
+                if n_pairs <= self.pair_capacity:
+                    return half
+                # more pairs than the half list holds: grow it (never truncate) and compact again
+                self.pair_capacity = max(int(n_pairs * 1.25) + 16, 2 * self.pair_capacity)
+                self.stats.reallocations += 1
                 self._compact = self._compactor(self.pair_capacity)
                 continue
             if overflow:
