@@ -146,3 +146,28 @@ def test_rigidity_of_every_saved_frame(tmp_path):
             # jammed above isostaticity: one (2,2) cluster spans every non-rattler
             assert r["z_nr"] > 4.0
             assert r["largest_cluster"] == 32 - r["n_rattlers"] and r["p_inf"] > 0
+
+
+def test_aqs_starts_from_a_lammps_data_file(tmp_path):
+    from jamjax import lammps_io
+
+    p = jamjax.random_packing(32, 0.86, seed=9)
+    p = jamjax.Packing(p.radii, p.side, p.positions, tilt=0.2, strain=0.2)
+    lammps_io.write_data(tmp_path / "start.data", p)
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text('[protocol]\nkind = "aqs"\ndg = 0.002\ngamma_max = 0.004\n'
+                          '[system]\nn = 32\nsamples = 2\n[initial]\nlammps_data = "start.data"\n'
+                          '[outputs]\nplot = false\n')
+    sc = scene.load(scene_file)
+    aqs.run(sc, tmp_path / "out", progress=False, log=lambda *a: None)
+    d = read_steps(tmp_path / "out" / "steps.csv")
+    # every sample starts from the file's cell: tilt 0.2, then two strain steps
+    np.testing.assert_allclose(d["strain"][d["sample"] == 1], [0.2, 0.202, 0.204], atol=1e-15)
+    np.testing.assert_allclose(d["phi"], p.phi, rtol=1e-12)
+    assert np.all(d["jammed"] == 1) and np.all(d["converged"] == 1)
+    # identical starts relax identically
+    np.testing.assert_array_equal(d["energy_per_particle"][d["sample"] == 0], d["energy_per_particle"][d["sample"] == 1])
+    bad = tmp_path / "bad.toml"
+    bad.write_text(scene_file.read_text().replace("n = 32", "n = 30"))
+    with pytest.raises(jamjax.InputError, match="system.n"):
+        aqs.run(scene.load(bad), tmp_path / "bad", progress=False, log=lambda *a: None)
