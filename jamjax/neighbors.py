@@ -32,8 +32,13 @@ ALL_PAIRS_BELOW = 256
 
 @dataclasses.dataclass
 class NeighborStats:
+    """Counts since construction: builds, reallocations (all causes) and their causes."""
+
     builds: int = 0
     reallocations: int = 0
+    overflows: int = 0  # jax-md buffer overflow (neighbour or cell list)
+    cell_resizes: int = 0  # jax-md cell_size_too_small: the box became smaller or more tilted
+    pair_growths: int = 0  # the half list held fewer slots than pairs
 
 
 class NeighborManager:
@@ -132,8 +137,8 @@ class NeighborManager:
             self.stats.reallocations -= 1
 
     def build(self, x, sides, tilts) -> jax.Array | None:
-        """Half pair lists (B, 2, P), or None in all-pairs mode, for Cartesian positions ``x`` (B, N, 2) in cells (sides, tilts)."""
-        B = x.shape[0]
+        """Half pair lists (B, 2, P), or None in all-pairs mode, for Cartesian positions ``x``
+        (B, N, 2) in the cells (sides (B,), tilts (B,))."""
         self.stats.builds += 1
         if self.mode == "all-pairs":
             return None
@@ -159,8 +164,11 @@ class NeighborManager:
                 # more pairs than the half list holds: grow it (never truncate) and compact again
                 self.pair_capacity = max(int(n_pairs * 1.25) + 16, 2 * self.pair_capacity)
                 self.stats.reallocations += 1
+                self.stats.pair_growths += 1
                 self._compact = self._compactor(self.pair_capacity)
                 continue
+            self.stats.overflows += overflow
+            self.stats.cell_resizes += too_small
             if overflow:
                 self.capacity_multiplier *= 2.0
             self._allocate(np.asarray(s), sides_np)

@@ -26,7 +26,7 @@ from jamjax.errors import InputError
 from jamjax.minimize import Minimizer
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
-from jamjax.packing import Packing, bidisperse_radii, box_side, random_packing
+from jamjax.packing import bidisperse_radii, box_side, random_packing
 from protocols import prepare
 from protocols.outputs import StepsTable, TrajectoryFile, load_checkpoint, save_checkpoint, versions, write_summary
 from protocols.scene import Field

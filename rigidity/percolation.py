@@ -60,7 +60,6 @@ class Percolation(Computed):
         ends, other, vec = ends[o], other[o], vec[o]
         start = np.searchsorted(ends, np.arange(n + 1))
         pos = np.full((n, 2), np.nan)
-        out = []
         for root in nodes:
             if not np.isnan(pos[root, 0]):
                 continue

@@ -118,7 +118,7 @@ def test_overflowing_list_is_reallocated_and_gives_the_same_minimum():
     ample = NeighborManager(p.radii, mode="cell-list", capacity_multiplier=3.0)
     r_tiny = Minimizer(p.radii, 1e-12, 50_000, tiny).minimize(x, sides, tilts)
     r_ample = Minimizer(p.radii, 1e-12, 50_000, ample).minimize(x, sides, tilts)
-    assert tiny.stats.reallocations >= 2  # the tiny list overflowed and was reallocated
+    assert tiny.stats.reallocations >= 2 and tiny.stats.overflows >= 1  # overflowed, reallocated
     assert ample.stats.reallocations == 1
     assert r_tiny.idx.shape[-1] < r_ample.idx.shape[-1]
     assert r_tiny.converged.all() and r_ample.converged.all()
@@ -182,3 +182,20 @@ def test_observables_on_a_relaxed_packing_agree_with_rigidity_package():
     assert int(o["n_rattlers"]) == int(np.sum(r.rattler))
     np.testing.assert_allclose(float(o["z_nr"]), r.z_nr, rtol=1e-14)
     assert float(o["z_nr"]) > 4.0  # jammed at phi = 0.88: above isostaticity
+
+
+def test_cell_too_small_after_compression_is_reallocated():
+    """A list allocated for one box, reused after a compression whose cells would be too small."""
+    p = jamjax.random_packing(600, 0.80, seed=4)
+    radii = jnp.asarray(p.radii)
+    nm = NeighborManager(p.radii, mode="cell-list")
+    s = jnp.asarray(p.positions)
+    nm.build(to_cartesian(s, p.side, 0.0)[None], jnp.array([p.side]), jnp.zeros(1))
+    assert nm.stats.reallocations == 1
+    side = p.side * 0.93  # compress: the cutoff spans a larger fraction of the cell
+    x = to_cartesian(s, side, 0.5)
+    pairs = nm.build(x[None], jnp.array([side]), jnp.array([0.5]))[0]
+    assert nm.stats.reallocations >= 2 and nm.stats.cell_resizes >= 1
+    box = box_matrix(side, 0.5)
+    np.testing.assert_allclose(soft_disks.forces(x, radii, box, pairs), soft_disks.forces(x, radii, box, None),
+                               rtol=0, atol=1e-14)
