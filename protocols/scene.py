@@ -43,11 +43,9 @@ class Field:
     def validate(self, value, name: str):
         t = self.type
         if t is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if t is int and isinstance(value, float) and value.is_integer() and False:
-            value = int(value)
-        if t is bool and not isinstance(value, bool) or t is not bool and isinstance(value, bool) \
-                or not isinstance(value, t):
+            value = float(value)  # TOML writes 1 for 1.0
+        # bool is a subclass of int in Python: refuse true for an int and 1 for a bool
+        if not isinstance(value, t) or (isinstance(value, bool) and t is not bool):
             raise InputError(f"{name} = {value!r}: expected a {t.__name__}")
         if self.lo is not None and (value < self.lo or (self.lo_open and value == self.lo)):
             rel = ">" if self.lo_open else ">="

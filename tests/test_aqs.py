@@ -90,7 +90,8 @@ def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch):
     ("system.phi=1.2", "system.phi"), ("system.phi=0", "system.phi"), ("system.n=1", "system.n"),
     ("system.ratio=-1.4", "system.ratio"), ("mechanics.f_tol=1e-17", "mechanics.f_tol"),
     ("protocol.dg=-0.001", "protocol.dg"), ("system.bogus=3", "system.bogus"),
-    ("system.n=\"many\"", "system.n"), ("mechanics.neighbor=\"octree\"", "mechanics.neighbor"),
+    ("system.n=\"many\"", "system.n"), ("system.n=true", "system.n"), ("outputs.plot=1", "outputs.plot"),
+    ("mechanics.neighbor=\"octree\"", "mechanics.neighbor"),
 ])
 def test_impossible_scene_values_are_refused_naming_the_key(override, key):
     with pytest.raises(jamjax.InputError, match=key.replace(".", r"\.")):
