@@ -9,12 +9,13 @@ from .draw import draw_clusters, to_networkx
 from .pebble import PebbleGame
 from .percolation import Percolation
 from .rattlers import Rattlers
+from .rigidlibrary_walk import RigidLibraryWalk
 from .readers import (ReadError, Snapshot, read_edgelist, read_jamjax, read_lammps,
                       read_rigidlibrary)
 
 __all__ = [
     "Contacts", "NotComputedError", "PebbleGame", "Percolation", "Rattlers", "ReadError",
-    "RigidityError", "Snapshot", "analyse", "box_matrix", "draw_clusters", "find_pairs",
+    "RigidLibraryWalk", "RigidityError", "Snapshot", "analyse", "box_matrix", "draw_clusters", "find_pairs",
     "minimum_image", "pebble_edges", "read_edgelist", "read_jamjax", "read_lammps",
     "read_rigidlibrary", "to_networkx",
 ]

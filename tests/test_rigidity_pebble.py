@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rigidity import NotComputedError, PebbleGame, RigidityError
+from rigidity import NotComputedError, PebbleGame, RigidityError, RigidLibraryWalk
 
 DATASIM = Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim"
 
@@ -128,13 +128,23 @@ def test_rigidlibrary_published(k, l, redundant, free, clusters, largest):
 
 @pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
 def test_rigidlibrary_23():
-    """Published: 0 redundant, 120 free, largest 7, 1380 clusters. RigidLibrary's cluster walk
-    counts part-duplicates (it prints "Found a (part) duplicate cluster" and still counts them);
-    the maximal tight subgraphs number 1376 (PyRigi's rigid_components agrees, slow test)."""
+    """Published: 0 redundant, 120 free, largest 7, 1380 clusters. The maximal (2,3)-tight
+    subgraphs number exactly 1376 (PyRigi's rigid_components agrees, slow test). RigidLibrary
+    counts one entry per cluster walk; its walk stops after the first two neighbour checks when
+    the check around the second end finds no new rigid neighbour, so on this snapshot it first
+    labels 4 components only in part (5 of 7 nodes, 4 of 5 three times); a later walk from an
+    unlabelled bond of each finds it whole, overlaps the earlier labels ("Found a (part)
+    duplicate cluster"), merges them, and still appends an entry: 1376 + 4 = 1380.
+    RigidLibraryWalk re-implements that rule and derives the 1380 (see
+    test_rigidity_rigidlibrary_walk.py and docs/rigidity.md)."""
     e, _ = load_datasim()
     g = PebbleGame(2, 3).compute(e, 1024)
     assert (g.n_redundant, g.n_free, g.largest_cluster) == (0, 120, 7)
-    assert 1380 - 4 <= g.n_clusters <= 1380
+    assert g.n_clusters == 1376
+    w = RigidLibraryWalk(2, 3).compute(e, 1024)
+    assert (w.n_redundant, w.n_free, w.largest_entry) == (0, 120, 7)
+    assert w.n_entries == 1380 and len(w.duplicates) == 4 and w.n_distinct == 1376
+    assert {frozenset(c.tolist()) for c in w.clusters} == {frozenset(c.tolist()) for c in g.clusters}
     # every cluster is (2,3)-tight and two clusters share at most one node
     for c, nodes in enumerate(g.clusters):
         assert g.cluster_bonds[c] == 2 * len(nodes) - 3
