@@ -334,11 +334,19 @@ def _forces(c: _Consts, fr: bool, state: DEMState, update: bool, sel=None) -> DE
     return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
 
 
-def _forces_batch(c: _Consts, fr: bool, states: DEMState, sel) -> DEMState:
-    """Time-step forces (history increment) of a batch (leading B) on the occupied slots ``sel``
-    (B, P): the same arithmetic as :func:`_forces`, with the B lists joined into one flat list of
-    B P pairs over B N particles, so that the gathers and scatters are plain 1-D ones (batched
-    gathers and scatters of ``vmap`` are several times slower on XLA:CPU)."""
+class _Pairs(NamedTuple):
+    """The flat list of the occupied slots of a batch (B lists of P joined into one of B P),
+    fixed between two rebuilds: global slot ``gsel`` (B N K = padding), row particle ``i`` and
+    global partner ``pf`` (B N = empty) over the B N particles, and the sample of each pair."""
+
+    gsel: jax.Array    # (B P,)
+    i: jax.Array       # (B P,)
+    pf: jax.Array      # (B P,)
+    sample: jax.Array  # (B P,)
+
+
+def _pair_list(states: DEMState, sel) -> _Pairs:
+    """Flat pair list of a batch from its occupied slots ``sel`` (B, P) (:func:`select_slots`)."""
     cl = states.contacts
     b, n, k = cl.partner.shape
     nk = n * k
@@ -348,6 +356,30 @@ def _forces_batch(c: _Consts, fr: bool, states: DEMState, sel) -> DEMState:
     pf = jnp.concatenate([pflat, jnp.full((1,), b * n, pflat.dtype)])[gsel]   # global partner, B N = empty
     sample = jnp.minimum(gsel // nk, b - 1)
     i = jnp.minimum(gsel // k, b * n - 1)
+    return _Pairs(gsel, i, pf, sample)
+
+
+def _gather_history(history, pairs: _Pairs):
+    """The (B P, 2) history of the pairs from the (B, N, K, 2) slots."""
+    h = history.reshape(-1, 2)
+    return jnp.concatenate([h, jnp.zeros((1, 2), h.dtype)])[pairs.gsel]
+
+
+def _scatter_history(hist, pairs: _Pairs, shape):
+    """The (B, N, K, 2) slot history from the (B P, 2) history of the pairs (zero elsewhere)."""
+    b, n, k = shape
+    return jnp.zeros((b * n * k, 2), hist.dtype).at[pairs.gsel].set(hist, mode="drop").reshape(b, n, k, 2)
+
+
+def _forces_pairs(c: _Consts, fr: bool, states: DEMState, pairs: _Pairs, hist):
+    """Time-step forces (history increment) of a batch (leading B) on its flat pair list: the
+    same arithmetic as :func:`_forces`, as one flat list of B P pairs over B N particles, so that
+    the gathers and scatters are plain 1-D ones (batched gathers and scatters of ``vmap`` are
+    several times slower on XLA:CPU). ``hist`` (B P, 2) is the history of the pairs; returns the
+    states with the new forces and torques, and the new pair history (the slot history of the
+    states is not touched: see :func:`_scatter_history`)."""
+    b, n = states.position.shape[:2]
+    i, pf, sample = pairs.i, pairs.pf, pairs.sample
     valid = pf < b * n
     pj = jnp.minimum(pf, b * n - 1)
     s = states.position.reshape(b * n, 2)
@@ -363,7 +395,6 @@ def _forces_batch(c: _Consts, fr: bool, states: DEMState, sel) -> DEMState:
     law = _law(c, fr)
     if fr:
         w = states.omega.reshape(b * n)
-        hist = jnp.concatenate([cl.history.reshape(b * nk, 2), jnp.zeros((1, 2), cl.history.dtype)])[gsel]
         out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[i, 0], v[i, 1], v[pj, 0], v[pj, 1],
                           w[i], w[pj], hist, c.dt, True)
     else:
@@ -372,13 +403,23 @@ def _forces_batch(c: _Consts, fr: bool, states: DEMState, sel) -> DEMState:
     f = jnp.zeros((b * n, 2)).at[i].add(fij, indices_are_sorted=True).at[pf].add(-fij, mode="drop")
     f = (f - c.eta * v).reshape(b, n, 2)
     torque = None
-    contacts = cl
     if fr:
         torque = jnp.zeros(b * n).at[i].add(out.torque, indices_are_sorted=True) \
             .at[pf].add(out.torque_j, mode="drop").reshape(b, n)
-        history = jnp.zeros((b * nk, 2), out.history.dtype).at[gsel].set(out.history, mode="drop")
-        contacts = dataclasses.replace(cl, history=history.reshape(b, n, k, 2))
-    return dataclasses.replace(states, force=f, torque=torque, contacts=contacts)
+    return dataclasses.replace(states, force=f, torque=torque), out.history
+
+
+def _forces_batch(c: _Consts, fr: bool, states: DEMState, sel) -> DEMState:
+    """Time-step forces of a batch on the occupied slots ``sel`` (B, P), the new history written
+    back into the (B, N, K) slots (:func:`_forces_pairs` with the slot layout on both sides)."""
+    cl = states.contacts
+    pairs = _pair_list(states, sel)
+    hist = _gather_history(cl.history, pairs) if fr else None
+    states, hist = _forces_pairs(c, fr, states, pairs, hist)
+    if fr:
+        states = dataclasses.replace(states, contacts=dataclasses.replace(
+            cl, history=_scatter_history(hist, pairs, cl.partner.shape)))
+    return states
 
 
 def _kick(c: _Consts, fr: bool, state: DEMState) -> DEMState:
@@ -465,18 +506,39 @@ def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
 
     select = jax.vmap(lambda x: _select(n_pairs, x))
 
+    # Between two rebuilds the history lives only in the flat pair layout (B P, 2), carried in
+    # the loop; the (B, N, K, 2) slot history is rebuilt from it at a rebuild (which needs it)
+    # and at the end of the chunk, so a time step touches no (B, N, K) array.
+    def open_pairs(st):
+        """(states without slot history, pair list, pair history) after a (re)build."""
+        st, sel = select(st)
+        pairs = _pair_list(st, sel)
+        if not fr:
+            return st, pairs, None
+        hist = _gather_history(st.contacts.history, pairs)
+        return dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=None)), pairs, hist
+
+    def close_pairs(st, pairs, hist):
+        if not fr:
+            return st
+        history = _scatter_history(hist, pairs, st.contacts.partner.shape)
+        return dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=history))
+
+    def rebuild(c, a):
+        return open_pairs(jax.vmap(lambda x: _rebuild(c, grid, x))(close_pairs(*a)))
+
     def body(c, carry):
-        st, sel = carry
+        st, pairs, hist = carry
         st = jax.vmap(lambda x: _drift(c, _kick(c, fr, x)))(st)
         need = jnp.any(jax.vmap(lambda x: _need(c, x))(st))
-        st, sel = jax.lax.cond(need, lambda a: select(jax.vmap(lambda x: _rebuild(c, grid, x))(a[0])),
-                               lambda a: a, (st, sel))
-        st = jax.vmap(lambda x: _kick(c, fr, x))(_forces_batch(c, fr, st, sel))
-        return dataclasses.replace(st, step=st.step + 1), sel
+        st, pairs, hist = jax.lax.cond(need, lambda a: rebuild(c, a), lambda a: a, (st, pairs, hist))
+        st, hist = _forces_pairs(c, fr, st, pairs, hist)
+        st = jax.vmap(lambda x: _kick(c, fr, x))(st)
+        return dataclasses.replace(st, step=st.step + 1), pairs, hist
 
     def run_chunk(c, states, n_steps):
-        states, _ = jax.lax.fori_loop(0, n_steps, lambda _, a: body(c, a), select(states))
-        return jax.vmap(lambda x: _finite(fr, x))(states)
+        carry = jax.lax.fori_loop(0, n_steps, lambda _, a: body(c, a), open_pairs(states))
+        return jax.vmap(lambda x: _finite(fr, x))(close_pairs(*carry))
 
     return jax.jit(run_chunk), run_chunk
 
