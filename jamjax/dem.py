@@ -283,24 +283,40 @@ def select_slots(partner, n_pairs: int):
     return sel, jnp.sum(occupied) > n_pairs
 
 
-def _forces(c: _Consts, fr: bool, state: DEMState, update: bool, sel=None) -> DEMState:
-    """Forces on the occupied slots ``sel`` (from :func:`select_slots`; None: every slot).
+class _Pairs(NamedTuple):
+    """The occupied slots of one sample as a list of P pairs, fixed between two rebuilds: flat
+    slot ``sel`` (``N K`` = padding, from :func:`select_slots`), row particle ``i`` and partner
+    ``pf`` (``N`` = empty). A batch has a leading (B,)."""
 
-    The slots are evaluated as one flat list of pairs (only the occupied ones when ``sel`` is
-    given), the force on i summed and the reaction on j scattered, and the new history written
-    back into the (N, K) slots (empty slots hold zero history)."""
-    cl = state.contacts
-    n, k = cl.partner.shape
-    pflat = cl.partner.reshape(n * k)
-    if sel is None:
-        pf = pflat
-        i = jnp.repeat(jnp.arange(n, dtype=jnp.int32), k)
-        hist = cl.history.reshape(n * k, 2) if fr else None
-    else:
-        pf = jnp.concatenate([pflat, jnp.full((1,), n, pflat.dtype)])[sel]
-        i = jnp.minimum(sel // k, n - 1)
-        hist = jnp.concatenate([cl.history.reshape(n * k, 2), jnp.zeros((1, 2), cl.history.dtype)])[sel] \
-            if fr else None
+    sel: jax.Array  # (P,)
+    i: jax.Array    # (P,)
+    pf: jax.Array   # (P,)
+
+
+def _pair_list(partner, sel) -> _Pairs:
+    n, k = partner.shape
+    pflat = partner.reshape(n * k)
+    pf = jnp.concatenate([pflat, jnp.full((1,), n, pflat.dtype)])[sel]
+    return _Pairs(sel, jnp.minimum(sel // k, n - 1), pf)
+
+
+def _gather_history(history, pairs: _Pairs):
+    """The (P, 2) history of the pairs from the (N, K, 2) slots."""
+    h = history.reshape(-1, 2)
+    return jnp.concatenate([h, jnp.zeros((1, 2), h.dtype)])[pairs.sel]
+
+
+def _scatter_history(hist, pairs: _Pairs, shape):
+    """The (N, K, 2) slot history from the (P, 2) history of the pairs (zero in other slots)."""
+    n, k = shape
+    return jnp.zeros((n * k, 2), hist.dtype).at[pairs.sel].set(hist, mode="drop").reshape(n, k, 2)
+
+
+def _pair_forces(c: _Consts, fr: bool, state: DEMState, i, pf, hist, update: bool):
+    """Forces, torques (N,) and new history (P, 2) of one sample from the flat list of pairs
+    (i, pf) (P,) (``pf = N``: empty) with history ``hist`` (P, 2): the force on i is summed and
+    the reaction on j scattered."""
+    n = state.position.shape[0]
     valid = pf < n
     pj = jnp.minimum(pf, n - 1)
     s = state.position
@@ -323,103 +339,33 @@ def _forces(c: _Consts, fr: bool, state: DEMState, update: bool, sel=None) -> DE
     f = jnp.zeros((n, 2)).at[i].add(fij, indices_are_sorted=True).at[pf].add(-fij, mode="drop")
     f = f - c.eta * v
     torque = None
-    contacts = cl
     if fr:
         torque = jnp.zeros(n).at[i].add(out.torque, indices_are_sorted=True).at[pf].add(out.torque_j, mode="drop")
-        if sel is None:
-            history = out.history
-        else:
-            history = jnp.zeros((n * k, 2), out.history.dtype).at[sel].set(out.history, mode="drop")
-        contacts = dataclasses.replace(cl, history=history.reshape(n, k, 2))
-    return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
+    return f, torque, out.history
 
 
-class _Pairs(NamedTuple):
-    """The flat list of the occupied slots of a batch (B lists of P joined into one of B P),
-    fixed between two rebuilds: global slot ``gsel`` (B N K = padding), row particle ``i`` and
-    global partner ``pf`` (B N = empty) over the B N particles, and the sample of each pair."""
+def _forces(c: _Consts, fr: bool, state: DEMState, update: bool, sel=None) -> DEMState:
+    """Forces on the occupied slots ``sel`` (from :func:`select_slots`; None: every slot).
 
-    gsel: jax.Array    # (B P,)
-    i: jax.Array       # (B P,)
-    pf: jax.Array      # (B P,)
-    sample: jax.Array  # (B P,)
-
-
-def _pair_list(states: DEMState, sel) -> _Pairs:
-    """Flat pair list of a batch from its occupied slots ``sel`` (B, P) (:func:`select_slots`)."""
-    cl = states.contacts
-    b, n, k = cl.partner.shape
-    nk = n * k
-    base = jnp.arange(b, dtype=jnp.int32)[:, None]
-    gsel = jnp.where(sel < nk, sel + base * nk, b * nk).reshape(-1)          # (B P) global slot
-    pflat = jnp.where(cl.partner < n, cl.partner + base[:, :, None] * n, b * n).reshape(b * nk)
-    pf = jnp.concatenate([pflat, jnp.full((1,), b * n, pflat.dtype)])[gsel]   # global partner, B N = empty
-    sample = jnp.minimum(gsel // nk, b - 1)
-    i = jnp.minimum(gsel // k, b * n - 1)
-    return _Pairs(gsel, i, pf, sample)
-
-
-def _gather_history(history, pairs: _Pairs):
-    """The (B P, 2) history of the pairs from the (B, N, K, 2) slots."""
-    h = history.reshape(-1, 2)
-    return jnp.concatenate([h, jnp.zeros((1, 2), h.dtype)])[pairs.gsel]
-
-
-def _scatter_history(hist, pairs: _Pairs, shape):
-    """The (B, N, K, 2) slot history from the (B P, 2) history of the pairs (zero elsewhere)."""
-    b, n, k = shape
-    return jnp.zeros((b * n * k, 2), hist.dtype).at[pairs.gsel].set(hist, mode="drop").reshape(b, n, k, 2)
-
-
-def _forces_pairs(c: _Consts, fr: bool, states: DEMState, pairs: _Pairs, hist):
-    """Time-step forces (history increment) of a batch (leading B) on its flat pair list: the
-    same arithmetic as :func:`_forces`, as one flat list of B P pairs over B N particles, so that
-    the gathers and scatters are plain 1-D ones (batched gathers and scatters of ``vmap`` are
-    several times slower on XLA:CPU). ``hist`` (B P, 2) is the history of the pairs; returns the
-    states with the new forces and torques, and the new pair history (the slot history of the
-    states is not touched: see :func:`_scatter_history`)."""
-    b, n = states.position.shape[:2]
-    i, pf, sample = pairs.i, pairs.pf, pairs.sample
-    valid = pf < b * n
-    pj = jnp.minimum(pf, b * n - 1)
-    s = states.position.reshape(b * n, 2)
-    v = states.velocity.reshape(b * n, 2)
-    dx, dy = dc.min_image_dr(s[i] - s[pj], states.side[sample], states.tilt[sample])
-    il = i - sample * n
-    jl = jnp.where(valid, pj - sample * n, n)
-    radi = c.rad[il]
-    radj = c.rad_ext[jl]
-    mi = c.mass[il]
-    mj = c.mass_ext[jl]
-    meff = mi * mj / (mi + mj)
-    law = _law(c, fr)
-    if fr:
-        w = states.omega.reshape(b * n)
-        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[i, 0], v[i, 1], v[pj, 0], v[pj, 1],
-                          w[i], w[pj], hist, c.dt, True)
+    The slots are evaluated as one flat list of pairs (only the occupied ones when ``sel`` is
+    given), the force on i summed and the reaction on j scattered, and the new history written
+    back into the (N, K) slots (empty slots hold zero history)."""
+    cl = state.contacts
+    n, k = cl.partner.shape
+    if sel is None:
+        pf = cl.partner.reshape(n * k)
+        i = jnp.repeat(jnp.arange(n, dtype=jnp.int32), k)
+        hist = cl.history.reshape(n * k, 2) if fr else None
     else:
-        out = slot_forces(law, dx, dy, valid, radi, radj, meff, v[i, 0], v[i, 1], v[pj, 0], v[pj, 1])
-    fij = jnp.stack([out.fx, out.fy], -1)
-    f = jnp.zeros((b * n, 2)).at[i].add(fij, indices_are_sorted=True).at[pf].add(-fij, mode="drop")
-    f = (f - c.eta * v).reshape(b, n, 2)
-    torque = None
+        pairs = _pair_list(cl.partner, sel)
+        i, pf = pairs.i, pairs.pf
+        hist = _gather_history(cl.history, pairs) if fr else None
+    f, torque, hist = _pair_forces(c, fr, state, i, pf, hist, update)
+    contacts = cl
     if fr:
-        torque = jnp.zeros(b * n).at[i].add(out.torque, indices_are_sorted=True) \
-            .at[pf].add(out.torque_j, mode="drop").reshape(b, n)
-    return dataclasses.replace(states, force=f, torque=torque), out.history
-
-
-def _forces_batch(c: _Consts, fr: bool, states: DEMState, sel) -> DEMState:
-    """Time-step forces of a batch on the occupied slots ``sel`` (B, P), the new history written
-    back into the (B, N, K) slots (:func:`_forces_pairs` with the slot layout on both sides)."""
-    cl = states.contacts
-    pairs = _pair_list(states, sel)
-    hist = _gather_history(cl.history, pairs) if fr else None
-    states, hist = _forces_pairs(c, fr, states, pairs, hist)
-    if fr:
-        states = dataclasses.replace(states, contacts=dataclasses.replace(
-            cl, history=_scatter_history(hist, pairs, cl.partner.shape)))
-    return states
+        history = hist.reshape(n, k, 2) if sel is None else _scatter_history(hist, pairs, (n, k))
+        contacts = dataclasses.replace(cl, history=history)
+    return dataclasses.replace(state, force=f, torque=torque, contacts=contacts)
 
 
 def _kick(c: _Consts, fr: bool, state: DEMState) -> DEMState:
@@ -497,6 +443,9 @@ def _select(n_pairs: int, state: DEMState):
     return dataclasses.replace(state, status=status), sel
 
 
+UNROLL = 16
+
+
 @functools.lru_cache(maxsize=None)
 def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
     """The jitted batched chunk of time steps for one static structure.
@@ -504,36 +453,56 @@ def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
     ``n_pairs`` (P) is the length of the flat list of occupied slots the time steps evaluate;
     it is recomputed at every rebuild (and at the start of a chunk) and carried in the loop."""
 
-    select = jax.vmap(lambda x: _select(n_pairs, x))
+    # The samples of a batch are evaluated one after the other (``lax.map``): the working set of
+    # one sample's pair list stays in the cache, where one flat list over the batch (or a vmap)
+    # does not, and costs up to 2x per particle. Between two rebuilds the history lives only in
+    # the pair layout (B, P, 2), carried in the loop; the (B, N, K, 2) slot history is rebuilt
+    # from it at a rebuild (which needs it) and at the end of the chunk.
+    def each(f, *xs):
+        return jax.lax.map(lambda a: f(*a), xs)
 
-    # Between two rebuilds the history lives only in the flat pair layout (B P, 2), carried in
-    # the loop; the (B, N, K, 2) slot history is rebuilt from it at a rebuild (which needs it)
-    # and at the end of the chunk, so a time step touches no (B, N, K) array.
+    def each_unrolled(f, *xs):
+        b = jax.tree_util.tree_leaves(xs)[0].shape[0]
+        if b > UNROLL:
+            g = UNROLL
+            while b % g:
+                g -= 1
+            grouped = jax.tree_util.tree_map(lambda a: a.reshape((b // g, g) + a.shape[1:]), xs)
+            out = jax.lax.map(lambda a: each_unrolled(f, *a), grouped)
+            return jax.tree_util.tree_map(lambda a: a.reshape((b,) + a.shape[2:]), out)
+        outs = [f(*jax.tree_util.tree_map(lambda a: a[k], xs)) for k in range(b)]
+        return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *outs)
+
     def open_pairs(st):
-        """(states without slot history, pair list, pair history) after a (re)build."""
-        st, sel = select(st)
-        pairs = _pair_list(st, sel)
-        if not fr:
-            return st, pairs, None
-        hist = _gather_history(st.contacts.history, pairs)
-        return dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=None)), pairs, hist
+        """(states without slot history, pair lists, pair history) after a (re)build."""
+        def one(x):
+            x, sel = _select(n_pairs, x)
+            pairs = _pair_list(x.contacts.partner, sel)
+            hist = _gather_history(x.contacts.history, pairs) if fr else None
+            return x, pairs, hist
+        st, pairs, hist = each(one, st)
+        if fr:
+            st = dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=None))
+        return st, pairs, hist
 
     def close_pairs(st, pairs, hist):
         if not fr:
             return st
-        history = _scatter_history(hist, pairs, st.contacts.partner.shape)
+        history = each(lambda p, h, x: _scatter_history(h, p, x.shape), pairs, hist, st.contacts.partner)
         return dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=history))
 
     def rebuild(c, a):
-        return open_pairs(jax.vmap(lambda x: _rebuild(c, grid, x))(close_pairs(*a)))
+        return open_pairs(each(lambda x: _rebuild(c, grid, x), close_pairs(*a)))
 
     def body(c, carry):
         st, pairs, hist = carry
         st = jax.vmap(lambda x: _drift(c, _kick(c, fr, x)))(st)
         need = jnp.any(jax.vmap(lambda x: _need(c, x))(st))
         st, pairs, hist = jax.lax.cond(need, lambda a: rebuild(c, a), lambda a: a, (st, pairs, hist))
-        st, hist = _forces_pairs(c, fr, st, pairs, hist)
-        st = jax.vmap(lambda x: _kick(c, fr, x))(st)
+        # only what the forces read is sliced per sample
+        slim = dataclasses.replace(st, force=None, torque=None, contacts=None, strain=None, step=None, status=None)
+        f, torque, hist = each_unrolled(lambda x, p, h: _pair_forces(c, fr, x, p.i, p.pf, h, True), slim, pairs, hist)
+        st = jax.vmap(lambda x: _kick(c, fr, x))(dataclasses.replace(st, force=f, torque=torque))
         return dataclasses.replace(st, step=st.step + 1), pairs, hist
 
     def run_chunk(c, states, n_steps):
