@@ -443,7 +443,7 @@ def _select(n_pairs: int, state: DEMState):
     return dataclasses.replace(state, status=status), sel
 
 
-UNROLL = 16
+UNROLL = 16  # largest group of samples whose force evaluation is unrolled in the chunk
 
 
 @functools.lru_cache(maxsize=None)
@@ -453,11 +453,14 @@ def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
     ``n_pairs`` (P) is the length of the flat list of occupied slots the time steps evaluate;
     it is recomputed at every rebuild (and at the start of a chunk) and carried in the loop."""
 
-    # The samples of a batch are evaluated one after the other (``lax.map``): the working set of
-    # one sample's pair list stays in the cache, where one flat list over the batch (or a vmap)
-    # does not, and costs up to 2x per particle. Between two rebuilds the history lives only in
-    # the pair layout (B, P, 2), carried in the loop; the (B, N, K, 2) slot history is rebuilt
-    # from it at a rebuild (which needs it) and at the end of the chunk.
+    # The samples of a batch are evaluated one after the other, so that the working set of one
+    # sample's pair list stays in the cache (one flat list over the batch, or a vmap, does not,
+    # and cost 2x per particle at B = 4, N = 2000). The forces are unrolled over the samples,
+    # chained by optimization barriers (a lax.map body runs ~1.6x slower on XLA:CPU than the
+    # same code unrolled), in lax.map groups of up to UNROLL samples; rebuilds go through
+    # lax.map. Between two rebuilds the history lives only in the pair layout (B, P, 2), carried
+    # in the loop; the (B, N, K, 2) slot history is rebuilt from it at a rebuild (which needs it)
+    # and at the end of the chunk, so a time step touches no (B, N, K) array.
     def each(f, *xs):
         return jax.lax.map(lambda a: f(*a), xs)
 
@@ -470,7 +473,12 @@ def _compiled_chunk(fr: bool, grid: dc.Grid, n_pairs: int):
             grouped = jax.tree_util.tree_map(lambda a: a.reshape((b // g, g) + a.shape[1:]), xs)
             out = jax.lax.map(lambda a: each_unrolled(f, *a), grouped)
             return jax.tree_util.tree_map(lambda a: a.reshape((b,) + a.shape[2:]), out)
-        outs = [f(*jax.tree_util.tree_map(lambda a: a[k], xs)) for k in range(b)]
+        outs = []
+        for k in range(b):
+            x = jax.tree_util.tree_map(lambda a: a[k], xs)
+            if outs:  # one sample after the other: sample k starts when k - 1 is done
+                x, outs[-1] = jax.lax.optimization_barrier((x, outs[-1]))
+            outs.append(f(*x))
         return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *outs)
 
     def open_pairs(st):
