@@ -5,6 +5,20 @@ from . import _pebble_core as core
 from ._checks import Computed, NotComputedError, RigidityError, array, edges as _edges
 
 
+def edge_input(edges, n_nodes, multiplicity=None):
+    """Checked (n, edges (M, 2) int64, multiplicity (M,) int64 >= 1) of a multigraph."""
+    n = int(n_nodes)
+    if n < 0:
+        raise RigidityError(f"n_nodes = {n_nodes!r} must be >= 0")
+    e = _edges(edges, n)
+    if multiplicity is None:
+        return n, e, np.ones(len(e), dtype=np.int64)
+    mult = array("multiplicity", multiplicity, (len(e),), np.int64)
+    if mult.size and mult.min() < 1:
+        raise RigidityError(f"multiplicity {mult.min()} < 1; every row is at least one edge")
+    return n, e, mult
+
+
 class PebbleGame(Computed):
     """(k, l) pebble game on a multigraph, with Lee & Streinu component detection.
 
@@ -36,16 +50,7 @@ class PebbleGame(Computed):
         self.k, self.l = k, l
 
     def compute(self, edges, n_nodes, multiplicity=None):
-        n = int(n_nodes)
-        if n < 0:
-            raise RigidityError(f"n_nodes = {n_nodes!r} must be >= 0")
-        e = _edges(edges, n)
-        if multiplicity is None:
-            mult = np.ones(len(e), dtype=np.int64)
-        else:
-            mult = array("multiplicity", multiplicity, (len(e),), np.int64)
-            if mult.size and mult.min() < 1:
-                raise RigidityError(f"multiplicity {mult.min()} < 1; every row is at least one edge")
+        n, e, mult = edge_input(edges, n_nodes, multiplicity)
         row = np.repeat(np.arange(len(e)), mult)
         eu = e[row, 0].copy()
         ev = e[row, 1].copy()

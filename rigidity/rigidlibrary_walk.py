@@ -38,7 +38,8 @@ The rule, for a (k, l) game:
 """
 import numpy as np
 
-from ._checks import Computed, NotComputedError, RigidityError, array, edges as _edges
+from ._checks import Computed, NotComputedError, RigidityError
+from .pebble import edge_input
 
 
 class RigidLibraryWalk(Computed):
@@ -152,16 +153,7 @@ class RigidLibraryWalk(Computed):
         return lab
 
     def compute(self, edges, n_nodes, multiplicity=None):
-        n = int(n_nodes)
-        if n < 0:
-            raise RigidityError(f"n_nodes = {n_nodes!r} must be >= 0")
-        e = _edges(edges, n)
-        if multiplicity is None:
-            mult = np.ones(len(e), dtype=np.int64)
-        else:
-            mult = array("multiplicity", multiplicity, (len(e),), np.int64)
-            if mult.size and mult.min() < 1:
-                raise RigidityError(f"multiplicity {mult.min()} < 1; every row is at least one edge")
+        n, e, mult = edge_input(edges, n_nodes, multiplicity)
         rows = np.concatenate([np.flatnonzero(mult > r) for r in range(int(mult.max(initial=1)))])
         self._n = n
         self._I = e[rows, 0].tolist()
