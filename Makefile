@@ -21,7 +21,10 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
-	$(PY) benchmarks/run_all.py
+	$(PY) benchmarks/bench_neighbors.py
+	$(PY) benchmarks/bench_aqs_lammps.py
+	$(PY) benchmarks/bench_dem.py
+	$(PY) benchmarks/bench_rigidity.py
 
 clean:
 	rm -rf out .pytest_cache
