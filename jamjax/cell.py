@@ -12,7 +12,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 
 @jax.tree_util.register_dataclass
@@ -59,19 +58,23 @@ def remap_fractional(s: jax.Array, tilt: jax.Array):
     """Bring the tilt back to [-1/2, 1/2] by lattice-preserving remaps.
 
     Args:
-      s: fractional positions, (N, 2).
-      tilt: scalar cell tilt.
+      s: fractional positions, (N, 2) or batched (B, N, 2).
+      tilt: cell tilt, scalar or (B,).
     Returns:
       ``(s, tilt)`` with the same Cartesian positions (mod the lattice) and |tilt| <= 1/2.
     """
+    tilt = jnp.asarray(tilt)
     shift = jnp.round(tilt)  # number of whole remaps: g -> g - k, s_x -> s_x + k s_y
     tilt = tilt - shift
-    sx = jnp.mod(s[..., 0] + shift * s[..., 1], 1.0)
+    sx = jnp.mod(s[..., 0] + shift[..., None] * s[..., 1], 1.0)
     return jnp.stack([sx, s[..., 1]], -1), tilt
 
 
 def shear_cell(cell: Cell, s: jax.Array, dg) -> tuple[Cell, jax.Array]:
-    """Affine shear step: strain and tilt grow by ``dg`` at fixed ``s``, then remap if needed."""
+    """Affine shear step: strain and tilt grow by ``dg`` at fixed ``s``, then remap if needed.
+
+    Works on one cell and s (N, 2) or on a batched cell (fields (B,)) and s (B, N, 2).
+    """
     tilt = cell.tilt + dg
     s, tilt = remap_fractional(s, tilt)
     return Cell(cell.side, tilt, cell.strain + dg), s
@@ -92,12 +95,3 @@ def to_fractional(x, side, tilt, wrap: bool = True):
     sx = x[..., 0] / side - tilt * sy
     s = jnp.stack([sx, sy], -1)
     return jnp.mod(s, 1.0) if wrap else s
-
-
-def min_image_fractional(ds):
-    """Wrap fractional differences into [-1/2, 1/2)."""
-    return ds - jnp.round(ds)
-
-
-def np_box_matrix(side: float, tilt: float) -> np.ndarray:
-    return np.array([[side, tilt * side], [0.0, side]])

@@ -12,10 +12,6 @@ class InputError(JamjaxError, ValueError):
     """A user-supplied value is impossible or unreachable; the message names it."""
 
 
-class ConvergenceError(JamjaxError, RuntimeError):
-    """A solver did not converge and the caller asked for an exception."""
-
-
 def check_tolerance(name: str, value: float, scale: float = 1.0, factor: float = 10.0) -> float:
     """Refuse a tolerance below ``factor * eps(float64) * scale``.
 

@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jamjax import lammps_io
-from jamjax.cell import box_matrix, remap_fractional, to_cartesian, to_fractional
+from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian, to_fractional
 from jamjax.errors import InputError
 from jamjax.minimize import Minimizer
 from jamjax.neighbors import NeighborManager
@@ -190,8 +190,8 @@ def run(scene, out_dir, *, resume: bool = False, progress: bool = True, log=prin
     bar = tqdm(total=n_steps + 1, initial=step0, disable=not progress, desc="AQS", unit="step")
     for step in range(step0, n_steps + 1):
         if step > 0:
-            s, t = jnp.vectorize(remap_fractional, signature="(n,2),()->(n,2),()")(s, jnp.asarray(tilt) + pc["dg"])
-            tilt, strain = np.asarray(t), strain + pc["dg"]
+            cell, s = shear_cell(Cell(sides, jnp.asarray(tilt), jnp.asarray(strain)), s, pc["dg"])
+            tilt, strain = np.asarray(cell.tilt), np.asarray(cell.strain)
         tilts = jnp.asarray(tilt)
         x = to_cartesian(s, sides[:, None], tilts[:, None])
         res = minimizer.minimize(x, sides, tilts)

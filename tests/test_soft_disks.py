@@ -199,3 +199,17 @@ def test_cell_too_small_after_compression_is_reallocated():
     box = box_matrix(side, 0.5)
     np.testing.assert_allclose(soft_disks.forces(x, radii, box, pairs), soft_disks.forces(x, radii, box, None),
                                rtol=0, atol=1e-14)
+
+
+def test_batched_shear_step_equals_single_cells():
+    from jamjax.cell import Cell, shear_cell
+
+    s = jnp.stack([jnp.asarray(jamjax.random_packing(16, 0.8, seed=b).positions) for b in range(3)])
+    tilts = jnp.array([0.499, -0.2, 0.3])
+    cell, s2 = shear_cell(Cell(jnp.full(3, 5.0), tilts, tilts + 2.0), s, 0.002)
+    for b in range(3):
+        c1, s1 = shear_cell(Cell(jnp.asarray(5.0), tilts[b], tilts[b] + 2.0), s[b], 0.002)
+        np.testing.assert_array_equal(s2[b], s1)
+        assert float(cell.tilt[b]) == float(c1.tilt) and float(cell.strain[b]) == float(c1.strain)
+    assert abs(float(cell.tilt[0]) + 0.499) < 1e-12  # remapped past 1/2, strain kept
+    assert float(cell.strain[0]) == pytest.approx(2.501)
