@@ -39,7 +39,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 import jamjax  # noqa: E402,F401
-from jamjax import dem, dem_contacts as dc, lammps_io, packing  # noqa: E402
+from jamjax import dem, lammps_io, packing
+from jamjax.dem import contacts as dc  # noqa: E402
 
 PARAMS = dict(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=1.0, eta=3.0)
 
@@ -86,7 +87,7 @@ def profile(sim, st, pk, step_wall):
     """Cost of one rebuild and of one step inside the jitted loop (occupied slots only), and of
     a force evaluation and a single jitted step on all K slots (``sim.forces``, ``sim.step``)."""
     forces = jax.jit(lambda s: sim.forces(s, True))
-    grid = dc.make_grid(pk.side, pk.radii, sim.params.skin, sim.capacities()["cell"])
+    grid = dc.make_grid(pk.side, pk.radii, sim.params.skin, sim.capacities["cell"])
     rad = jnp.asarray(pk.radii)
     build = jax.jit(lambda s: dc.build(s.position, s.side, s.tilt, rad, sim.params.skin, grid, s.contacts))
     step = sim.step
@@ -130,9 +131,9 @@ def worker(quick):
             s = max(steps // b, 20)
             sim, st, r = bench_jamjax(pk, v, w, b, s)
             print(f"[{c} core(s)] jamjax N={n} B={b}: {r['particle_steps_per_s']:.3g} particle-steps/s "
-                  f"({r['rebuilds']} rebuilds in {s} steps, K={r['capacity_K']}, P={sim.capacities()['P']})",
+                  f"({r['rebuilds']} rebuilds in {s} steps, K={r['capacity_K']}, P={sim.capacities['P']})",
                   file=sys.stderr, flush=True)
-            r["capacity_P"] = sim.capacities()["P"]
+            r["capacity_P"] = sim.capacities["P"]
             case["jamjax"].append(r)
             if b == bs[0] and c == 1:
                 case["profile"] = profile(sim, st, pk, r["wall_s"] / s)

@@ -80,6 +80,24 @@ def shear_cell(cell: Cell, s: jax.Array, dg) -> tuple[Cell, jax.Array]:
     return Cell(cell.side, tilt, cell.strain + dg), s
 
 
+def min_image(ds, side, tilt):
+    """Cartesian minimum-image separation ``(dx, dy)`` of fractional differences ``ds`` (..., 2).
+
+    Valid for |tilt| <= 1/2 and separations below about L / (2 sqrt(1 + tilt^2)).
+    """
+    ds = ds - jnp.round(ds)
+    return side * (ds[..., 0] + tilt * ds[..., 1]), side * ds[..., 1]
+
+
+def displace(s, dx, side, tilt):
+    """Fractional positions ``s`` (..., 2) moved by Cartesian displacements ``dx`` (..., 2),
+    wrapped into [0, 1) (a value that rounds up to 1 becomes 0)."""
+    dsy = dx[..., 1] / side
+    dsx = dx[..., 0] / side - tilt * dsy
+    s = jnp.mod(s + jnp.stack([dsx, dsy], -1), 1.0)
+    return jnp.where(s >= 1.0, 0.0, s)
+
+
 def to_cartesian(s, side, tilt):
     """x = B s for fractional ``s`` (..., 2)."""
     s = jnp.asarray(s)

@@ -187,4 +187,4 @@ def run(scene, out_dir: pathlib.Path, *, resume: bool = False, progress: bool = 
 
 
 def _cell_capacity(sim) -> int:
-    return sim.capacities()["cell"]
+    return sim.capacities["cell"]

@@ -7,8 +7,10 @@ import numpy as np
 import pytest
 
 import jamjax  # noqa: F401
-from jamjax import dem, dem_contacts as dc, packing
-from jamjax.dem_forces import ContactLaw, slot_forces
+from jamjax import dem, packing
+from jamjax.cell import min_image
+from jamjax.dem import contacts as dc
+from jamjax.dem.forces import slot_forces
 from jamjax.errors import InputError
 
 
@@ -48,7 +50,7 @@ def test_head_on_restitution_matches_damped_oscillator():
 
 
 def test_tangential_spring_sticks_below_and_slides_above_coulomb():
-    law = ContactLaw(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=0.5)
+    law = dem.DEMParams(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=0.5)
     dt, u = 0.01, 0.1  # i slides along +y over j at speed u, fixed overlap 0.1
     delta = 0.1
     dx, dy = jnp.array(1.0 - delta), jnp.array(0.0)
@@ -140,12 +142,12 @@ def _slot_outputs(sim, st):
     n = len(sim.radii)
     p = st.contacts.partner
     pj = jnp.minimum(p, n - 1)
-    dx, dy = dc.min_image_dr(st.position[:, None, :] - st.position[pj], st.side, st.tilt)
+    dx, dy = min_image(st.position[:, None, :] - st.position[pj], st.side, st.tilt)
     rad = jnp.asarray(sim.radii)
     m = jnp.asarray(packing.masses(sim.radii))
     meff = m[:, None] * m[pj] / (m[:, None] + m[pj])
     v, w = st.velocity, st.omega
-    return slot_forces(sim.params.law, dx, dy, p < n, rad[:, None], rad[pj], meff, v[:, None, 0],
+    return slot_forces(sim.params, dx, dy, p < n, rad[:, None], rad[pj], meff, v[:, None, 0],
                        v[:, None, 1], v[pj][..., 0], v[pj][..., 1], w[:, None], w[pj],
                        st.contacts.history, sim.dt, False)
 

@@ -13,7 +13,7 @@ than 3 cells a side) use all pairs. On a rebuild the history of every pair is lo
 partner index in the old slots and carried over; a pair that touched (non-zero history) and is
 missing from the new list raises the ``lost`` flag, and a particle with more candidates than K (or
 a grid cell with more particles than its capacity) raises ``overflow``: the host loop must then
-grow the capacities and redo the chunk (see :func:`jamjax.dem.run`). A run never continues on a
+grow the capacities and redo the chunk (see :meth:`jamjax.dem.Simulator.run`). A run never continues on a
 truncated list.
 """
 from __future__ import annotations
@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jamjax.cell import min_image
 from jamjax.errors import InputError
 
 
@@ -88,12 +89,6 @@ def make_grid(side: float, radii, skin: float, cell_capacity: int) -> Grid:
     return Grid(nx, ny, int(cell_capacity))
 
 
-def min_image_dr(ds, side, tilt):
-    """Cartesian minimum-image separation of fractional differences ``ds`` (..., 2)."""
-    ds = ds - jnp.round(ds)
-    return side * (ds[..., 0] + tilt * ds[..., 1]), side * ds[..., 1]
-
-
 def _cell_index(s, grid: Grid):
     ix = jnp.clip(jnp.floor(s[:, 0] * grid.nx).astype(jnp.int32), 0, grid.nx - 1)
     iy = jnp.clip(jnp.floor(s[:, 1] * grid.ny).astype(jnp.int32), 0, grid.ny - 1)
@@ -133,7 +128,7 @@ def build(s, side, tilt, radii, skin: float, grid: Grid, old: ContactList) -> Co
     cand, max_cell = _candidates(s, grid)
     idx = jnp.arange(n, dtype=jnp.int32)[:, None]
     cj = jnp.minimum(cand, n - 1)
-    dx, dy = min_image_dr(s[:, None, :] - s[cj], side, tilt)
+    dx, dy = min_image(s[:, None, :] - s[cj], side, tilt)
     reach = radii[:, None] + radii[cj] + skin
     ok = (cand < n) & (cand > idx) & (dx * dx + dy * dy < reach * reach)
     key = jnp.where(ok, cand, n)
@@ -155,7 +150,7 @@ def build(s, side, tilt, radii, skin: float, grid: Grid, old: ContactList) -> Co
         # a touching pair (non-zero history) still within reach must have found its slot; one
         # that moved out of reach (a large affine step) has broken and is dropped, as in LAMMPS
         oj = jnp.minimum(old.partner, n - 1)
-        odx, ody = min_image_dr(s[:, None, :] - s[oj], side, tilt)
+        odx, ody = min_image(s[:, None, :] - s[oj], side, tilt)
         oreach = radii[:, None] + radii[oj] + skin
         held = jnp.any(old.history != 0.0, axis=-1) & (old.partner < n) & (odx * odx + ody * ody < oreach * oreach)
         found = jnp.any(match, axis=1)
@@ -190,7 +185,7 @@ def resize(contacts: ContactList, capacity: int) -> ContactList:
 
 def needs_rebuild(s, side, tilt, contacts: ContactList, skin: float):
     """Some particle moved more than skin/2 since the last build (same cell)."""
-    dx, dy = min_image_dr(s - contacts.reference, side, tilt)
+    dx, dy = min_image(s - contacts.reference, side, tilt)
     return jnp.max(dx * dx + dy * dy) > (0.5 * skin) ** 2
 
 

@@ -7,68 +7,16 @@ jamjax and LAMMPS agree to round-off.
 
 Everything here is elementwise over contact *slots*: arrays of any shape (in jamjax, (N, K): K
 candidate partners per particle, each pair held once). ``d = x_i - x_j`` is the minimum-image
-separation; j gets the opposite force and the torque ``torque_j``.
+separation; j gets the opposite force and the torque ``torque_j``. The parameters come from
+:class:`jamjax.dem.DEMParams` (numbers or traced arrays).
 """
 from __future__ import annotations
 
-import dataclasses
 from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from jamjax.errors import InputError
-
-
-@dataclasses.dataclass(frozen=True)
-class ContactLaw:
-    """Parameters of the force law (static, hashable).
-
-    Attributes:
-      kn: normal stiffness (force / length).
-      kt: tangential stiffness (force / length); must be > 0 when ``frictional``.
-      gn: normal damping rate (1 / time); the normal dashpot is ``meff gn v_n``.
-      gt: tangential damping rate (1 / time); LAMMPS' ``NULL`` means ``gn / 2``.
-      mu: Coulomb friction coefficient (mu = 0 is a valid frictional law: no tangential force).
-      frictional: carry tangential history and rotations. ``False`` is the frictionless DEM
-        model: normal forces only, no history, no torques.
-    """
-
-    kn: float = 2.0
-    kt: float = 2.0
-    gn: float = 3.0
-    gt: float = 1.5
-    mu: float = 1.0
-    frictional: bool = True
-
-    def values(self) -> LawValues:
-        return LawValues(self.kn, self.kt, self.gn, self.gt, self.mu, self.frictional)
-
-    def __post_init__(self):
-        for name in ("kn", "kt", "gn", "gt", "mu"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not float(v) == float(v) \
-                    or abs(float(v)) == float("inf"):
-                raise InputError(f"{name} = {v!r}: expected a finite number")
-            object.__setattr__(self, name, float(v))
-            if float(v) < 0:
-                raise InputError(f"{name} = {v}: must be >= 0")
-        if self.kn <= 0:
-            raise InputError(f"kn = {self.kn}: the normal stiffness must be > 0")
-        if self.frictional and self.kt <= 0:
-            raise InputError(
-                f"kt = {self.kt}: a frictional contact law needs kt > 0 (the history is rescaled by "
-                f"1/kt); use frictional=False for a frictionless model")
-
-
-class LawValues(NamedTuple):
-    """The numbers of a :class:`ContactLaw` as (possibly traced) arrays, ``frictional`` static."""
-
-    kn: jnp.ndarray
-    kt: jnp.ndarray
-    gn: jnp.ndarray
-    gt: jnp.ndarray
-    mu: jnp.ndarray
-    frictional: bool
+from jamjax.dem.params import DEMParams
 
 
 class SlotForces(NamedTuple):
@@ -96,12 +44,12 @@ def _safe_norm(a, b):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
 
 
-def slot_forces(law: ContactLaw, dx, dy, valid, radi, radj, meff, vix, viy, vjx, vjy,
+def slot_forces(law: DEMParams, dx, dy, valid, radi, radj, meff, vix, viy, vjx, vjy,
                 wi=None, wj=None, history=None, dt=0.0, update_history: bool = True) -> SlotForces:
     """Contact forces on ``i`` from ``j`` for every slot.
 
     Args:
-      law: the contact law (:class:`ContactLaw` or :class:`LawValues`).
+      law: the parameters (:class:`jamjax.dem.DEMParams`; kn, kt, gn, gt, mu and frictional are used).
       dx, dy: ``x_i - x_j`` (minimum image), shape S.
       valid: bool S, the slot holds a real partner.
       radi, radj, meff: radii and effective mass ``m_i m_j / (m_i + m_j)``, shape S.

@@ -1,0 +1,143 @@
+"""The jitted batched DEM functions for one static structure (grid and pair-list size).
+
+:func:`compiled` returns a :class:`Compiled` named tuple; it is cached, so every simulator of
+the same N, capacities and structure shares one compilation (parameters, particle constants and
+dt are run-time arguments).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jamjax.dem import contacts as dc
+from jamjax.dem import integrate as ig
+from jamjax.dem.state import DEMState, Status
+
+UNROLL = 16  # largest group of samples whose force evaluation is unrolled in the chunk
+
+
+class Compiled(NamedTuple):
+    """Jitted functions of (params, particles, ...): ``chunk(p, q, states, n_steps)``,
+    ``affine(p, q, states, dg)``, ``setup(p, q, states)`` (batched); ``step(p, q, state)``,
+    ``diagnostics(p, q, state)`` (one sample)."""
+
+    chunk: Callable
+    affine: Callable
+    setup: Callable
+    step: Callable
+    diagnostics: Callable
+
+
+def _select(n_pairs: int, state: DEMState):
+    """(state with OVERFLOW set if the occupied slots exceed P, flat occupied-slot indices)."""
+    sel, over = ig.select_slots(state.contacts.partner, n_pairs)
+    status = state.status | jnp.where(over, int(Status.OVERFLOW), 0).astype(jnp.int32)
+    return dataclasses.replace(state, status=status), sel
+
+
+def _each(f, *xs):
+    return jax.lax.map(lambda a: f(*a), xs)
+
+
+def _each_unrolled(f, *xs):
+    """``f`` on every sample, one after the other, unrolled in groups of up to UNROLL."""
+    b = jax.tree_util.tree_leaves(xs)[0].shape[0]
+    if b > UNROLL:
+        g = UNROLL
+        while b % g:
+            g -= 1
+        grouped = jax.tree_util.tree_map(lambda a: a.reshape((b // g, g) + a.shape[1:]), xs)
+        out = jax.lax.map(lambda a: _each_unrolled(f, *a), grouped)
+        return jax.tree_util.tree_map(lambda a: a.reshape((b,) + a.shape[2:]), out)
+    outs = []
+    for k in range(b):
+        x = jax.tree_util.tree_map(lambda a: a[k], xs)
+        if outs:  # one sample after the other: sample k starts when k - 1 is done
+            x, outs[-1] = jax.lax.optimization_barrier((x, outs[-1]))
+        outs.append(f(*x))
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *outs)
+
+
+def _chunk_fn(grid: dc.Grid, n_pairs: int):
+    """The batched chunk of time steps (not jitted).
+
+    ``n_pairs`` (P) is the length of the flat list of occupied slots the time steps evaluate;
+    it is recomputed at every rebuild (and at the start of a chunk) and carried in the loop.
+
+    The samples of a batch are evaluated one after the other, so that the working set of one
+    sample's pair list stays in the cache (one flat list over the batch, or a vmap, does not,
+    and cost 2x per particle at B = 4, N = 2000). The forces are unrolled over the samples,
+    chained by optimization barriers (a lax.map body runs ~1.6x slower on XLA:CPU than the
+    same code unrolled), in lax.map groups of up to UNROLL samples; rebuilds go through
+    lax.map. Between two rebuilds the history lives only in the pair layout (B, P, 2), carried
+    in the loop; the (B, N, K, 2) slot history is rebuilt from it at a rebuild (which needs it)
+    and at the end of the chunk, so a time step touches no (B, N, K) array.
+    """
+
+    def open_pairs(p, st):
+        """(states without slot history, pair lists, pair history) after a (re)build."""
+        def one(x):
+            x, sel = _select(n_pairs, x)
+            pairs = ig.pair_list(x.contacts.partner, sel)
+            hist = ig.gather_history(x.contacts.history, pairs) if p.frictional else None
+            return x, pairs, hist
+        st, pairs, hist = _each(one, st)
+        if p.frictional:
+            st = dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=None))
+        return st, pairs, hist
+
+    def close_pairs(p, st, pairs, hist):
+        if not p.frictional:
+            return st
+        history = _each(lambda pr, h, x: ig.scatter_history(h, pr, x.shape), pairs, hist, st.contacts.partner)
+        return dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=history))
+
+    def rebuild(p, q, a):
+        return open_pairs(p, _each(lambda x: ig.rebuild(p, q, grid, x), close_pairs(p, *a)))
+
+    def body(p, q, carry):
+        st, pairs, hist = carry
+        st = jax.vmap(lambda x: ig.drift(p, ig.kick(p, q, x)))(st)
+        need = jnp.any(jax.vmap(lambda x: ig.need_rebuild(p, x))(st))
+        st, pairs, hist = jax.lax.cond(need, lambda a: rebuild(p, q, a), lambda a: a, (st, pairs, hist))
+        # only what the forces read is sliced per sample
+        slim = dataclasses.replace(st, force=None, torque=None, contacts=None, step=None, status=None)
+        f, torque, hist = _each_unrolled(lambda x, pr, h: ig.pair_forces(p, q, x, pr.i, pr.pf, h, True),
+                                         slim, pairs, hist)
+        st = jax.vmap(lambda x: ig.kick(p, q, x))(dataclasses.replace(st, force=f, torque=torque))
+        return dataclasses.replace(st, step=st.step + 1), pairs, hist
+
+    def run_chunk(p, q, states, n_steps):
+        carry = jax.lax.fori_loop(0, n_steps, lambda _, a: body(p, q, a), open_pairs(p, states))
+        return jax.vmap(ig.finite)(close_pairs(p, *carry))
+
+    return run_chunk
+
+
+@functools.lru_cache(maxsize=None)
+def compiled(grid: dc.Grid, n_pairs: int) -> Compiled:
+    """Jitted batched functions for one static structure (shared by all simulators)."""
+    return Compiled(
+        chunk=jax.jit(_chunk_fn(grid, n_pairs)),
+        affine=jax.jit(lambda p, q, states, dg: jax.vmap(lambda st: ig.affine(p, q, grid, st, dg))(states)),
+        setup=jax.jit(lambda p, q, states: jax.vmap(lambda st: ig.setup(p, q, grid, st))(states)),
+        step=jax.jit(lambda p, q, st: ig.step(p, q, grid, st)),
+        diagnostics=jax.jit(ig.diagnostics),
+    )
+
+
+@functools.lru_cache(maxsize=None)
+def sharded_chunk(grid: dc.Grid, n_pairs: int, n_devices: int) -> Callable:
+    """The chunk with the batch split over ``n_devices`` local devices (e.g. CPU devices from
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=D``): each device runs its samples
+    independently (its own rebuild decisions; no communication inside the chunk)."""
+    from jax.sharding import Mesh, PartitionSpec as P
+
+    mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
+    return jax.jit(jax.shard_map(_chunk_fn(grid, n_pairs), mesh=mesh, in_specs=(P(), P(), P("batch"), P()),
+                                 out_specs=P("batch"), check_vma=False))

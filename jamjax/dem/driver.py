@@ -1,0 +1,222 @@
+"""The batched DEM driver: :func:`simulator` builds the functions of one model, and the host
+loops that run jitted chunks, grow the capacities on overflow and redo the chunk."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jamjax.capacities import Capacities
+from jamjax.cell import Cell, min_image
+from jamjax.dem import contacts as dc
+from jamjax.dem import integrate as ig
+from jamjax.dem.compiled import compiled, sharded_chunk
+from jamjax.dem.forces import slot_forces
+from jamjax.dem.params import DEMParams, choose_dt
+from jamjax.dem.state import DEMState, Diagnostics, Status
+from jamjax.errors import InputError, JamjaxError
+from jamjax.packing import masses
+
+_TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
+
+
+class CapacityError(JamjaxError, RuntimeError):
+    """The contact capacities kept overflowing: the state is probably not physical."""
+
+
+class Simulator(NamedTuple):
+    """Functions of one DEM model (see :func:`simulator`).
+
+    init(position, tilt=0., velocity=None, omega=None, strain=None) -> DEMState (one sample)
+    setup(state) -> state            LAMMPS run-setup forces (no history increment, cap applied)
+    step(state) -> state             one time step of one sample (jittable; rebuilds via cond)
+    affine(states, dg) -> states     strain step + setup, batched, host side (handles overflow)
+    run(states, n_steps, chunk=...) -> states   batched host loop (handles overflow)
+    diagnostics(state) -> Diagnostics           one sample (vmap for a batch)
+    forces(state, update_history=False) -> state   pure force evaluation on the current list
+    capacities: the :class:`jamjax.capacities.Capacities` (``K`` slots per particle, ``cell``
+      grid-cell capacity, ``P`` occupied slots evaluated per step), as grown so far
+    params: the checked parameters with the resolved dt (float leaves); particles: the
+      per-particle constants (:class:`jamjax.dem.integrate.Particles`).
+    """
+
+    init: Callable
+    setup: Callable
+    step: Callable
+    affine: Callable
+    run: Callable
+    diagnostics: Callable
+    params: DEMParams
+    dt: float
+    radii: np.ndarray
+    forces: Callable
+    capacities: Capacities
+    particles: ig.Particles
+
+
+def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: int | None = None,
+              cell_capacity: int | None = None, pair_capacity: int | None = None) -> Simulator:
+    """Build the DEM functions for disks of ``radii`` (N,) in a box of side ``side``.
+
+    ``capacity`` (K slots per particle), ``cell_capacity`` and ``pair_capacity`` (P) start small
+    and grow on demand; pass them to fix the initial allocation (a resumed run passes the ones it
+    had). Compiled code is shared between simulators of the same N, capacities and structure
+    (frictional or not): the parameters and dt are run-time values.
+    """
+    radii = np.asarray(radii, np.float64)
+    if radii.ndim != 1 or radii.shape[0] < 2:
+        raise InputError(f"radii shape {radii.shape}: expected (N,) with N >= 2")
+    params = params.checked()
+    params = dataclasses.replace(params, dt=choose_dt(radii, params))
+    fr = params.frictional
+    n = radii.shape[0]
+    side = float(side)
+    grid0 = dc.make_grid(side, radii, params.skin, 1)
+    if grid0.nx:
+        cell_area = (side / grid0.nx) * (side / grid0.ny)
+        cell_capacity = cell_capacity or int(math.ceil(2.0 * cell_area / (math.pi * radii.min() ** 2))) + 2
+    caps = Capacities(K=int(capacity or 8), cell=int(cell_capacity or 0), P=int(pair_capacity or 0))
+    p_arr = params.arrays()
+    q = ig.particles(radii)
+
+    def grid() -> dc.Grid:
+        return dc.Grid(grid0.nx, grid0.ny, caps["cell"]) if grid0.nx else grid0
+
+    def fns() -> "compiled":
+        return compiled(grid(), caps["P"])
+
+    def chunk_fn(batch: int):
+        d = jax.local_device_count()
+        if d > 1 and batch >= d and batch % d == 0:
+            return sharded_chunk(grid(), caps["P"], d)
+        return fns().chunk
+
+    def fit_pairs(states: DEMState) -> None:
+        """Size P (flat occupied slots) for these states: 1.25 x the largest count + 16, in 64s."""
+        count = int(np.max(np.sum(np.asarray(states.contacts.partner) < n, axis=(-2, -1))))
+        caps.fit("P", count, factor=1.25, add=16, multiple=64)
+
+    def grow(states: DEMState, bad) -> None:
+        caps.grow("K", int(np.max(np.asarray(states.contacts.max_candidates)[bad])), min_step=2, add=1)
+        # the occupied-slot count may have peaked earlier in the chunk: grow P as well
+        caps.grow("P", caps["P"], min_step=0, multiple=64)
+        fit_pairs(jax.tree_util.tree_map(lambda a: a[bad], states))
+        if grid0.nx:
+            caps.grow("cell", int(np.max(np.asarray(states.contacts.max_cell)[bad])), add=1)
+
+    def fit(states: DEMState) -> DEMState:
+        fit_pairs(states)
+        if states.contacts.capacity < caps["K"]:
+            states = dataclasses.replace(states, contacts=dc.resize(states.contacts, caps["K"]))
+        return states
+
+    def guarded(fn, states: DEMState, *args) -> DEMState:
+        """Run ``fn`` on a batch; on overflow grow the capacities and redo from ``states``."""
+        for _ in range(12):
+            states = fit(states)
+            out = fn(states, *args)
+            st = np.asarray(out.status)
+            bad = ((st & _TRANSIENT) != 0) & ((st & int(Status.NONFINITE)) == 0)
+            if not bad.any():
+                return dataclasses.replace(out, status=jnp.asarray((st & ~_TRANSIENT).astype(np.int32)))
+            grow(out, bad)
+        raise CapacityError(
+            f"contact capacities kept overflowing after 12 enlargements ({caps}): particles are piling up "
+            f"(a state far from physical, e.g. a time step too large or overlaps too deep)")
+
+    def run(states: DEMState, n_steps: int, chunk: int = 1000) -> DEMState:
+        """Advance a batch (leading B) by ``n_steps`` time steps in jitted chunks."""
+        n_steps = int(n_steps)
+        if n_steps < 0:
+            raise InputError(f"n_steps = {n_steps}: must be >= 0")
+        done = 0
+        while done < n_steps:
+            m = min(int(chunk), n_steps - done)
+            states = guarded(lambda st, m_: chunk_fn(st.step.shape[0])(p_arr, q, st, m_), states, jnp.int32(m))
+            done += m
+        return states
+
+    def affine(states: DEMState, dg) -> DEMState:
+        """Affine strain step ``dg`` of a batch (positions only), remap, rebuild, setup forces."""
+        return guarded(lambda st, d: fns().affine(p_arr, q, st, d), states, jnp.asarray(dg, jnp.float64))
+
+    def setup(state: DEMState) -> DEMState:
+        """Setup forces (rebuilds the list first); one sample or a batch (leading B)."""
+        batched = state.step.ndim == 1
+        states = state if batched else jax.tree_util.tree_map(lambda a: a[None], state)
+        out = guarded(lambda st: fns().setup(p_arr, q, st), states)
+        return out if batched else jax.tree_util.tree_map(lambda a: a[0], out)
+
+    def init(position, tilt=0.0, velocity=None, omega=None, strain=None) -> DEMState:
+        s = jnp.asarray(position, jnp.float64)
+        if s.shape != (n, 2):
+            raise InputError(f"position shape {s.shape}: expected ({n}, 2) fractional coordinates")
+        tilt = float(tilt)
+        if abs(tilt) > 0.5 + 1e-12:
+            raise InputError(f"tilt = {tilt}: remap the cell to |tilt| <= 1/2 first")
+        v = jnp.zeros((n, 2)) if velocity is None else jnp.asarray(velocity, jnp.float64)
+        if v.shape != (n, 2):
+            raise InputError(f"velocity shape {v.shape}: expected ({n}, 2)")
+        w = None
+        if fr:
+            w = jnp.zeros(n) if omega is None else jnp.asarray(omega, jnp.float64)
+            if w.shape != (n,):
+                raise InputError(f"omega shape {w.shape}: expected ({n},)")
+        s = jnp.mod(s, 1.0)
+        state = DEMState(
+            position=jnp.where(s >= 1.0, 0.0, s), velocity=v, omega=w, force=jnp.zeros((n, 2)),
+            torque=jnp.zeros(n) if fr else None, cell=Cell.square(side, tilt, strain),
+            contacts=dc.empty(n, caps["K"], fr), step=jnp.int64(0), status=jnp.int32(0))
+        return setup(state)
+
+    def step(state: DEMState) -> DEMState:
+        """One time step of one sample (jitted; a rebuild through ``lax.cond``; no overflow
+        handling: check ``state.status`` or use :func:`run`)."""
+        return fns().step(p_arr, q, state)
+
+    def diagnostics(state: DEMState) -> Diagnostics:
+        return fns().diagnostics(p_arr, q, state)
+
+    def forces(state: DEMState, update_history: bool = False) -> DEMState:
+        """Forces and torques of one sample on its current candidate list (pure, differentiable
+        where the force law is smooth; no rebuild, so the list must be current)."""
+        return ig.forces(p_arr, q, state, update_history)
+
+    return Simulator(init, setup, step, affine, run, diagnostics, params, params.dt, radii, forces, caps, q)
+
+
+def contact_forces(sim: Simulator, state: DEMState) -> dict:
+    """Host-side per-contact table of one sample: pairs i < j, f_n and f_t magnitudes, mobilized.
+
+    Uses the stored history and the current velocities (no increment): the forces of a setup.
+    Returns NumPy arrays ``i, j`` (M,) int, ``fn, ft`` (M,) float, ``mobilized`` (M,) bool.
+    """
+    radii = sim.radii
+    n = radii.shape[0]
+    c = state.contacts
+    p = np.asarray(c.partner)
+    pj = np.minimum(p, n - 1)
+    s = jnp.asarray(state.position)
+    dx, dy = min_image(s[:, None, :] - s[pj], state.cell.side, state.cell.tilt)
+    m = masses(radii)
+    mj = np.where(p < n, m[pj], 1.0)
+    meff = m[:, None] * mj / (m[:, None] + mj)
+    v = np.asarray(state.velocity)
+    kw = {}
+    if sim.params.frictional:
+        w = np.asarray(state.omega)
+        kw = dict(wi=jnp.asarray(w[:, None] + 0 * dx), wj=jnp.asarray(w[pj]), history=c.history,
+                  dt=sim.dt, update_history=False)
+    out = slot_forces(sim.params, dx, dy, jnp.asarray(p < n), jnp.asarray(radii[:, None] + 0 * dx),
+                      jnp.asarray(np.where(p < n, radii[pj], 0.0)), jnp.asarray(meff),
+                      jnp.asarray(v[:, None, 0] + 0 * dx), jnp.asarray(v[:, None, 1] + 0 * dx),
+                      jnp.asarray(v[pj][..., 0]), jnp.asarray(v[pj][..., 1]), **kw)
+    touch = np.asarray(out.touch) & (np.arange(n)[:, None] < p)
+    i, k = np.nonzero(touch)
+    fn = np.asarray(out.fn_mag)[i, k]
+    ft = np.asarray(out.ft_mag)[i, k]
+    return {"i": i, "j": p[i, k], "fn": fn, "ft": ft, "mobilized": ft > sim.params.mu * fn * (1 - 1e-12)}
