@@ -15,7 +15,6 @@ bit-for-bit the same rows and frames.
 from __future__ import annotations
 
 import pathlib
-import time
 
 import jax.numpy as jnp
 import numpy as np
@@ -27,9 +26,9 @@ from jamjax.minimize import Minimizer
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
 from jamjax.packing import bidisperse_radii, box_side, random_packing
-from protocols import prepare
-from protocols.outputs import StepsTable, TrajectoryFile, load_checkpoint, save_checkpoint, versions, write_summary
-from protocols.scene import Field
+from protocols import prepare, runner
+from protocols.runner import Protocol
+from protocols.schema import Field
 
 _pos = dict(lo=0.0, lo_open=True)
 _frac = dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True)
@@ -40,7 +39,7 @@ SCHEMA = {
         "ratio": Field(float, 1.4, **_pos, doc="diameter ratio large / small"),
         "phi": Field(float, 0.845, **_frac, doc="packing fraction of the sheared state"),
         "samples": Field(int, 4, lo=1, doc="independent samples, run as one vmapped batch"),
-        "seed": Field(int, 0, doc="sample b starts from random positions with seed + b"),
+        "seed": Field(int, 0, lo=0, doc="sample b starts from random positions with seed + b"),
     },
     "initial": {
         "lammps_data": Field(str, "", doc="start every sample from this LAMMPS data file (skips preparation)"),
@@ -83,6 +82,10 @@ def _check(cfg):
     p, m = cfg["protocol"], cfg["mechanics"]
     if p["dg"] > 0.05:
         raise InputError(f"protocol.dg = {p['dg']}: a strain step above 0.05 is not quasistatic; use dg <= 0.05")
+    pr = cfg["prepare"]
+    if pr["search_dphi_min"] > pr["search_dphi"]:
+        raise InputError(f"prepare.search_dphi_min = {pr['search_dphi_min']:g} is above prepare.search_dphi = "
+                         f"{pr['search_dphi']:g}: the search would stop before its first halving; lower search_dphi_min")
     if m["contact_tol"] < 10 * m["f_tol"]:
         raise InputError(
             f"mechanics.contact_tol = {m['contact_tol']:g} is within 10x of mechanics.f_tol = {m['f_tol']:g}: "
@@ -145,92 +148,122 @@ def _plot(out_dir: pathlib.Path, table_path: pathlib.Path):
     return path
 
 
-def run(scene, out_dir, *, resume: bool = False, progress: bool = True, log=print) -> dict:
-    """Run an ``aqs`` scene into ``out_dir``; returns the summary dict (also in summary.json)."""
-    from tqdm import tqdm
+class AQS(Protocol):
+    """The ``aqs`` protocol on the runner: one unit is one strain step (affine dg + FIRE)."""
 
-    cfg = scene.config
-    _check(cfg)
-    out_dir = pathlib.Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    sy, me, pc, oc = cfg["system"], cfg["mechanics"], cfg["protocol"], cfg["outputs"]
-    radii = bidisperse_radii(sy["n"], sy["ratio"])
-    B, N = sy["samples"], radii.shape[0]
-    neighbors = NeighborManager(radii, skin=me["skin"], mode=me["neighbor"])
-    minimizer = Minimizer(radii, me["f_tol"], me["max_iterations"], neighbors)
-    n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
-    ck_path = out_dir / "checkpoint.npz"
-    t_start = time.time()
+    kind = "aqs"
+    columns = COLUMNS
+    extendable = Protocol.extendable | {"protocol.gamma_max", "protocol.stop_after_jammed"}
 
-    if resume and ck_path.exists():
-        meta, arr = load_checkpoint(ck_path)
-        if meta["scene"] != scene.to_toml():
-            raise InputError(f"{ck_path}: written by a different scene; run without --resume or use that scene")
-        s, tilt, strain = jnp.asarray(arr["s"]), arr["tilt"], arr["strain"]
-        side = float(meta["side"])
-        info, step0 = meta["info"], meta["step"] + 1
-        jam_strain, first_jam = arr["jam_strain"], arr["first_jam"]
-        neighbors.load_state_dict({k[4:]: v for k, v in arr.items() if k.startswith("nbr_")})
-        table = StepsTable(out_dir / "steps.csv", COLUMNS, keep_rows=meta["rows"])
-        traj = TrajectoryFile(out_dir / "trajectory.h5", radii, np.full(B, side), scene.source, keep_frames=meta["frames"])
-        log(f"resuming at step {step0} from {ck_path}")
-    else:
-        s, side, tilt0, info = _prepared(cfg, scene.directory, minimizer, radii, log)
-        tilt = np.full(B, float(tilt0))
-        strain = tilt.copy()
-        jam_strain = np.full(B, np.nan)  # strain since which the sample has been jammed without a break
-        first_jam = np.full(B, np.nan)
-        table = StepsTable(out_dir / "steps.csv", COLUMNS)
-        traj = TrajectoryFile(out_dir / "trajectory.h5", radii, np.full(B, side), scene.source)
-        step0 = 0
+    def __init__(self, scene, log=print):
+        super().__init__(scene, log)
+        _check(self.cfg)
+        sy, me, pc = self.cfg["system"], self.cfg["mechanics"], self.cfg["protocol"]
+        self.radii = bidisperse_radii(sy["n"], sy["ratio"])
+        self.B = sy["samples"]
+        self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"])
+        self.minimizer = Minimizer(self.radii, me["f_tol"], me["max_iterations"], self.neighbors)
+        self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
+        self.n_failed = np.zeros(self.B, int)
 
-    sides = jnp.full(B, side)
-    n_failed = np.zeros(B, int)
-    last_step = step0 - 1
-    bar = tqdm(total=n_steps + 1, initial=step0, disable=not progress, desc="AQS", unit="step")
-    for step in range(step0, n_steps + 1):
-        if step > 0:
-            cell, s = shear_cell(Cell(sides, jnp.asarray(tilt), jnp.asarray(strain)), s, pc["dg"])
-            tilt, strain = np.asarray(cell.tilt), np.asarray(cell.strain)
-        tilts = jnp.asarray(tilt)
-        x = to_cartesian(s, sides[:, None], tilts[:, None])
-        res = minimizer.minimize(x, sides, tilts)
-        obs = batched_observables(res.x, minimizer.radii, box_matrix(sides, tilts), res.idx, me["contact_tol"])
+    @property
+    def total(self):
+        return self.n_steps
+
+    @property
+    def done(self) -> bool:
+        stop = self.cfg["protocol"]["stop_after_jammed"]
+        return self.step >= self.n_steps or (stop > 0 and bool(np.all(self.strain - self.jam_strain >= stop - 1e-12)))
+
+    def start(self, out_dir):
+        self.s, self.side, tilt0, self.info = _prepared(self.cfg, self.scene.directory, self.minimizer, self.radii,
+                                                        self.log)
+        self.tilt = np.full(self.B, float(tilt0))
+        self.strain = self.tilt.copy()
+        self.jam_strain = np.full(self.B, np.nan)  # strain since which the sample has been jammed without a break
+        self.first_jam = np.full(self.B, np.nan)
+        self.step = 0
+        self._relax()
+
+    def advance(self):
+        self.step += 1
+        cell = Cell(jnp.full(self.B, self.side), jnp.asarray(self.tilt), jnp.asarray(self.strain))
+        cell, self.s = shear_cell(cell, self.s, self.cfg["protocol"]["dg"])
+        self.tilt, self.strain = np.asarray(cell.tilt), np.asarray(cell.strain)
+        self._relax()
+
+    def _relax(self):
+        me, B = self.cfg["mechanics"], self.B
+        sides, tilts = jnp.full(B, self.side), jnp.asarray(self.tilt)
+        res = self.minimizer.minimize(to_cartesian(self.s, sides[:, None], tilts[:, None]), sides, tilts)
+        obs = batched_observables(res.x, self.minimizer.radii, box_matrix(sides, tilts), res.idx, me["contact_tol"])
         obs = {k: np.asarray(v) for k, v in obs.items()}
-        s = to_fractional(res.x, sides[:, None], tilts[:, None])
+        self.s = to_fractional(res.x, sides[:, None], tilts[:, None])
         jammed = obs["energy_per_particle"] > me["e_tol"]
-        first_jam = np.where(np.isnan(first_jam) & jammed, strain, first_jam)
-        jam_strain = np.where(jammed, np.where(np.isnan(jam_strain), strain, jam_strain), np.nan)
-        n_failed += ~res.converged
-        table.append(dict(sample=b, step=step, strain=strain[b], tilt=tilt[b], phi=float(np.sum(np.pi * radii**2) / side**2),
-                          energy_per_particle=obs["energy_per_particle"][b], pressure=obs["pressure"][b],
-                          shear_stress=obs["shear_stress"][b], z=obs["z"][b], z_nr=obs["z_nr"][b],
-                          n_contacts=int(obs["n_contacts"][b]), n_rattlers=int(obs["n_rattlers"][b]),
-                          max_force=res.max_force[b], iterations=int(res.iterations[b]),
-                          converged=bool(res.converged[b]), jammed=bool(jammed[b])) for b in range(B))
-        done = step == n_steps or (pc["stop_after_jammed"] > 0 and np.all(strain - jam_strain >= pc["stop_after_jammed"] - 1e-12))
-        if step % oc["save_every"] == 0 or done:
-            traj.append(step, strain, tilt, np.asarray(to_cartesian(s, sides[:, None], tilts[:, None])))
-        if (step % oc["checkpoint_every"] == 0 and step > 0) or done:
-            nbr = {f"nbr_{k}": v for k, v in neighbors.state_dict().items()}
-            save_checkpoint(ck_path, dict(scene=scene.to_toml(), side=side, info=info, step=step, rows=table.n_rows,
-                                          frames=traj.n_frames),
-                            s=np.asarray(s), tilt=tilt, strain=strain, jam_strain=jam_strain, first_jam=first_jam, **nbr)
-        bar.update(1)
-        bar.set_postfix(strain=f"{strain[0]:.4f}", z_nr=f"{obs['z_nr'].mean():.3f}", jammed=int(jammed.sum()))
-        last_step = step
-        if done:
-            break
-    bar.close()
+        self.first_jam = np.where(np.isnan(self.first_jam) & jammed, self.strain, self.first_jam)
+        self.jam_strain = np.where(jammed, np.where(np.isnan(self.jam_strain), self.strain, self.jam_strain), np.nan)
+        self.n_failed += ~res.converged
+        phi = float(np.sum(np.pi * self.radii**2) / self.side**2)
+        self._rows = [dict(sample=b, step=self.step, strain=self.strain[b], tilt=self.tilt[b], phi=phi,
+                           energy_per_particle=obs["energy_per_particle"][b], pressure=obs["pressure"][b],
+                           shear_stress=obs["shear_stress"][b], z=obs["z"][b], z_nr=obs["z_nr"][b],
+                           n_contacts=int(obs["n_contacts"][b]), n_rattlers=int(obs["n_rattlers"][b]),
+                           max_force=res.max_force[b], iterations=int(res.iterations[b]),
+                           converged=bool(res.converged[b]), jammed=bool(jammed[b])) for b in range(B)]
 
-    summary = dict(scene=scene.config["scene"]["name"], protocol="aqs", samples=B, n=N, phi=sy["phi"],
-                   last_step=last_step, final_strain=np.asarray(strain).tolist(),
-                   first_jamming_strain=[None if np.isnan(v) else float(v) for v in first_jam],
-                   jammed_since_strain=[None if np.isnan(v) else float(v) for v in jam_strain],
-                   unconverged_minimisations_this_session=n_failed.tolist(), neighbor_mode=neighbors.mode,
-                   neighbor_builds=neighbors.stats.builds, neighbor_reallocations=neighbors.stats.reallocations,
-                   wall_seconds_this_session=time.time() - t_start, versions=versions(), **info)
-    if oc["plot"]:
-        summary["figure"] = str(_plot(out_dir, out_dir / "steps.csv"))
-    write_summary(out_dir / "summary.json", summary)
-    return summary
+    def rows(self):
+        return self._rows
+
+    def trajectory(self):
+        return dict(radii=self.radii, sides=np.full(self.B, self.side))
+
+    def frame(self):
+        sides, tilts = jnp.full(self.B, self.side), jnp.asarray(self.tilt)
+        return dict(strain=self.strain, tilt=self.tilt,
+                    positions=np.asarray(to_cartesian(self.s, sides[:, None], tilts[:, None])))
+
+    def checkpoint(self):
+        nbr = {f"nbr_{k}": v for k, v in self.neighbors.state_dict().items()}
+        return (dict(side=self.side, info=self.info),
+                dict(s=np.asarray(self.s), tilt=self.tilt, strain=self.strain, jam_strain=self.jam_strain,
+                     first_jam=self.first_jam, **nbr))
+
+    def restore(self, meta, arr, out_dir):
+        self.s, self.tilt, self.strain = jnp.asarray(arr["s"]), arr["tilt"], arr["strain"]
+        self.side, self.info = float(meta["side"]), meta["info"]
+        self.jam_strain, self.first_jam = arr["jam_strain"], arr["first_jam"]
+        self.neighbors.load_state_dict({k[4:]: v for k, v in arr.items() if k.startswith("nbr_")})
+
+    def summary(self):
+        sy = self.cfg["system"]
+        nan_none = lambda a: [None if np.isnan(v) else float(v) for v in a]  # noqa: E731
+        return dict(samples=self.B, n=int(self.radii.shape[0]), phi=sy["phi"], final_strain=self.strain.tolist(),
+                    first_jamming_strain=nan_none(self.first_jam), jammed_since_strain=nan_none(self.jam_strain),
+                    unconverged_minimisations_this_session=self.n_failed.tolist(), neighbor_mode=self.neighbors.mode,
+                    neighbor_builds=self.neighbors.stats.builds,
+                    neighbor_reallocations=self.neighbors.stats.reallocations, **self.info)
+
+    def problems(self):
+        out = [(b, f"{n} minimisation(s) did not reach max|F| < {self.cfg['mechanics']['f_tol']:g} within "
+                   f"{self.cfg['mechanics']['max_iterations']} iterations (raise mechanics.max_iterations)", True)
+               for b, n in enumerate(self.n_failed) if n]
+        stop = self.cfg["protocol"]["stop_after_jammed"]
+        if stop > 0:
+            for b in range(self.B):
+                if not self.strain[b] - self.jam_strain[b] >= stop - 1e-12:
+                    out.append((b, f"never jammed for {stop:g} strain without a break before protocol.gamma_max = "
+                                   f"{self.cfg['protocol']['gamma_max']:g} (the stop rule was not met)", False))
+        return out
+
+    def finish(self, out_dir):
+        if self.cfg["outputs"]["plot"]:
+            return {"figure": str(_plot(out_dir, out_dir / "steps.csv"))}
+        return {}
+
+
+PROTOCOL = AQS
+
+
+def run(scene, out_dir, *, resume: bool = False, overwrite: bool = False, progress: bool = True, log=print) -> dict:
+    """Run an ``aqs`` scene into ``out_dir``; returns the summary dict (also in summary.json)."""
+    return runner.run(AQS(scene, log), out_dir, resume=resume, overwrite=overwrite, progress=progress)

@@ -1,5 +1,10 @@
-"""Command line: ``jamjax run SCENE --out DIR [--set section.key=value ...] [--resume]``,
-``jamjax demo``, ``jamjax scenes``, ``jamjax rigidity FILE ...``."""
+"""Command line: ``jamjax run SCENE --out DIR [--set section.key=value ...] [--resume | --overwrite]``,
+``jamjax demo``, ``jamjax scenes``, ``jamjax rigidity FILE ...``.
+
+Every failure ends here as one line on stderr (what, which value, what to do) and an exit status:
+2 for bad input, 1 for a run in which a sample failed, 130 for an interrupt; ``--debug`` shows the
+traceback as well.
+"""
 from __future__ import annotations
 
 import argparse
@@ -9,17 +14,30 @@ import sys
 DEMO_SCENE = "frictionless-aqs-small"
 
 
+def _version() -> str:
+    import importlib.metadata as md
+    try:
+        return md.version("jamjax")
+    except md.PackageNotFoundError:
+        return "unknown"
+
+
 def _parser() -> argparse.ArgumentParser:
-    from protocols import cli_rigidity
+    from protocols import cli_rigidity, registry
 
     p = argparse.ArgumentParser(prog="jamjax", description="Shear jamming and rigidity of sheared disks")
+    p.add_argument("--version", action="version", version=f"jamjax {_version()}")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a scene (a TOML file or a bundled scene name)")
+    r = sub.add_parser("run", help="run a scene (a TOML file or a bundled scene name)",
+                       description="Run a scene. Protocols ([protocol] kind): " + registry.describe())
     r.add_argument("scene", help="path to a scene .toml or a bundled scene name (see `jamjax scenes`)")
     r.add_argument("--out", required=True, help="output directory")
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one scene value (TOML syntax); repeatable")
-    r.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    g = r.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
+    g.add_argument("--overwrite", action="store_true", help="replace a run already in DIR")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     d = sub.add_parser("demo", help=f"run the bundled {DEMO_SCENE} scene, analyse the rigidity of every saved "
                                     "frame, and say where the results and figures are")
@@ -30,12 +48,44 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _run_scene(name, out, overrides, resume, progress) -> dict:
+def _run_scene(name, out, overrides, resume, progress, overwrite=False) -> dict:
     import jamjax  # noqa: F401  (float64 on)
-    from protocols import scene as scene_mod
+    from protocols import registry, runner, scene as scene_mod
 
     sc = scene_mod.load(name, overrides)
-    return scene_mod.runner(sc)(sc, pathlib.Path(out), resume=resume, progress=progress)
+    protocol = registry.protocol(sc.kind)(sc)
+    return runner.run(protocol, pathlib.Path(out), resume=resume, overwrite=overwrite, progress=progress)
+
+
+def _commands(args) -> int:
+    if args.command == "scenes":
+        from protocols.scene import bundled_scenes, load
+        for name in bundled_scenes():
+            print(f"{name:30s} {load(name).config['scene']['description']}")
+        return 0
+    if args.command == "rigidity":
+        from protocols import cli_rigidity
+        return cli_rigidity.run(args)
+    if args.command == "run":
+        summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite)
+    else:
+        summary = _run_scene(DEMO_SCENE, args.out, args.set, False, True, overwrite=True)
+        from protocols import rigidity_steps
+        out = pathlib.Path(args.out)
+        rows = rigidity_steps.analyse_trajectory(out / "trajectory.h5", out / "rigidity.csv")
+        figs = rigidity_steps.plot_rigidity(rows, out / "trajectory.h5", out)
+        print(f"rigidity: {out / 'rigidity.csv'} ((2,2) pebble game on every saved frame)")
+        print("figures: " + ", ".join(map(str, figs)))
+    out = pathlib.Path(args.out)
+    print(f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, "
+          f"{out / 'summary.json'}")
+    if summary.get("figure"):
+        print(f"figure:  {summary['figure']}")
+    if summary.get("failed_samples"):
+        print(f"jamjax: run finished with failed samples {summary['failed_samples']}: see the lines above and "
+              f"{out / 'summary.json'} (problems)", file=sys.stderr)
+        return 1
+    return 0
 
 
 def main(argv=None) -> int:
@@ -43,33 +93,22 @@ def main(argv=None) -> int:
     from jamjax.errors import JamjaxError
 
     try:
-        if args.command == "scenes":
-            from protocols.scene import bundled_scenes, load
-            for name in bundled_scenes():
-                print(f"{name:28s} {load(name).config['scene']['description']}")
-            return 0
-        if args.command == "rigidity":
-            from protocols import cli_rigidity
-            return cli_rigidity.run(args)
-        if args.command == "run":
-            summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress)
-        else:
-            summary = _run_scene(DEMO_SCENE, args.out, args.set, False, True)
-            from protocols import rigidity_steps
-            out = pathlib.Path(args.out)
-            rows = rigidity_steps.analyse_trajectory(out / "trajectory.h5", out / "rigidity.csv")
-            figs = rigidity_steps.plot_rigidity(rows, out / "trajectory.h5", out)
-            print(f"rigidity: {out / 'rigidity.csv'} ((2,2) pebble game on every saved frame)")
-            print("figures: " + ", ".join(map(str, figs)))
-        out = pathlib.Path(args.out)
-        print(f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, "
-              f"{out / 'summary.json'}")
-        if summary.get("figure"):
-            print(f"figure:  {summary['figure']}")
-        return 0
-    except (JamjaxError, ValueError) as e:
+        return _commands(args)
+    except KeyboardInterrupt:
+        print("jamjax: interrupted; a run that had started wrote a checkpoint: continue it with the same "
+              "command and --resume", file=sys.stderr)
+        return 130
+    except (JamjaxError, ValueError, OSError) as e:
+        if args.debug:
+            raise
         print(f"jamjax: error: {e}", file=sys.stderr)
         return 2
+    except Exception as e:  # the last line of defence: one line, never a traceback without --debug
+        if args.debug:
+            raise
+        print(f"jamjax: internal error: {type(e).__name__}: {e} (rerun with --debug for the traceback and report it)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -1,21 +1,18 @@
-"""Scenes: TOML files that say what is simulated (system, protocol, outputs).
+"""Scene schemas: the keys a protocol accepts, their types, defaults and ranges, and validation.
 
-A scene is validated against the schema of its protocol (``[protocol] kind``): unknown sections or
-keys, wrong types and impossible values are refused with a message naming ``section.key``.
-``jamjax run SCENE`` takes a path or the name of a bundled scene in ``protocols/scenes/``;
-``--set section.key=value`` overrides single values (the value is parsed as TOML).
+Every protocol module declares ``SCHEMA`` (section -> key -> :class:`Field`); :data:`COMMON` holds
+the sections every scene shares (``[scene]``, ``protocol.kind`` and the runner's cadence keys in
+``[outputs]``). Old spellings in :data:`RENAMED` are still read, with a note that names the new
+one. This module imports no protocol (the registry does), so there is no import circle.
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
-import pathlib
-import tomllib
+import math
 from typing import Any, Callable
 
 from jamjax.errors import InputError, check_tolerance
-
-SCENES_DIR = pathlib.Path(__file__).parent / "scenes"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +44,8 @@ class Field:
         # bool is a subclass of int in Python: refuse true for an int and 1 for a bool
         if not isinstance(value, t) or (isinstance(value, bool) and t is not bool):
             raise InputError(f"{name} = {value!r}: expected a {t.__name__}")
+        if t is float and not math.isfinite(value):
+            raise InputError(f"{name} = {value!r}: expected a finite number")
         if self.lo is not None and (value < self.lo or (self.lo_open and value == self.lo)):
             rel = ">" if self.lo_open else ">="
             raise InputError(f"{name} = {value!r} is out of range: need {name} {rel} {self.lo}")
@@ -64,29 +63,63 @@ class Field:
 
 Schema = dict[str, dict[str, Field]]
 
-# Sections every scene shares. Protocol modules add their own sections and keys.
+# Sections and keys every scene shares; protocol schemas add theirs and may change defaults.
 COMMON: Schema = {
     "scene": {
         "name": Field(str, "unnamed", doc="a label for the run"),
         "description": Field(str, "", doc="free text"),
     },
     "protocol": {
-        "kind": Field(str, required=True, doc="which protocol runs the scene"),
+        "kind": Field(str, required=True, doc="which protocol runs the scene (see `jamjax run --help`)"),
+    },
+    "outputs": {
+        "save_every": Field(int, 10, lo=1, doc="steps between saved frames (trajectory.h5)"),
+        "checkpoint_every": Field(int, 20, lo=1, doc="steps between checkpoints"),
     },
 }
 
+# Old spellings still read (one release): a whole section, or one key moved to another section.
+RENAMED_SECTIONS = {"dem": "mechanics"}
+RENAMED_KEYS = {("protocol", "save_every"): ("outputs", "save_every"),
+                ("protocol", "checkpoint_every"): ("outputs", "checkpoint_every")}
 
-def _protocols() -> dict[str, tuple[Schema, Callable]]:
-    """kind -> (schema, run function). Imported lazily: building the CLI stays cheap."""
-    from protocols import aqs
-    table = {"aqs": (aqs.SCHEMA, aqs.run)}
-    try:
-        from protocols import dem_run
-    except ImportError:  # the DEM protocol is optional until it lands
-        pass
-    else:
-        table["dem-run"] = (dem_run.SCHEMA, dem_run.run)
-    return table
+
+class Config(dict):
+    """A validated scene, ``config[section][key]``. ``spelling`` maps ``(section, key)`` to the
+    name the user wrote where an old spelling was used; ``notes`` say what was renamed."""
+
+    spelling: dict
+    notes: list
+
+    def name(self, section: str, key: str) -> str:
+        """The key as the user wrote it (``dem.mu`` for a scene still using ``[dem]``)."""
+        return getattr(self, "spelling", {}).get((section, key), f"{section}.{key}")
+
+
+def translate(raw: dict) -> tuple[dict, dict, list[str]]:
+    """Move old spellings to their new places: ``(raw, spelling, notes)``."""
+    raw = {sec: (dict(body) if isinstance(body, dict) else body) for sec, body in raw.items()}
+    spelling, notes = {}, []
+    for old, new in RENAMED_SECTIONS.items():
+        if old in raw and isinstance(raw[old], dict):
+            body = raw.pop(old)
+            target = raw.setdefault(new, {})
+            for key, value in body.items():
+                if key in target:
+                    raise InputError(f"{old}.{key} and {new}.{key} are both set; [{old}] is the old name of [{new}]: keep one")
+                target[key] = value
+                spelling[(new, key)] = f"{old}.{key}"
+            notes.append(f"section [{old}] is now [{new}]; read as [{new}] (rename it: the old name goes in the next release)")
+    for (osec, okey), (nsec, nkey) in RENAMED_KEYS.items():
+        body = raw.get(osec)
+        if isinstance(body, dict) and okey in body:
+            target = raw.setdefault(nsec, {})
+            if nkey in target:
+                raise InputError(f"{osec}.{okey} and {nsec}.{nkey} are both set; {osec}.{okey} is the old name: keep one")
+            target[nkey] = body.pop(okey)
+            spelling[(nsec, nkey)] = f"{osec}.{okey}"
+            notes.append(f"{osec}.{okey} is now {nsec}.{nkey}; read as {nsec}.{nkey} (the old name goes in the next release)")
+    return raw, spelling, notes
 
 
 def merge_schema(*schemas: Schema) -> Schema:
@@ -97,40 +130,12 @@ def merge_schema(*schemas: Schema) -> Schema:
     return out
 
 
-def bundled_scenes() -> list[str]:
-    return sorted(p.stem for p in SCENES_DIR.glob("*.toml"))
-
-
-def resolve(name_or_path: str) -> pathlib.Path:
-    p = pathlib.Path(name_or_path)
-    if p.suffix == ".toml" or p.exists():
-        if not p.exists():
-            raise InputError(f"scene file {str(p)!r} does not exist")
-        return p
-    q = SCENES_DIR / f"{name_or_path}.toml"
-    if q.exists():
-        return q
-    raise InputError(
-        f"scene {name_or_path!r} is neither a file nor a bundled scene; bundled scenes: {', '.join(bundled_scenes())}"
-    )
-
-
-def parse_override(text: str) -> tuple[str, str, Any]:
-    """``section.key=value`` with value parsed as TOML (bare words become strings)."""
-    if "=" not in text or "." not in text.split("=", 1)[0]:
-        raise InputError(f"--set {text!r}: write --set section.key=value, e.g. --set system.n=64")
-    lhs, rhs = text.split("=", 1)
-    sec, key = lhs.strip().split(".", 1)
-    try:
-        value = tomllib.loads(f"v = {rhs.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = rhs.strip()
-    return sec, key, value
-
-
-def validate(raw: dict, schema: Schema) -> dict:
-    """Fill defaults and check every key of ``raw`` against ``schema``; returns a new dict."""
-    out: dict = {}
+def validate(raw: dict, schema: Schema) -> Config:
+    """Fill defaults and check every key of ``raw`` against ``schema``; returns a new
+    :class:`Config` (old spellings translated, see :data:`RENAMED_SECTIONS`)."""
+    raw, spelling, notes = translate(raw)
+    out = Config()
+    out.spelling, out.notes = spelling, notes
     for sec, body in raw.items():
         if sec not in schema:
             raise InputError(f"unknown section [{sec}]; this protocol knows [{'], ['.join(schema)}]")
@@ -143,7 +148,7 @@ def validate(raw: dict, schema: Schema) -> dict:
         body = raw.get(sec, {})
         out[sec] = {}
         for key, field in fields.items():
-            name = f"{sec}.{key}"
+            name = out.name(sec, key)
             if key in body:
                 out[sec][key] = field.validate(body[key], name)
             elif field.required:
@@ -151,59 +156,6 @@ def validate(raw: dict, schema: Schema) -> dict:
             else:
                 out[sec][key] = copy.deepcopy(field.default)
     return out
-
-
-@dataclasses.dataclass(frozen=True)
-class Scene:
-    """A validated scene: ``config[section][key]``, the source text and where it came from."""
-
-    config: dict
-    source: str
-    path: pathlib.Path | None
-    overrides: tuple[str, ...] = ()
-
-    @property
-    def kind(self) -> str:
-        return self.config["protocol"]["kind"]
-
-    @property
-    def directory(self) -> pathlib.Path:
-        return self.path.parent if self.path is not None else pathlib.Path.cwd()
-
-    def __getitem__(self, section: str) -> dict:
-        return self.config[section]
-
-    def to_toml(self) -> str:
-        return dump_toml(self.config)
-
-
-def load(name_or_path: str | pathlib.Path, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
-    path = resolve(str(name_or_path))
-    text = path.read_text()
-    return loads(text, path=path, overrides=overrides)
-
-
-def loads(text: str, path: pathlib.Path | None = None, overrides=()) -> Scene:
-    where = str(path) if path else "<scene>"
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(f"{where}: not valid TOML: {e}") from None
-    for o in overrides:
-        sec, key, value = parse_override(o)
-        raw.setdefault(sec, {})[key] = value
-    kind = raw.get("protocol", {}).get("kind")
-    table = _protocols()
-    if kind is None:
-        raise InputError(f"{where}: missing protocol.kind; choose one of {', '.join(table)}")
-    if kind not in table:
-        raise InputError(f"{where}: protocol.kind = {kind!r} is unknown; choose one of {', '.join(table)}")
-    schema = merge_schema(COMMON, table[kind][0])
-    return Scene(validate(raw, schema), text, path, tuple(overrides))
-
-
-def runner(scene: Scene) -> Callable:
-    return _protocols()[scene.kind][1]
 
 
 def dump_toml(config: dict) -> str:

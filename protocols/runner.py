@@ -1,0 +1,289 @@
+"""One run loop for every protocol: cadence, checkpoints, resume and its checks, the summary.
+
+A protocol (:class:`Protocol`) holds the physics of a run and nothing else: ``start`` prepares
+step 0, ``advance`` does one unit of work, ``rows``/``frame`` say what to write, ``checkpoint``/
+``restore`` give and take back the complete state. :func:`run` owns the rest:
+
+- the run folder: a lock (a second run into the same ``--out`` is refused while one is running),
+  a finished or started run is never overwritten without ``overwrite=True`` (which clears it);
+- ``steps.csv`` (``protocol.rows()`` after every unit), ``trajectory.h5`` (every
+  ``outputs.save_every`` steps and the last), ``checkpoint.npz`` (every
+  ``outputs.checkpoint_every`` steps and the last; atomic), ``summary.json``;
+- ``resume=True``: continues from the checkpoint with bit-for-bit the same rows and frames; it
+  refuses a checkpoint written by a different scene and names the keys that differ (only the
+  protocol's ``extendable`` keys, such as the end of the run, may change);
+- Ctrl-C (SIGINT) stops at the next unit boundary, writes a checkpoint and raises
+  ``KeyboardInterrupt`` (the CLI exits 130 and says how to resume);
+- per-sample problems (``protocol.problems()``) end up as one line each in the log and in
+  ``summary.json`` (``problems``, ``failed_samples``).
+"""
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import pathlib
+import signal
+import threading
+import time
+import zipfile
+
+import numpy as np
+
+from jamjax.errors import InputError, JamjaxError
+from protocols.outputs import StepsTable, TrajectoryFile, load_checkpoint, save_checkpoint, versions, write_summary
+
+RUN_FILES = ("steps.csv", "trajectory.h5", "summary.json", "checkpoint.npz", "run.log")
+CHECKPOINT_FORMAT = "jamjax-checkpoint-2"
+
+
+class Protocol:
+    """What the runner needs from a protocol (subclass it; about a hundred lines of physics).
+
+    Attributes set by the subclass: ``kind``; ``columns`` (steps.csv header); ``step`` (the
+    protocol's own counter: strain steps, time steps or shear cycles; cadence keys count it);
+    ``extendable`` (scene keys a resume may change, e.g. ``"protocol.gamma_max"``).
+    """
+
+    kind = ""
+    columns: list[str] = []
+    extendable: frozenset[str] = frozenset({"scene.description", "outputs.plot"})
+
+    def __init__(self, scene, log=print):
+        self.scene = scene
+        self.cfg = scene.config
+        self.log = log
+        self.step = 0
+
+    # -- lifecycle -----------------------------------------------------------------------------
+    def start(self, out_dir: pathlib.Path) -> None:
+        """Prepare the state of step 0 (the first rows and frame are written from it)."""
+        raise NotImplementedError
+
+    def advance(self) -> None:
+        """One unit of work (one strain step, one chunk of time steps, one shear cycle)."""
+        raise NotImplementedError
+
+    @property
+    def done(self) -> bool:
+        raise NotImplementedError
+
+    @property
+    def total(self) -> int | None:
+        """The last value of ``step`` if known in advance (progress bar), else None."""
+        return None
+
+    # -- outputs -------------------------------------------------------------------------------
+    def rows(self) -> list[dict]:
+        """steps.csv rows of the current step, one per sample."""
+        raise NotImplementedError
+
+    def trajectory(self) -> dict:
+        """``radii`` (N,), ``sides`` (S,), ``extra`` {name: per-frame shape} of trajectory.h5."""
+        raise NotImplementedError
+
+    def frame(self) -> dict:
+        """``strain`` (S,), ``tilt`` (S,), ``positions`` (S, N, 2) and the ``extra`` fields."""
+        raise NotImplementedError
+
+    def checkpoint(self) -> tuple[dict, dict]:
+        """(JSON-able meta, NumPy arrays) from which :meth:`restore` rebuilds the exact state."""
+        raise NotImplementedError
+
+    def restore(self, meta: dict, arrays: dict, out_dir: pathlib.Path) -> None:
+        raise NotImplementedError
+
+    def summary(self) -> dict:
+        return {}
+
+    def problems(self) -> list[tuple[int, str, bool]]:
+        """Per-sample problems ``(sample, text, failed)``; ``failed`` makes the run fail."""
+        return []
+
+    def finish(self, out_dir: pathlib.Path) -> dict:
+        """After the last step: figures etc.; returns entries for the summary."""
+        return {}
+
+
+@contextlib.contextmanager
+def run_lock(out_dir: pathlib.Path):
+    """Exclusive lock on the run folder (``.jamjax.lock``) for the length of a run."""
+    path = out_dir / ".jamjax.lock"
+    fh = open(path, "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        fh.seek(0)
+        who = fh.read().strip() or "another process"
+        fh.close()
+        raise InputError(f"{out_dir} is being written by another jamjax run ({who}); wait for it to end "
+                         "or choose another --out") from None
+    fh.seek(0)
+    fh.truncate()
+    fh.write(f"pid {os.getpid()}")
+    fh.flush()
+    try:
+        yield
+    finally:
+        fh.close()
+
+
+class _Interrupt:
+    """SIGINT sets a flag; the run stops at the next unit boundary. A second Ctrl-C stops at once."""
+
+    def __init__(self):
+        self.requested = False
+        self._old = None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum, frame):
+        if self.requested:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+        return False
+
+
+def _config_diff(old: dict, new: dict, allowed: frozenset[str]) -> list[str]:
+    keys = sorted({f"{s}.{k}" for cfg in (old, new) for s, body in cfg.items() for k in body})
+    out = []
+    for key in keys:
+        s, k = key.split(".", 1)
+        a, b = old.get(s, {}).get(k, "<unset>"), new.get(s, {}).get(k, "<unset>")
+        if a != b and key not in allowed:
+            out.append(f"{key} ({a!r} in the checkpoint, {b!r} now)")
+    return out
+
+
+def read_checkpoint(path: pathlib.Path) -> tuple[dict, dict]:
+    """Load a checkpoint, or refuse a damaged or foreign one with a clear message."""
+    try:
+        meta, arrays = load_checkpoint(path)
+    except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError, json.JSONDecodeError) as e:
+        raise InputError(f"{path} is damaged or not a jamjax checkpoint ({type(e).__name__}: {e}); "
+                         "it cannot be resumed: start again with --overwrite") from None
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise InputError(f"{path}: checkpoint format {meta.get('format')!r}, this version reads "
+                         f"{CHECKPOINT_FORMAT!r}; start again with --overwrite")
+    return meta, arrays
+
+
+def _prepare_folder(out_dir: pathlib.Path, resume: bool, overwrite: bool) -> None:
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"--out {out_dir} is a file; give a directory")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"--out {out_dir}: cannot create the directory ({e.strerror})") from None
+    if not os.access(out_dir, os.W_OK):
+        raise InputError(f"--out {out_dir} is not writable; choose another directory")
+
+
+def run(protocol: Protocol, out_dir, *, resume: bool = False, overwrite: bool = False,
+        progress: bool = True) -> dict:
+    """Run ``protocol`` into ``out_dir`` (see the module docstring); returns the summary."""
+    out_dir = pathlib.Path(out_dir)
+    _prepare_folder(out_dir, resume, overwrite)
+    with run_lock(out_dir), _Interrupt() as interrupt:
+        return _run_locked(protocol, out_dir, resume, overwrite, progress, interrupt)
+
+
+def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interrupt) -> dict:
+    scene, cfg, log = protocol.scene, protocol.cfg, protocol.log
+    oc = cfg["outputs"]
+    save_every, ck_every = oc["save_every"], oc["checkpoint_every"]
+    ck_path = out_dir / "checkpoint.npz"
+    t_start = time.time()
+    for note in scene.notes:
+        log(f"note: {note}")
+    if resume:
+        if not ck_path.exists():
+            raise InputError(f"--resume: {out_dir} has no checkpoint.npz to resume from; run without --resume "
+                             "to start (add --overwrite to replace what is there)")
+        meta, arrays = read_checkpoint(ck_path)
+        if meta.get("kind") != protocol.kind:
+            raise InputError(f"{ck_path}: written by protocol {meta.get('kind')!r}, the scene is {protocol.kind!r}")
+        diff = _config_diff(meta["config"], cfg, protocol.extendable)
+        if diff:
+            raise InputError(f"{ck_path}: written by a different scene: " + "; ".join(diff)
+                             + ". Resume with the scene (and --set values) of the checkpoint, or start again with --overwrite")
+        protocol.step = int(meta["step"])
+        protocol.restore(meta["protocol"], arrays, out_dir)
+        layout = protocol.trajectory()
+        table = StepsTable(out_dir / "steps.csv", protocol.columns, keep_rows=meta["rows"])
+        traj = TrajectoryFile(out_dir / "trajectory.h5", layout["radii"], layout["sides"], scene.to_toml(),
+                              extra=layout.get("extra"), keep_frames=meta["frames"])
+        log(f"resuming at step {protocol.step} from {ck_path}")
+    else:
+        existing = [f for f in RUN_FILES if (out_dir / f).exists()]
+        if existing and not overwrite:
+            raise InputError(f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
+                             "--overwrite to replace it, or another --out")
+        if overwrite:
+            for f in existing:
+                (out_dir / f).unlink()
+        protocol.start(out_dir)
+        layout = protocol.trajectory()
+        table = StepsTable(out_dir / "steps.csv", protocol.columns)
+        traj = TrajectoryFile(out_dir / "trajectory.h5", layout["radii"], layout["sides"], scene.to_toml(),
+                              extra=layout.get("extra"))
+        table.append(protocol.rows())
+        traj.append(protocol.step, **protocol.frame())
+
+    def write_checkpoint():
+        meta, arrays = protocol.checkpoint()
+        save_checkpoint(ck_path, dict(format=CHECKPOINT_FORMAT, kind=protocol.kind, config=cfg, step=protocol.step,
+                                      rows=table.n_rows, frames=traj.n_frames, protocol=meta), **arrays)
+
+    if not resume and protocol.done:
+        write_checkpoint()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=protocol.total, initial=protocol.step, desc=protocol.kind, unit="step")
+    try:
+        while not protocol.done:
+            before = protocol.step
+            protocol.advance()
+            table.append(protocol.rows())
+            done = protocol.done
+            if protocol.step % save_every == 0 or done:
+                traj.append(protocol.step, **protocol.frame())
+            if (protocol.step % ck_every == 0 and protocol.step > 0) or done:
+                write_checkpoint()
+            elif interrupt.requested:
+                write_checkpoint()
+            if bar is not None:
+                bar.update(protocol.step - before)
+            if interrupt.requested and not done:
+                log(f"interrupted at step {protocol.step}: checkpoint written; continue with the same command "
+                    f"and --resume")
+                raise KeyboardInterrupt
+    finally:
+        if bar is not None:
+            bar.close()
+
+    summary = dict(protocol=protocol.kind, scene=cfg["scene"]["name"], last_step=protocol.step)
+    summary.update(protocol.summary())
+    problems = protocol.problems()
+    summary["problems"] = [f"sample {b}: {text}" for b, text, _ in problems]
+    summary["failed_samples"] = sorted({b for b, _, failed in problems if failed})
+    summary["wall_seconds_this_session"] = time.time() - t_start
+    summary["versions"] = versions()
+    summary.update(protocol.finish(out_dir))
+    write_summary(out_dir / "summary.json", summary)
+    for b, text, failed in problems:
+        log(f"{'FAILED' if failed else 'warning'}: sample {b}: {text}")
+    return summary
+
+
+__all__ = ["CHECKPOINT_FORMAT", "JamjaxError", "Protocol", "read_checkpoint", "run", "run_lock"]
