@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test setup bench clean
+.PHONY: demo test test-fast lint format setup bench clean
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) (set PYTHON=python3.x, 3.11 or newer)"; exit 1; }
@@ -17,8 +17,19 @@ setup: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/jamjax demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) lint
 	$(PY) -m pytest -q
+
+# under a minute: schemas, runner, CLI messages, force law, rigidity on small networks
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -m "not slow" tests/test_imports.py tests/test_runner.py tests/test_scene.py \
+		tests/test_rigidity_network.py tests/test_lammps_io.py
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_neighbors.py

@@ -39,7 +39,6 @@ import numpy as np  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
 import jamjax  # noqa: E402,F401
 from jamjax import lammps_io, packing, soft_disks  # noqa: E402
@@ -168,7 +167,7 @@ class LammpsAQS:
     """LAMMPS running the same AQS steps from the same data file."""
 
     def __init__(self, pk, f_tol, workdir):
-        import lammps_helpers
+        from jamjax import lammps_decks as lammps_helpers
         self.n, self.side, self.tilt, self.f_tol = pk.n, pk.side, pk.tilt, f_tol
         path = pathlib.Path(workdir) / "start.data"
         lammps_io.write_data(path, pk)

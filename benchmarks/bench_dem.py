@@ -36,7 +36,6 @@ import numpy as np  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
 import jamjax  # noqa: E402,F401
 from jamjax import dem, lammps_io, packing
@@ -96,7 +95,7 @@ def profile(sim, st, pk, step_wall):
 
 
 def bench_lammps(pk, v, w, steps, dt, cores):
-    import lammps_helpers
+    from jamjax import lammps_decks as lammps_helpers
     if not lammps_helpers.available():
         return None
     lammps = lammps_helpers.load_lammps()

@@ -12,10 +12,16 @@ _jax.config.update("jax_enable_x64", True)
 X64 = bool(_jax.config.read("jax_enable_x64"))
 _logging.getLogger("jamjax").info("jamjax: jax_enable_x64 is on; all physics runs in float64")
 
-from jamjax.errors import JamjaxError, InputError, check_tolerance  # noqa: E402
-from jamjax.cell import Cell, box_matrix, shear_cell, remap_fractional, to_cartesian, to_fractional  # noqa: E402
+from jamjax.cell import Cell, box_matrix, remap_fractional, shear_cell, to_cartesian, to_fractional  # noqa: E402
+from jamjax.errors import InputError, JamjaxError, check_tolerance  # noqa: E402
 from jamjax.packing import (  # noqa: E402
-    Packing, bidisperse_radii, box_side, masses, moments_of_inertia, random_packing, packing_fraction,
+    Packing,
+    bidisperse_radii,
+    box_side,
+    masses,
+    moments_of_inertia,
+    packing_fraction,
+    random_packing,
 )
 
 __version__ = "0.1.0"

@@ -12,6 +12,10 @@ class InputError(JamjaxError, ValueError):
     """A user-supplied value is impossible or unreachable; the message names it."""
 
 
+class CapacityError(JamjaxError, RuntimeError):
+    """A fixed-size buffer (neighbour or contact list) kept overflowing after repeated growth."""
+
+
 def check_tolerance(name: str, value: float, scale: float = 1.0, factor: float = 10.0) -> float:
     """Refuse a tolerance below ``factor * eps(float64) * scale``.
 

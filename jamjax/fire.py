@@ -78,7 +78,7 @@ def fire(force_fn, f_tol: float = 1e-12, skin: float = jnp.inf, dt_start: float 
         alpha = jnp.where(power > 0, jnp.where(up, st.alpha * f_alpha, st.alpha), alpha_start)
         n_pos = jnp.where(power > 0, st.n_pos + 1, 0)
         v = jnp.where(power > 0, v_mix, jnp.zeros_like(v))
-        keep = lambda a, b: jnp.where(stale, a, b)  # a stale trial step is not taken
+        keep = lambda a, b: jnp.where(stale, a, b)  # noqa: E731  (a stale trial step is not taken)
         return FireState(keep(st.x, x_new), keep(st.v, v), keep(st.f, f_new), keep(st.dt, dt),
                          keep(st.alpha, alpha), keep(st.n_pos, n_pos), keep(st.it, st.it + 1), st.x_ref, stale)
 

@@ -22,8 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jamjax.capacities import Capacities
 from jamjax.cell import box_matrix
-from jamjax.errors import InputError
+from jamjax.errors import CapacityError, InputError
 
 # benchmarks/bench_neighbors.py (B = 4, phi = 0.86, 2 shared cores): the two cost the same near
 # N = 128-256 (e.g. N = 192: cell list 0.77x, N = 256: 1.5x of all-pairs); cell lists win by 7x at 512.
@@ -72,7 +73,7 @@ class NeighborManager:
         self._fns = None
         self._update = None
         self._alloc = None  # (fractional positions, side) the template was allocated at
-        self.pair_capacity = 0  # P of the half list; grown on overflow
+        self.capacities = Capacities(P=0)  # P: pairs of the half list; grown on overflow
         self._compact = None
 
     # -- cell-list internals -------------------------------------------------------------------
@@ -80,7 +81,11 @@ class NeighborManager:
         b = int(np.argmin(sides))
         self._allocate_at(np.asarray(s[b]), float(sides[b]))
 
-    def _allocate_at(self, s_b: np.ndarray, side: float):
+    @property
+    def pair_capacity(self) -> int:
+        return self.capacities["P"]
+
+    def _allocate_at(self, s_b: np.ndarray, side: float, count: bool = True):
         from jax_md import partition, space
 
         self._alloc = (np.array(s_b), float(side))
@@ -99,7 +104,7 @@ class NeighborManager:
         self._template = self._fns.allocate(jnp.asarray(s_b), box=box_alloc)
         fns, template = self._fns, self._template
         self._update = jax.jit(jax.vmap(lambda si, bi: fns.update(si, template, box=bi)))
-        self.stats.reallocations += 1
+        self.stats.reallocations += count
 
     def _compactor(self, capacity: int):
         n, radii, skin = self.n, self._radii, self.skin
@@ -130,11 +135,10 @@ class NeighborManager:
 
     def load_state_dict(self, d: dict):
         self.capacity_multiplier = float(d["capacity_multiplier"])
-        self.pair_capacity = int(d["pair_capacity"])
+        self.capacities = Capacities(P=int(d["pair_capacity"]))
         self._compact = self._compactor(self.pair_capacity) if self.pair_capacity else None
-        if self.mode == "cell-list" and "alloc_positions" in d:
-            self._allocate_at(np.asarray(d["alloc_positions"]), float(d["alloc_side"]))
-            self.stats.reallocations -= 1
+        if self.mode == "cell-list" and "alloc_positions" in d:  # the same cells, not a new allocation
+            self._allocate_at(np.asarray(d["alloc_positions"]), float(d["alloc_side"]), count=False)
 
     def build(self, x, sides, tilts) -> jax.Array | None:
         """Half pair lists (B, 2, P), or None in all-pairs mode, for Cartesian positions ``x``
@@ -155,14 +159,14 @@ class NeighborManager:
                 if self._compact is None:  # first build: size the half list from the real count
                     self._compact = self._compactor(int(nbrs.idx.shape[1] * nbrs.idx.shape[2]))
                     _, count = self._compact(nbrs.idx, s, boxes)
-                    self.pair_capacity = int(int(jnp.max(count)) * self.capacity_multiplier) + 16
+                    self.capacities = Capacities(P=int(int(jnp.max(count)) * self.capacity_multiplier) + 16)
                     self._compact = self._compactor(self.pair_capacity)
                 half, count = self._compact(nbrs.idx, s, boxes)
                 n_pairs = int(jnp.max(count))
                 if n_pairs <= self.pair_capacity:
                     return half
                 # more pairs than the half list holds: grow it (never truncate) and compact again
-                self.pair_capacity = max(int(n_pairs * 1.25) + 16, 2 * self.pair_capacity)
+                self.capacities.grow("P", n_pairs, min_step=self.pair_capacity, add=16)
                 self.stats.reallocations += 1
                 self.stats.pair_growths += 1
                 self._compact = self._compactor(self.pair_capacity)
@@ -172,4 +176,5 @@ class NeighborManager:
             if overflow:
                 self.capacity_multiplier *= 2.0
             self._allocate(np.asarray(s), sides_np)
-        raise RuntimeError("neighbour list still overflowing after 20 reallocations")
+        raise CapacityError(f"neighbour list still overflowing after 20 reallocations ({self.capacities}, "
+                            f"capacity multiplier {self.capacity_multiplier:g}): the configuration is probably not physical")

@@ -129,6 +129,7 @@ def _plot(out_dir: pathlib.Path, table_path: pathlib.Path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from protocols.outputs import read_steps
     d = read_steps(table_path)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))

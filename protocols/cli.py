@@ -50,7 +50,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _run_scene(name, out, overrides, resume, progress, overwrite=False) -> dict:
     import jamjax  # noqa: F401  (float64 on)
-    from protocols import registry, runner, scene as scene_mod
+    from protocols import registry, runner
+    from protocols import scene as scene_mod
 
     sc = scene_mod.load(name, overrides)
     protocol = registry.protocol(sc.kind)(sc)

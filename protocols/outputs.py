@@ -148,7 +148,7 @@ def save_checkpoint(path, meta: dict, **arrays):
 
 
 def load_checkpoint(path) -> tuple[dict, dict[str, np.ndarray]]:
-    with np.load(path) as z:
+    with open(path, "rb") as f, np.load(f, allow_pickle=False) as z:
         meta = json.loads(str(z["__meta__"]))
         arrays = {k: z[k] for k in z.files if k != "__meta__"}
     return meta, arrays

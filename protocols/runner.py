@@ -29,8 +29,6 @@ import threading
 import time
 import zipfile
 
-import numpy as np
-
 from jamjax.errors import InputError, JamjaxError
 from protocols.outputs import StepsTable, TrajectoryFile, load_checkpoint, save_checkpoint, versions, write_summary
 

@@ -3,7 +3,8 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
-import jamjax  # noqa: E402,F401  (turns on jax_enable_x64)
 import jax  # noqa: E402
+
+import jamjax  # noqa: E402,F401  (turns on jax_enable_x64)
 
 assert jax.config.read("jax_enable_x64"), "jamjax must turn on float64"

@@ -9,16 +9,15 @@ Then one AQS step on a relaxed, pre-sheared state: ``change_box all xy delta dg*
 LAMMPS, tilt += dg at fixed fractional coordinates in jamjax, FIRE to max_i |F_i| < 1e-10 in both
 (``min_modify norm max``), and the relaxed energies and stresses compared.
 """
+import jax.numpy as jnp
+from jamjax import lammps_decks as lammps_helpers
 import numpy as np
 import pytest
 
 import jamjax  # noqa: F401
-import jax.numpy as jnp
 from jamjax import lammps_io, packing, soft_disks
 from jamjax.cell import box_matrix, to_cartesian
 from jamjax.minimize import Minimizer
-
-import lammps_helpers
 
 pytestmark = pytest.mark.skipif(not lammps_helpers.available(), reason="LAMMPS cannot be loaded")
 

@@ -9,7 +9,8 @@ import pytest
 import jamjax  # noqa: F401
 from jamjax import lammps_io, packing
 from jamjax.errors import InputError
-from protocols import dem_run, scene as scene_mod
+from protocols import dem_run
+from protocols import scene as scene_mod
 from protocols.outputs import read_steps
 
 SCENE = """

@@ -4,8 +4,8 @@ import numpy as np
 
 import jamjax
 from jamjax.minimize import Minimizer
-from protocols.prepare import anneal_at, jamming_search, relax
 from jamjax.packing import box_side
+from protocols.prepare import anneal_at, jamming_search, relax
 
 
 def test_jamming_search_brackets_the_jamming_density():

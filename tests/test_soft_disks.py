@@ -167,9 +167,9 @@ def test_rattler_removal_on_a_hand_built_network():
 
 
 def test_observables_on_a_relaxed_packing_agree_with_rigidity_package():
+    import rigidity
     from jamjax.minimize import Minimizer
     from jamjax.observables import frictionless_observables
-    import rigidity
 
     p = jamjax.random_packing(64, 0.88, seed=7)
     x = jnp.asarray(p.cartesian())[None]

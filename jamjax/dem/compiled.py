@@ -136,7 +136,8 @@ def sharded_chunk(grid: dc.Grid, n_pairs: int, n_devices: int) -> Callable:
     """The chunk with the batch split over ``n_devices`` local devices (e.g. CPU devices from
     ``XLA_FLAGS=--xla_force_host_platform_device_count=D``): each device runs its samples
     independently (its own rebuild decisions; no communication inside the chunk)."""
-    from jax.sharding import Mesh, PartitionSpec as P
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as P
 
     mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
     return jax.jit(jax.shard_map(_chunk_fn(grid, n_pairs), mesh=mesh, in_specs=(P(), P(), P("batch"), P()),

@@ -18,14 +18,10 @@ from jamjax.dem.compiled import compiled, sharded_chunk
 from jamjax.dem.forces import slot_forces
 from jamjax.dem.params import DEMParams, choose_dt
 from jamjax.dem.state import DEMState, Diagnostics, Status
-from jamjax.errors import InputError, JamjaxError
+from jamjax.errors import CapacityError, InputError
 from jamjax.packing import masses
 
 _TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
-
-
-class CapacityError(JamjaxError, RuntimeError):
-    """The contact capacities kept overflowing: the state is probably not physical."""
 
 
 class Simulator(NamedTuple):

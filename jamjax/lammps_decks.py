@@ -1,4 +1,7 @@
-"""Load the LAMMPS Python wheel (with the mpich wheel's libmpi) and run the DEM deck of physics.md.
+"""LAMMPS as an independent reference: load the Python wheel (with the mpich wheel's libmpi) and
+drive the DEM deck of the frictional model (docs/physics.md, section 5).
+
+Used by the tests and the benchmarks; the frictionless deck is :func:`jamjax.lammps_io.harmonic_deck`.
 
 ``available()`` says whether LAMMPS can be loaded; ``GranularDeck`` writes and drives the deck
 (``units lj``, 2D, ``atom_style sphere``, triclinic periodic box, ``gran/hooke/history``,

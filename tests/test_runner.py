@@ -1,0 +1,120 @@
+"""The run loop on its own (a protocol with trivial physics): cadence, locks, refusals, resume
+checks, interrupts. The physics protocols' own resume tests are in test_aqs.py and test_dem_run.py."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from jamjax.errors import InputError
+from protocols import runner
+from protocols.outputs import read_steps
+from tests.fake_protocol import Fake, scene
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run(out, resume=False, overwrite=False, **values):
+    return runner.run(Fake(scene(**values), log=lambda *a: None), out, resume=resume, overwrite=overwrite,
+                      progress=False)
+
+
+def test_cadence_rows_frames_and_summary(tmp_path):
+    s = run(tmp_path, protocol__steps=5)
+    d = read_steps(tmp_path / "steps.csv")
+    assert d["step"].tolist() == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5]
+    with h5py.File(tmp_path / "trajectory.h5") as h:
+        assert h["saved_steps"][:].tolist() == [0, 2, 4, 5]  # save_every = 2, and the last step
+        assert 'kind = "fake"' in h.attrs["scene"]  # the resolved scene, not the source text
+    assert s["last_step"] == 5 and s["failed_samples"] == [] and s["protocol"] == "fake"
+    assert json.loads((tmp_path / "summary.json").read_text())["last_step"] == 5
+
+
+def test_failed_samples_are_named_in_the_summary(tmp_path):
+    s = run(tmp_path, protocol__steps=3, protocol__fail_sample=1)
+    assert s["failed_samples"] == [1] and s["problems"] == ["sample 1: made to fail at step 3"]
+    assert json.loads((tmp_path / "summary.json").read_text())["failed_samples"] == [1]
+
+
+def test_an_existing_run_is_not_overwritten_without_asking(tmp_path):
+    run(tmp_path, protocol__steps=3)
+    with pytest.raises(InputError, match="already holds a run.*--resume.*--overwrite"):
+        run(tmp_path, protocol__steps=3)
+    (tmp_path / "run.log").write_text("old")
+    run(tmp_path, overwrite=True, protocol__steps=2)
+    assert not (tmp_path / "run.log").exists()
+    assert read_steps(tmp_path / "steps.csv")["step"].max() == 2
+
+
+def test_a_second_run_into_a_locked_folder_is_refused(tmp_path):
+    with runner.run_lock(tmp_path):
+        with pytest.raises(InputError, match="being written by another jamjax run"):
+            run(tmp_path, protocol__steps=1)
+    run(tmp_path, protocol__steps=1)  # the lock is released afterwards
+
+
+def test_resume_refusals_name_the_problem(tmp_path):
+    with pytest.raises(InputError, match="no checkpoint.npz"):
+        run(tmp_path, resume=True)
+    run(tmp_path, protocol__steps=4)
+    with pytest.raises(InputError, match=r"system\.seed \(0 in the checkpoint, 3 now\)"):
+        run(tmp_path, resume=True, protocol__steps=4, system__seed=3)
+    (tmp_path / "checkpoint.npz").write_bytes((tmp_path / "checkpoint.npz").read_bytes()[:100])
+    with pytest.raises(InputError, match="damaged or not a jamjax checkpoint"):
+        run(tmp_path, resume=True, protocol__steps=4)
+    (tmp_path / "checkpoint.npz").write_bytes(b"garbage")
+    with pytest.raises(InputError, match="damaged or not a jamjax checkpoint"):
+        run(tmp_path, resume=True, protocol__steps=4)
+
+
+def test_a_finished_run_extends_to_the_same_result(tmp_path):
+    run(tmp_path / "full", protocol__steps=8)
+    run(tmp_path / "part", protocol__steps=4)
+    run(tmp_path / "part", resume=True, protocol__steps=8)  # protocol.steps is extendable
+    assert (tmp_path / "part" / "steps.csv").read_bytes() == (tmp_path / "full" / "steps.csv").read_bytes()
+
+
+def _cmd(out, steps, *extra):
+    return [sys.executable, os.path.join(ROOT, "tests", "fake_protocol.py"), str(out), str(steps), *extra]
+
+
+def _run_to_end(out, steps, *extra) -> int:
+    env = {**os.environ, "PYTHONPATH": ROOT}
+    return subprocess.run(_cmd(out, steps, *extra), cwd=ROOT, env=env, capture_output=True, timeout=60).returncode
+
+
+def _wait_for_rows(path, n, proc, timeout=60.0):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        if path.exists() and len(path.read_text().splitlines()) - 1 >= n:
+            return
+        assert proc.poll() is None, "the run ended early"
+        time.sleep(0.05)
+    raise AssertionError("the run did not start")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_a_signalled_run_resumes_to_identical_outputs(tmp_path, sig):
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    assert _run_to_end(full, 12) == 0
+    proc = subprocess.Popen(_cmd(cut, 12, "--sleep", "0.2"), cwd=ROOT, env={**os.environ, "PYTHONPATH": ROOT},
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    _wait_for_rows(cut / "steps.csv", 2 * 6, proc)
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=60)
+    if sig == signal.SIGINT:
+        assert proc.returncode == 130  # stopped at a step boundary with a checkpoint, not swallowed
+        assert "interrupted at step" in out
+    else:
+        assert proc.returncode == -signal.SIGKILL
+    assert len(read_steps(cut / "steps.csv")["step"]) < 2 * 13  # it was stopped before the end
+    assert _run_to_end(cut, 12, "--resume", "--sleep", "0.2") == 0
+    assert (cut / "steps.csv").read_bytes() == (full / "steps.csv").read_bytes()
+    with h5py.File(full / "trajectory.h5") as a, h5py.File(cut / "trajectory.h5") as b:
+        np.testing.assert_array_equal(a["positions"][:], b["positions"][:])
+        np.testing.assert_array_equal(a["saved_steps"][:], b["saved_steps"][:])

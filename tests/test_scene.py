@@ -1,0 +1,36 @@
+"""Scene schemas: old spellings still read (with a note), values that must be finite, the registry."""
+import pytest
+
+import jamjax
+from protocols import registry, scene
+
+
+def test_old_dem_section_and_cadence_keys_are_read_with_a_note():
+    text = ('[protocol]\nkind = "dem-run"\nsteps = 10\nsave_every = 5\ncheckpoint_every = 10\n'
+            '[dem]\nmu = 0.3\n')
+    sc = scene.loads(text)
+    assert sc["mechanics"]["mu"] == 0.3 and sc["outputs"]["save_every"] == 5 and sc["outputs"]["checkpoint_every"] == 10
+    assert any("[dem] is now [mechanics]" in n for n in sc.notes)
+    assert any("protocol.save_every is now outputs.save_every" in n for n in sc.notes)
+    assert sc.name("mechanics", "mu") == "dem.mu" and sc.name("mechanics", "kn") == "mechanics.kn"
+    with pytest.raises(jamjax.InputError, match=r"dem\.mu and mechanics\.mu are both set"):
+        scene.loads(text + "[mechanics]\nmu = 0.5\n")
+
+
+@pytest.mark.parametrize("override, key", [
+    ("system.phi=nan", "system.phi"), ("prepare.anneal_temperature=inf", "prepare.anneal_temperature"),
+    ("protocol.gamma_max=inf", "protocol.gamma_max"), ("protocol.dg=nan", "protocol.dg"),
+    ("system.ratio=nan", "system.ratio"), ("system.seed=-1", "system.seed"),
+    ("prepare.search_dphi_min=0.1", "prepare.search_dphi_min"),
+])
+def test_non_finite_and_impossible_values_name_the_key(override, key):
+    with pytest.raises(jamjax.InputError, match=key.replace(".", r"\.")):
+        sc = scene.load("frictionless-aqs-small", [override])
+        registry.protocol(sc.kind)(sc)  # cross-key rules are checked when the protocol is built
+
+
+def test_every_bundled_scene_names_a_registered_protocol():
+    for name in scene.bundled_scenes():
+        assert scene.load(name).kind in registry.KINDS
+    with pytest.raises(jamjax.InputError, match="choose one of aqs, dem-run"):
+        scene.loads('[protocol]\nkind = "nope"\n')
