@@ -1,4 +1,5 @@
-"""Rigidity analysis of disk packings: contacts, rattlers, (k, l) pebble game, percolation.
+"""Rigidity analysis of disk packings: contacts, rattlers, (k, l) pebble game, percolation; fits of the
+transition (rigidity.fits).
 
 NumPy arrays in, NumPy arrays out; no JAX. See docs/rigidity.md.
 """
@@ -6,6 +7,8 @@ from ._checks import NotComputedError, RigidityError, box_matrix
 from .analysis import analyse, pebble_edges
 from .contacts import Contacts, find_pairs, minimum_image
 from .draw import draw_clusters, to_networkx
+from .fits import (FitError, LogisticFit, PowerLawFit, PowerLawMLE, collapse, detect_jumps,
+                   fit_logistic, fit_power_law, log_binned_histogram, power_law_mle)
 from .pebble import PebbleGame
 from .percolation import Percolation
 from .rattlers import Rattlers
@@ -14,8 +17,9 @@ from .readers import (ReadError, Snapshot, read_edgelist, read_jamjax, read_lamm
                       read_rigidlibrary)
 
 __all__ = [
-    "Contacts", "NotComputedError", "PebbleGame", "Percolation", "Rattlers", "ReadError",
-    "RigidLibraryWalk", "RigidityError", "Snapshot", "analyse", "box_matrix", "draw_clusters", "find_pairs",
+    "Contacts", "FitError", "LogisticFit", "NotComputedError", "PowerLawFit", "PowerLawMLE", "PebbleGame", "Percolation", "Rattlers", "ReadError",
+    "RigidLibraryWalk", "RigidityError", "Snapshot", "analyse", "box_matrix", "collapse", "detect_jumps",
+    "draw_clusters", "find_pairs", "fit_logistic", "fit_power_law", "log_binned_histogram", "power_law_mle",
     "minimum_image", "pebble_edges", "read_edgelist", "read_jamjax", "read_lammps",
     "read_rigidlibrary", "to_networkx",
 ]

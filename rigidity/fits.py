@@ -138,6 +138,14 @@ def _fit_once(x, y, p0=None):
         if best is None or sse < best[2]:
             best = (p, cov, sse)
     if best is None:
+        order = np.argsort(x, kind="stable")
+        high = y[order] >= 0.5 * (y.min() + y.max())
+        if np.all(high[np.argmax(high):]):  # every low point at smaller x than every high one
+            k = np.argmax(high)
+            raise FitError(f"y steps from {y[order][k - 1]:.3g} to {y[order][k]:.3g} between x = "
+                           f"{x[order][k - 1]:.4g} and {x[order][k]:.4g} with no point in between: the "
+                           "transition is sharper than the x sampling and W is not constrained; "
+                           "treat it as a jump (detect_jumps)")
         raise FitError(f"logistic fit did not converge on {len(x)} points (start Z_c = {z0:.4g}, "
                        f"W = {w0:.4g}); check that y rises from ~0 to ~1 across the x range")
     (z_c, w), cov, sse = best
@@ -178,6 +186,10 @@ def fit_logistic(x, y, groups=None, n_boot=0, seed=0) -> LogisticFit:
     if np.ptp(y) == 0:
         raise FitError(f"all {len(y)} y values equal {y[0]:.6g}; no transition to fit "
                        "(sample x on both sides of it)")
+    half = x <= np.median(x)
+    if 0 < half.sum() < len(x) and y[half].mean() > y[~half].mean():
+        raise FitError(f"y decreases with x (mean {y[half].mean():.3g} below the median x, "
+                       f"{y[~half].mean():.3g} above): the fit expects y rising from 0 to 1")
     z_c, w, cov, rms = _fit_once(x, y)
     if not n_boot:
         err = np.sqrt(np.diag(cov))
