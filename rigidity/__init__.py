@@ -1,5 +1,5 @@
-"""Rigidity analysis of disk packings: contacts, rattlers, (k, l) pebble game, percolation; fits of the
-transition (rigidity.fits).
+"""Rigidity analysis of disk packings: contacts, rattlers, (k, l) pebble game, percolation,
+and fits of the transition (rigidity.fits).
 
 NumPy arrays in, NumPy arrays out; no JAX. See docs/rigidity.md.
 """
@@ -17,9 +17,10 @@ from .readers import (ReadError, Snapshot, read_edgelist, read_jamjax, read_lamm
                       read_rigidlibrary)
 
 __all__ = [
-    "Contacts", "FitError", "LogisticFit", "NotComputedError", "PowerLawFit", "PowerLawMLE", "PebbleGame", "Percolation", "Rattlers", "ReadError",
-    "RigidLibraryWalk", "RigidityError", "Snapshot", "analyse", "box_matrix", "collapse", "detect_jumps",
-    "draw_clusters", "find_pairs", "fit_logistic", "fit_power_law", "log_binned_histogram", "power_law_mle",
-    "minimum_image", "pebble_edges", "read_edgelist", "read_jamjax", "read_lammps",
-    "read_rigidlibrary", "to_networkx",
+    "Contacts", "FitError", "LogisticFit", "NotComputedError", "PebbleGame", "Percolation",
+    "PowerLawFit", "PowerLawMLE", "Rattlers", "ReadError", "RigidLibraryWalk", "RigidityError",
+    "Snapshot", "analyse", "box_matrix", "collapse", "detect_jumps", "draw_clusters", "find_pairs",
+    "fit_logistic", "fit_power_law", "log_binned_histogram", "minimum_image", "pebble_edges",
+    "power_law_mle", "read_edgelist", "read_jamjax", "read_lammps", "read_rigidlibrary",
+    "to_networkx",
 ]
