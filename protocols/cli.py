@@ -1,5 +1,5 @@
 """Command line: ``jamjax run SCENE --out DIR [--set section.key=value ...] [--resume]``,
-``jamjax demo``, ``jamjax scenes``, ``jamjax rigidity FILE ...``."""
+``jamjax demo``, ``jamjax scenes``, ``jamjax rigidity FILE ...``, ``jamjax analyze DIR``."""
 from __future__ import annotations
 
 import argparse
@@ -10,7 +10,7 @@ DEMO_SCENE = "frictionless-aqs-small"
 
 
 def _parser() -> argparse.ArgumentParser:
-    from protocols import cli_rigidity
+    from protocols import analyze, cli_rigidity
 
     p = argparse.ArgumentParser(prog="jamjax", description="Shear jamming and rigidity of sheared disks")
     sub = p.add_subparsers(dest="command", required=True)
@@ -27,6 +27,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     sub.add_parser("scenes", help="list the bundled scenes")
     cli_rigidity.add_parser(sub)
+    analyze.add_parser(sub)
     return p
 
 
@@ -40,6 +41,9 @@ def _run_scene(name, out, overrides, resume, progress) -> dict:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "analyze":  # NumPy/SciPy only: no jamjax (JAX) import
+        from protocols import analyze
+        return analyze.main(args)
     from jamjax.errors import JamjaxError
 
     try:

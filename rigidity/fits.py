@@ -3,7 +3,7 @@
 NumPy/SciPy only. Everything takes plain arrays and returns frozen records with ``to_dict()``:
 
 - :func:`fit_logistic`: y = 1 / (1 + exp(-(x - Z_c) / W)) for y = N_largest/N against
-  x = Z_mu (or Z_NR), with curve_fit or bootstrap (over configurations) uncertainties.
+  x = Z_mu (or Z_NR), with sandwich, curve_fit or bootstrap (over samples) uncertainties.
 - :func:`fit_power_law`: W = A gdot^beta, a straight line in log-log.
 - :func:`collapse`: the scaling variable (x - Z_c) / W.
 - :func:`cluster_sizes`, :func:`log_binned_histogram`, :func:`power_law_mle`,
@@ -73,10 +73,10 @@ class LogisticFit(_Record):
     """Logistic fit of y against x.
 
     z_c, w: centre and width (units of x); z_c_err, w_err: standard uncertainties;
-    cov: (2, 2) covariance of (z_c, w); n_points: points fitted; method: "curve_fit"
-    (covariance scaled by the residual variance) or "bootstrap" (standard deviation over
-    resamplings of whole configurations); rms: root mean square residual;
-    n_groups, n_boot, n_boot_failed: bootstrap bookkeeping (0 for curve_fit).
+    cov: (2, 2) covariance of (z_c, w); n_points: points fitted; method: "sandwich"
+    (independent points, unequal noise), "curve_fit" (covariance scaled by the residual
+    variance) or "bootstrap" (standard deviation over resamplings of whole groups); rms: root mean square residual;
+    n_groups, n_boot, n_boot_failed: bootstrap bookkeeping (0 without bootstrap).
     """
     z_c: float
     w: float
@@ -166,17 +166,33 @@ def _fit_once(x, y, p0=None):
     return float(z_c), float(w), np.asarray(cov), math.sqrt(sse / len(x))
 
 
-def fit_logistic(x, y, groups=None, n_boot=0, seed=0) -> LogisticFit:
+def _sandwich(x, y, z_c, w):
+    """Heteroscedasticity-consistent covariance (J'J)^-1 J' diag(r^2) J (J'J)^-1 n/(n-2)."""
+    f = logistic(x, z_c, w)
+    u = (x - z_c) / w
+    g = f * (1 - f) / w
+    jac = np.stack([-g, -g * u], axis=1)  # d f / d(z_c, w)
+    r = y - f
+    bread = np.linalg.inv(jac.T @ jac)
+    meat = (jac * (r * r)[:, None]).T @ jac
+    return bread @ meat @ bread * len(x) / (len(x) - 2)
+
+
+def fit_logistic(x, y, groups=None, n_boot=0, seed=0, errors="sandwich") -> LogisticFit:
     """Fit y = 1 / (1 + exp(-(x - Z_c) / W)) by least squares.
 
     x, y: (n,) points (e.g. Z_mu and N_largest/N of every analysed configuration), finite.
-    Without ``n_boot`` the uncertainties come from the curve_fit covariance (scaled by the
-    residual variance, i.e. the points are taken as independent with equal noise). With
+    Without ``n_boot`` the uncertainties take the points as independent: ``errors="sandwich"``
+    (default) allows the noise to differ from point to point (it is largest inside the
+    transition for N_largest/N); ``errors="curve_fit"`` is the curve_fit covariance scaled by
+    the residual variance (equal noise everywhere; too small when the noise is not equal). With
     ``n_boot > 0`` and ``groups`` (n,) labels (e.g. the sample of each point), the points of
     whole groups are resampled with replacement ``n_boot`` times and the uncertainties are the
     standard deviations of the refits (correlations within a group are then accounted for).
     Raises FitError for fewer than 3 points, constant x or y, or a fit that is not constrained.
     """
+    if errors not in ("sandwich", "curve_fit"):
+        raise FitError(f"errors = {errors!r}; expected 'sandwich' or 'curve_fit'")
     x = _vector("x", x)
     y = _vector("y", y, len(x))
     if len(x) < 3:
@@ -192,8 +208,10 @@ def fit_logistic(x, y, groups=None, n_boot=0, seed=0) -> LogisticFit:
                        f"{y[~half].mean():.3g} above): the fit expects y rising from 0 to 1")
     z_c, w, cov, rms = _fit_once(x, y)
     if not n_boot:
+        if errors == "sandwich":
+            cov = _sandwich(x, y, z_c, w)
         err = np.sqrt(np.diag(cov))
-        return LogisticFit(z_c, w, float(err[0]), float(err[1]), cov, len(x), "curve_fit", rms)
+        return LogisticFit(z_c, w, float(err[0]), float(err[1]), cov, len(x), errors, rms)
     if groups is None:
         raise FitError("n_boot > 0 needs groups (the configuration or sample of each point)")
     g = np.asarray(groups)
@@ -217,7 +235,7 @@ def fit_logistic(x, y, groups=None, n_boot=0, seed=0) -> LogisticFit:
             failed += 1
     if len(reps) < max(10, 0.9 * n_boot):
         raise FitError(f"{failed} of {n_boot} bootstrap refits failed; the groups do not each "
-                       "constrain the transition: use n_boot=0 (curve_fit uncertainties)")
+                       "constrain the transition: use n_boot=0 (sandwich uncertainties)")
     reps = np.array(reps)
     bcov = np.cov(reps.T)
     return LogisticFit(z_c, w, float(np.sqrt(bcov[0, 0])), float(np.sqrt(bcov[1, 1])), bcov, len(x),

@@ -23,7 +23,7 @@ def test_logistic_is_the_papers_form_and_does_not_overflow():
 def test_logistic_fit_recovers_z_c_and_w_within_three_standard_errors():
     x, y = logistic_data(np.random.default_rng(0))
     f = fits.fit_logistic(x, y)
-    assert f.method == "curve_fit" and f.n_points == 300
+    assert f.method == "sandwich" and f.n_points == 300
     assert abs(f.z_c - 2.99) < 3 * f.z_c_err
     assert abs(f.w - 0.05) < 3 * f.w_err
     assert 0 < f.z_c_err < 0.01 and 0 < f.w_err < 0.01
@@ -39,18 +39,36 @@ def test_logistic_fit_finds_the_transition_from_a_poor_x_range():
     assert abs(f.z_c - 3.8) < 3 * f.z_c_err and abs(f.w - 0.01) < 3 * f.w_err
 
 
-def test_curve_fit_uncertainties_cover_the_truth_at_the_nominal_rate():
+@pytest.mark.parametrize("errors", ["sandwich", "curve_fit"])
+def test_uncertainties_cover_the_truth_at_the_nominal_rate_for_equal_noise(errors):
     """Monte Carlo coverage: |estimate - truth| < 1 sigma in ~68 % of 200 independent data sets."""
     rng = np.random.default_rng(1)
     hits_z = hits_w = 0
     trials = 200
     for _ in range(trials):
-        f = fits.fit_logistic(*logistic_data(rng))
+        f = fits.fit_logistic(*logistic_data(rng), errors=errors)
+        assert f.method == errors
         hits_z += abs(f.z_c - 2.99) < f.z_c_err
         hits_w += abs(f.w - 0.05) < f.w_err
     # binomial sd at p = 0.683, n = 200 is 0.033: accept +- 3 sd
     assert 0.58 < hits_z / trials < 0.78
     assert 0.58 < hits_w / trials < 0.78
+
+
+def test_sandwich_errors_cover_binomial_noise_and_curve_fit_errors_do_not():
+    """y = Binomial(N, f(x)) / N: the noise is largest inside the transition, where Z_c and W
+    are decided, so the equal-noise curve_fit covariance is too small."""
+    rng = np.random.default_rng(3)
+    hits = {"sandwich": np.zeros(2), "curve_fit": np.zeros(2)}
+    trials = 300
+    for _ in range(trials):
+        x = rng.uniform(2.7, 3.3, 300)
+        y = rng.binomial(1000, fits.logistic(x, 2.99, 0.05)) / 1000
+        for errors, h in hits.items():
+            f = fits.fit_logistic(x, y, errors=errors)
+            h += [abs(f.z_c - 2.99) < f.z_c_err, abs(f.w - 0.05) < f.w_err]
+    assert np.all((0.58 < hits["sandwich"] / trials) & (hits["sandwich"] / trials < 0.78))
+    assert np.all(hits["curve_fit"] / trials < 0.58)
 
 
 def correlated_samples(rng, n_samples=10, per=40, spread=0.02):
@@ -64,12 +82,12 @@ def correlated_samples(rng, n_samples=10, per=40, spread=0.02):
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(gs)
 
 
-def test_bootstrap_over_samples_is_honest_where_curve_fit_is_not():
+def test_bootstrap_over_samples_is_honest_where_independent_point_errors_are_not():
     rng = np.random.default_rng(2)
     z, cf_err, bs_err = [], [], []
     for _ in range(15):
         x, y, g = correlated_samples(rng)
-        cf = fits.fit_logistic(x, y)
+        cf = fits.fit_logistic(x, y)  # sandwich: independent points
         bs = fits.fit_logistic(x, y, groups=g, n_boot=60, seed=1)
         assert bs.method == "bootstrap" and bs.n_groups == 10 and bs.z_c == cf.z_c
         z.append(cf.z_c)
@@ -86,12 +104,23 @@ def test_bootstrap_over_samples_is_honest_where_curve_fit_is_not():
     ([3.0, 3.0, 3.0], [0.0, 0.5, 1.0], "all 3 x values equal"),
     ([2.9, 3.0, np.nan], [0.0, 0.5, 1.0], "non-finite"),
     ([2.9, 3.0, 3.1], [0.0, 0.5], "y has 2 values; expected 3"),
+    ([[2.9, 3.0, 3.1]], [0.0, 0.5, 1.0], r"shape \(1, 3\); expected a 1-d array"),
     (np.linspace(2, 3, 50), 1.0 - fits.logistic(np.linspace(2, 3, 50), 2.5, 0.1), "decreases"),
     (np.linspace(2, 3, 50), fits.logistic(np.linspace(2, 3, 50), 3.5, 0.1), "outside the sampled x range"),
 ])
 def test_logistic_fit_refuses_data_that_cannot_constrain_it(x, y, match):
     with pytest.raises(FitError, match=match):
         fits.fit_logistic(x, y)
+
+
+def test_bad_options_are_refused():
+    x, y = logistic_data(np.random.default_rng(0), n=50)
+    with pytest.raises(FitError, match="errors = 'hessian'"):
+        fits.fit_logistic(x, y, errors="hessian")
+    with pytest.raises(FitError, match="needs groups"):
+        fits.fit_logistic(x, y, n_boot=10)
+    with pytest.raises(FitError, match="at least 3 groups; got 2"):
+        fits.fit_logistic(x, y, groups=np.arange(50) % 2, n_boot=10)
 
 
 def test_a_step_is_refused_as_a_logistic_and_found_by_the_jump_detector():
