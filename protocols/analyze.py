@@ -215,7 +215,7 @@ def _cluster_windows(run: Run, z_c, h, how, s_min) -> dict:
                 xs.append(v)
     if not sizes:
         return {"skipped": f"no frame of {path.name} matches an analysed (sample, step) of steps.csv"}
-    out = fits.window_distributions(sizes, np.array(xs), z_c, h, s_min)
+    out = fits.window_distributions(sizes, np.array(xs), z_c, h, s_min, giant=labels.shape[2] / 2)
     out["centre"] = how
     out["n_particles"] = int(labels.shape[2])
     run.windows = out
@@ -338,6 +338,10 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
             ax.plot(xs, run.fit(xs), "k-", lw=1.2, zorder=3, label="logistic fit")
             ax.axvline(run.fit.z_c, color="k", lw=0.6, ls=":")
             title += f"\n$Z_c$ = {run.fit.z_c:.4f} $\\pm$ {run.fit.z_c_err:.4f}, W = {run.fit.w:.4f} $\\pm$ {run.fit.w_err:.4f}"
+        jumps = next((r.get("jumps") for r in results if r.get("dir") == str(run.dir)), None)
+        if jumps and jumps.get("x_after_mean") is not None:
+            ax.axvline(jumps["x_after_mean"], color="C3", lw=0.8, ls="--",
+                       label=f"after the jumps, mean {jumps['x_after_mean']:.3f}")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel(xl)
     for ax in axes.flat[n:]:
@@ -354,7 +358,7 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
                     color=colors[i % len(colors)], label=r.label)
         u = np.linspace(-8, 8, 300)
         ax.plot(u, fits.logistic(u, 0, 1), "k-", lw=1.2, label="$1/(1+e^{-u})$")
-        ax.set(xlim=(-8, 8), xlabel=f"({xl} $- Z_c)/W$", ylabel="$N_{largest}/N$", title="scaling collapse")
+        ax.set(xlim=(-8, 8), xlabel=f"$({xl.strip('$')} - Z_c)/W$", ylabel="$N_{largest}/N$", title="scaling collapse")
         ax.legend(fontsize=8)
         save(fig, "collapse.png")
 
@@ -383,14 +387,15 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
                 if h is None:
                     continue
                 c = colors[i % len(colors)]
-                dens = np.array(h["density"])
-                ok = dens > 0
-                ax.plot(np.array(h["centers"])[ok], dens[ok], "o-", ms=3, lw=0.8, color=c,
+                dens = np.array(h["density"], dtype=float)
+                dens[dens == 0] = np.nan  # empty bins break the line
+                ax.plot(h["centers"], dens, "o-", ms=3, lw=0.8, color=c,
                         label=f"{r.label} ({w['n_frames']} frames)")
                 m = w["exact"]
                 if "alpha" in m:
-                    s = np.geomspace(m["s_min"], max(h["edges"][-1], m["s_min"] + 1), 50)
-                    frac = m["n"] / h["n"]
+                    top = min(h["edges"][-1], r.windows["giant"] or np.inf)
+                    s = np.geomspace(m["s_min"], max(top, m["s_min"] + 1), 50)
+                    frac = m["n"] / h["n"]  # fitted clusters: s >= s_min, not giant
                     ax.plot(s, frac * s ** -m["alpha"] / zeta(m["alpha"], m["s_min"]), "--", color=c, lw=1,
                             label=f"$\\alpha$ = {m['alpha']:.2f} $\\pm$ {m['alpha_err']:.2f}")
             ww = with_windows[0][1].windows

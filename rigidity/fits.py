@@ -433,21 +433,27 @@ def window_masks(x, z_c, half_width) -> dict[str, np.ndarray]:
             "after": x > z_c + half_width}
 
 
-def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_decade=5) -> dict:
+def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_decade=5,
+                         giant=None) -> dict:
     """Cluster sizes pooled over frames in the three windows of x.
 
     frame_sizes: list of F arrays of cluster sizes (one per frame); x: (F,) control variable
-    of each frame. Returns {window: {"n_frames", "n_clusters", "histogram" (Histogram dict or
-    None), "approx", "exact" (PowerLawMLE dicts, or {"error": reason})}} and "z_c", "half_width".
+    of each frame. The histogram holds every cluster; the exponent fits leave out clusters
+    larger than ``giant`` (e.g. N/2: at most one per frame, the system-spanning one), counted
+    in "n_giant". Returns {window: {"n_frames", "n_clusters", "n_giant", "histogram"
+    (Histogram dict or None), "approx", "exact" (PowerLawMLE dicts, or {"error": reason})}}
+    and "z_c", "half_width", "s_min", "giant".
     """
     x = _vector("x", x, len(frame_sizes))
     masks = window_masks(x, z_c, half_width)
-    out = {"z_c": float(z_c), "half_width": float(half_width), "s_min": int(s_min)}
+    out = {"z_c": float(z_c), "half_width": float(half_width), "s_min": int(s_min),
+           "giant": None if giant is None else float(giant)}
     for name in WINDOWS:
         idx = np.flatnonzero(masks[name])
         pooled = (np.concatenate([np.asarray(frame_sizes[i], np.float64) for i in idx])
                   if idx.size else np.zeros(0))
-        entry = {"n_frames": int(idx.size), "n_clusters": int(pooled.size)}
+        big = pooled > giant if giant is not None else np.zeros(pooled.shape, bool)
+        entry = {"n_frames": int(idx.size), "n_clusters": int(pooled.size), "n_giant": int(big.sum())}
         try:
             entry["histogram"] = log_binned_histogram(pooled, bins_per_decade, 1).to_dict()
         except FitError as e:
@@ -455,7 +461,7 @@ def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_deca
             entry["histogram_error"] = str(e)
         for method in ("approx", "exact"):
             try:
-                entry[method] = power_law_mle(pooled, s_min, method).to_dict()
+                entry[method] = power_law_mle(pooled[~big], s_min, method).to_dict()
             except FitError as e:
                 entry[method] = {"error": str(e)}
         out[name] = entry

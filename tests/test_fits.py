@@ -308,3 +308,11 @@ def test_cluster_sizes_of_a_frame_and_the_three_windows():
     assert (d["across"]["n_frames"], d["across"]["n_clusters"]) == (3, 4)
     assert d["after"]["histogram"]["n"] == 2
     assert "error" in d["after"]["exact"] or d["after"]["exact"]["n"] == 2
+
+
+def test_fits_and_analyze_never_import_jax():
+    import subprocess
+    import sys
+    code = ("import sys, rigidity.fits, protocols.analyze; "
+            "assert not any(m == 'jax' or m.startswith('jax.') for m in sys.modules), 'jax imported'")
+    subprocess.run([sys.executable, "-c", code], check=True)
