@@ -416,7 +416,7 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
         g, m, s = map(np.array, (p["strain"], p["mean"], p["std"]))
         ax.plot(g, m, "-", color=colors[i % len(colors)], label=r.label)
         ax.fill_between(g, m - s, m + s, color=colors[i % len(colors)], alpha=0.2, lw=0)
-    ax.set(xlabel="strain $\\gamma$", ylabel="pressure P", title="pressure (mean $\\pm$ sd over samples)")
+    ax.set(xlabel="strain $\\gamma$", ylabel="pressure P", title="pressure (mean $\\pm$ sd in strain bins)")
     ax.legend(fontsize=8)
     save(fig, "pressure_strain.png")
 

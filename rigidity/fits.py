@@ -1,4 +1,4 @@
-"""Fits of the rigidity transition (physics.md section 8; conventions in docs/analysis.md).
+"""Fits of the rigidity transition (conventions and caveats in docs/analysis.md).
 
 NumPy/SciPy only. Everything takes plain arrays and returns frozen records with ``to_dict()``:
 
