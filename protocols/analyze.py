@@ -103,11 +103,14 @@ def load_run(d, rate=None, label=None) -> Run:
                            "`jamjax run`")
     if not (d / "summary.json").exists():
         raise AnalyzeError(f"{d}: no summary.json; the protocol of the run is unknown")
-    summary = json.loads((d / "summary.json").read_text())
+    summary = _read_json(d / "summary.json")
     protocol = summary.get("protocol")
     if protocol not in X_COLUMN:
         raise AnalyzeError(f"{d / 'summary.json'}: protocol = {protocol!r}; expected one of {sorted(X_COLUMN)}")
-    cols = read_steps(d / "steps.csv")
+    try:
+        cols = read_steps(d / "steps.csv")
+    except (ValueError, StopIteration) as e:
+        raise AnalyzeError(f"{d / 'steps.csv'}: not a steps table ({e or 'empty file'})") from None
     x_name = X_COLUMN[protocol]
     missing = [c for c in ("sample", "step", "strain", x_name, Y_COLUMN) if c not in cols]
     if missing:
@@ -122,6 +125,16 @@ def load_run(d, rate=None, label=None) -> Run:
                cols["sample"][ok].astype(np.int64), cols["step"][ok].astype(np.int64), cols[x_name][ok],
                cols[Y_COLUMN][ok], cols["p_inf"][ok] if "p_inf" in cols else None, cols["strain"],
                pressure, len(ok))
+
+
+def _read_json(path) -> dict:
+    try:
+        v = json.loads(pathlib.Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise AnalyzeError(f"{path}: not JSON ({e})") from None
+    if not isinstance(v, dict):
+        raise AnalyzeError(f"{path}: expected a JSON object, got {type(v).__name__}")
+    return v
 
 
 def _analyze_run(run: Run, s_min, n_boot, half_width) -> dict:
@@ -201,6 +214,8 @@ def _cluster_windows(run: Run, z_c, h, how, s_min) -> dict:
     with h5py.File(path) as f:
         if "cluster_label" not in f:
             return {"skipped": f"{path.name} has no cluster_label: cluster-size distributions not computed"}
+        if "saved_steps" not in f:
+            raise AnalyzeError(f"{path}: cluster_label without saved_steps; cannot match frames to steps.csv")
         saved = f["saved_steps"][:]
         labels = f["cluster_label"][:]
     if labels.ndim != 3 or labels.shape[1] != saved.shape[0]:
@@ -242,7 +257,7 @@ def _pressure(run: Run, n_bins=20) -> dict:
 def _analyze_rates(d, s_min, n_boot, half_width, figures) -> dict:
     from rigidity import fits
 
-    index = json.loads((d / "index.json").read_text())
+    index = _read_json(d / "index.json")
     entries = index.get("runs")
     if not entries:
         raise AnalyzeError(f"{d / 'index.json'}: no 'runs' list; expected "
@@ -302,6 +317,11 @@ def _clean(v):
 
 # ---------------------------------------------------------------- figures
 
+def _legend(ax, **kw):
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(**kw)
+
+
 def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
     """Draw the figures of ``runs`` into ``d``; returns {name: path}."""
     from rigidity import fits
@@ -347,7 +367,7 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     axes[0, 0].set_ylabel("fraction of particles")
-    axes[0, 0].legend(fontsize=8, loc="upper left")
+    _legend(axes[0, 0], fontsize=8, loc="upper left")
     save(fig, "largest_cluster.png")
 
     fitted = [(i, r) for i, r in enumerate(runs) if r.fit is not None]
@@ -359,7 +379,7 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
         u = np.linspace(-8, 8, 300)
         ax.plot(u, fits.logistic(u, 0, 1), "k-", lw=1.2, label="$1/(1+e^{-u})$")
         ax.set(xlim=(-8, 8), xlabel=f"$({xl.strip('$')} - Z_c)/W$", ylabel="$N_{largest}/N$", title="scaling collapse")
-        ax.legend(fontsize=8)
+        _legend(ax, fontsize=8)
         save(fig, "collapse.png")
 
     if w_fit is not None and len(fitted) >= 2:  # W against the rate, log-log
@@ -374,7 +394,7 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
                 (f" $\\pm$ {be:.3f}" if be is not None else " (2 rates, no error)")
             ax.plot(g, w_fit["a"] * g ** w_fit["beta"], "k-", lw=1, label=lab)
         ax.set(xscale="log", yscale="log", xlabel="$\\dot\\gamma$", ylabel="W", title="width of the transition")
-        ax.legend(fontsize=8)
+        _legend(ax, fontsize=8)
         save(fig, "w_vs_rate.png")
 
     with_windows = [(i, r) for i, r in enumerate(runs) if r.windows is not None]
@@ -404,21 +424,21 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
                    "after": f"{xl} > {hi:.3f}"}[name]
             ax.set(xscale="log", yscale="log", xlabel="cluster size s", title=f"{name}: {rng}"
                    if len(with_windows) == 1 else name)
-            ax.legend(fontsize=7)
+            _legend(ax, fontsize=7)
         axes[0].set_ylabel("P(s)")
         save(fig, "cluster_sizes.png")
 
-    fig, ax = plt.subplots(figsize=(4.8, 3.6))  # pressure against strain, binned over samples
-    for i, (r, res) in enumerate(zip(runs, results)):
+    with_p = [(i, r, res) for i, (r, res) in enumerate(zip(runs, results)) if "mean" in res["pressure"]]
+    fig, ax = plt.subplots(figsize=(4.8, 3.6)) if with_p else (None, None)
+    for i, r, res in with_p:  # pressure against strain, binned over samples
         p = res["pressure"]
-        if "mean" not in p:
-            continue
         g, m, s = map(np.array, (p["strain"], p["mean"], p["std"]))
         ax.plot(g, m, "-", color=colors[i % len(colors)], label=r.label)
         ax.fill_between(g, m - s, m + s, color=colors[i % len(colors)], alpha=0.2, lw=0)
-    ax.set(xlabel="strain $\\gamma$", ylabel="pressure P", title="pressure (mean $\\pm$ sd in strain bins)")
-    ax.legend(fontsize=8)
-    save(fig, "pressure_strain.png")
+    if with_p:
+        ax.set(xlabel="strain $\\gamma$", ylabel="pressure P", title="pressure (mean $\\pm$ sd in strain bins)")
+        _legend(ax, fontsize=8)
+        save(fig, "pressure_strain.png")
 
     jump_runs = [(r, res) for r, res in zip(runs, results) if "per_sample" in res.get("jumps", {})]
     for r, res in jump_runs[:1]:  # N_largest/N along the strain of each sample, jumps marked

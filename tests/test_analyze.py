@@ -207,6 +207,26 @@ def test_bad_run_directories_are_refused_clearly(tmp_path, capsys, summary, colu
     assert rc == 2 and match in err and err.count("\n") == 1
 
 
+def test_malformed_files_are_refused_with_the_file_named(tmp_path, capsys):
+    (tmp_path / "steps.csv").write_text("sample,step\n0,abc\n")
+    (tmp_path / "summary.json").write_text('{"protocol": "aqs"}')
+    rc, out, err = run_cli(capsys, tmp_path)
+    assert rc == 2 and "steps.csv: not a steps table" in err and err.count("\n") == 1
+    (tmp_path / "summary.json").write_text("{protocol: aqs")
+    rc, out, err = run_cli(capsys, tmp_path)
+    assert rc == 2 and "summary.json: not JSON" in err and err.count("\n") == 1
+
+
+def test_header_only_steps_table_gives_reasons_not_a_crash(tmp_path, capsys):
+    StepsTable(tmp_path / "steps.csv", AQS)
+    (tmp_path / "summary.json").write_text('{"protocol": "aqs"}')
+    rc, out, err = run_cli(capsys, tmp_path)
+    assert rc == 0, err
+    a = json.loads((tmp_path / "analysis.json").read_text())
+    assert "at least 3 points; got 0" in a["logistic"]["error"]
+    assert a["jumps"]["n_discontinuous"] == 0 and "skipped" in a["pressure"]
+
+
 def test_a_run_without_a_transition_says_so_in_analysis_json(tmp_path, capsys):
     d = finite_rate_run(tmp_path / "run", np.random.default_rng(4), z_c=5.0, x_centre=3.0)
     rc, out, err = run_cli(capsys, d, "--no-figures")
