@@ -1,5 +1,5 @@
 """Command line: ``jamjax run SCENE --out DIR [--set section.key=value ...] [--resume | --overwrite]``,
-``jamjax demo``, ``jamjax scenes``, ``jamjax rigidity FILE ...``.
+``jamjax demo``, ``jamjax scenes``, ``jamjax rigidity FILE ...``, ``jamjax analyze DIR``.
 
 Every failure ends here as one line on stderr (what, which value, what to do) and an exit status:
 2 for bad input, 1 for a run in which a sample failed, 130 for an interrupt; ``--debug`` shows the
@@ -23,7 +23,7 @@ def _version() -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from protocols import cli_rigidity, registry
+    from protocols import analyze, cli_rigidity, registry
 
     p = argparse.ArgumentParser(prog="jamjax", description="Shear jamming and rigidity of sheared disks")
     p.add_argument("--version", action="version", version=f"jamjax {_version()}")
@@ -45,6 +45,7 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     sub.add_parser("scenes", help="list the bundled scenes")
     cli_rigidity.add_parser(sub)
+    analyze.add_parser(sub)
     return p
 
 
@@ -91,6 +92,9 @@ def _commands(args) -> int:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "analyze":  # NumPy/SciPy only: no jamjax (JAX) import
+        from protocols import analyze
+        return analyze.main(args)
     from jamjax.errors import JamjaxError
 
     try:
