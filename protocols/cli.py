@@ -55,8 +55,13 @@ def _run_scene(name, out, overrides, resume, progress, overwrite=False) -> dict:
     from protocols import scene as scene_mod
 
     sc = scene_mod.load(name, overrides)
-    protocol = registry.protocol(sc.kind)(sc)
-    return runner.run(protocol, pathlib.Path(out), resume=resume, overwrite=overwrite, progress=progress)
+    module = registry.module(sc.kind)
+    split = module.rate_scenes(sc) if hasattr(module, "rate_scenes") else None
+    if split is None:
+        protocol = registry.protocol(sc.kind)(sc)
+        return runner.run(protocol, pathlib.Path(out), resume=resume, overwrite=overwrite, progress=progress)
+    return runner.run_series(split, pathlib.Path(out), registry.protocol(sc.kind), resume=resume, overwrite=overwrite,
+                             progress=progress)
 
 
 def _commands(args) -> int:

@@ -4,8 +4,13 @@ and atomic checkpoints that make killed runs resumable with identical results.
 ``trajectory.h5`` layout (format ``jamjax-trajectory-1``):
   radii (N,), side (S,), saved_steps (F,), strain (S, F), tilt (S, F), positions (S, F, N, 2)
   Cartesian x = B(tilt) s with s in [0, 1)^2; optional per-frame fields such as
-  velocities (S, F, N, 2) and omega (S, F, N). Attributes: format, scene (TOML text), versions
-  (JSON text).
+  velocities (S, F, N, 2), omega (S, F, N) and cluster_label (S, F, N) int32 (rigid-cluster label
+  of each particle, -1 for none). Frictional runs keep the contact list of every saved frame in
+  ``contacts/<sample>/<frame>/`` (pairs (M, 2) int, f_n, f_t (M,), branch (M, 2) = x_i - x_j), so
+  that any frame can be re-analysed with ``jamjax rigidity``. Attributes: format, scene (the
+  resolved scene as TOML, ``--set`` overrides applied), versions (JSON text).
+
+The file is opened per frame without HDF5 file locking, so readers can open a running run's file.
 """
 from __future__ import annotations
 
@@ -91,9 +96,11 @@ class TrajectoryFile:
         radii = np.asarray(radii, np.float64)
         sides = np.asarray(sides, np.float64)
         S, N = sides.shape[0], radii.shape[0]
-        self.extra = dict(extra or {})
+        # extra: name -> per-frame shape, or (shape, dtype)
+        self.extra = {k: (v if len(v) == 2 and isinstance(v[1], str) else (tuple(v), "f8"))
+                      for k, v in (extra or {}).items()}
         if keep_frames is None or not self.path.exists():
-            with h5py.File(self.path, "w") as h:
+            with h5py.File(self.path, "w", locking=False) as h:
                 h.attrs["format"] = TRAJECTORY_FORMAT
                 h.attrs["scene"] = scene_text
                 h.attrs["versions"] = json.dumps(versions())
@@ -104,12 +111,16 @@ class TrajectoryFile:
                 h.create_dataset("tilt", (S, 0), maxshape=(S, None), dtype="f8")
                 h.create_dataset("positions", (S, 0, N, 2), maxshape=(S, None, N, 2), dtype="f8",
                                  chunks=(1, 1, N, 2))
-                for name, shape in self.extra.items():
-                    h.create_dataset(name, (S, 0) + shape, maxshape=(S, None) + shape, dtype="f8",
+                for name, (shape, dtype) in self.extra.items():
+                    h.create_dataset(name, (S, 0) + shape, maxshape=(S, None) + shape, dtype=dtype,
                                      chunks=(1, 1) + shape)
             self.n_frames = 0
         else:
-            with h5py.File(self.path, "a") as h:
+            with h5py.File(self.path, "a", locking=False) as h:
+                if "contacts" in h:
+                    for grp in h["contacts"].values():
+                        for f in [f for f in grp if int(f) >= keep_frames]:
+                            del grp[f]
                 for name in ("saved_steps", "strain", "tilt", "positions", *self.extra):
                     d = h[name]
                     axis = 0 if name == "saved_steps" else 1
@@ -120,9 +131,10 @@ class TrajectoryFile:
                     d.resize(tuple(shape))
             self.n_frames = keep_frames
 
-    def append(self, step: int, strain, tilt, positions, **extra):
+    def append(self, step: int, strain, tilt, positions, contacts=None, **extra):
+        """One frame; ``contacts`` (optional): per sample a dict of pairs, f_n, f_t, branch."""
         import h5py
-        with h5py.File(self.path, "a") as h:
+        with h5py.File(self.path, "a", locking=False) as h:
             f = self.n_frames
             h["saved_steps"].resize((f + 1,))
             h["saved_steps"][f] = step
@@ -132,6 +144,10 @@ class TrajectoryFile:
                 shape[1] = f + 1
                 d.resize(tuple(shape))
                 d[:, f] = np.asarray(value)
+            for b, c in enumerate(contacts or []):
+                g = h.require_group(f"contacts/{b}").create_group(str(f))
+                for name, value in c.items():
+                    g[name] = np.asarray(value)
             h.flush()
         self.n_frames += 1
 

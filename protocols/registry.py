@@ -11,6 +11,8 @@ import importlib
 KINDS = {
     "aqs": ("protocols.aqs", "frictionless disks, athermal quasistatic shear (FIRE after each strain step)"),
     "dem-run": ("protocols.dem_run", "plain DEM for a number of time steps (frictional or not)"),
+    "finite-rate": ("protocols.frictional_shear", "frictional disks sheared at a finite rate (affine dg + DEM for dg/gdot)"),
+    "quasi-static": ("protocols.frictional_shear", "frictional disks, affine dg + DEM relaxation to force balance"),
 }
 
 

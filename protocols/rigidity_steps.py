@@ -84,3 +84,56 @@ def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
         plt.close(fig)
         paths.append(p2)
     return paths
+
+
+def contact_rigidity(n: int, box, pairs, branch, force=None, f_n=None, f_t=None, *, mu=None, rule="frictionless",
+                     k: int = 2, l: int = 2, delta_m: float = 1e-12) -> tuple[dict, np.ndarray]:
+    """Rigidity columns of one frame from its contact list, and the cluster label of every particle.
+
+    Args:
+      n: number of particles; box: (2, 2) cell matrix; pairs (M, 2); branch (M, 2) = x_i - x_j.
+      force (M, 2): force on i from j (for the stress and the net forces), or None.
+      f_n, f_t (M,): normal and tangential magnitudes (frictional: mobilized where
+        |f_t| / |f_n| > mu - delta_m), or None.
+      rule: rattler rule (``frictionless``, ``frictional``, ``force_balanced``); k, l: the game.
+    Returns ``(columns, labels)``: z, z_nr, n_mobilized, z_mu, n_rattlers, largest_cluster,
+    largest_cluster_fraction (N_largest / N), largest_cluster_fraction_nr (N_largest / N_NR),
+    n_clusters, p_inf, and with ``force`` pressure, shear_stress, mean_contact_force,
+    mean_net_force, max_net_force (over non-rattlers); labels (N,) int32, -1 for none.
+    """
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    branch = np.asarray(branch, np.float64).reshape(-1, 2)
+    mob = None
+    if f_n is not None and mu is not None:
+        fn, ft = np.abs(np.asarray(f_n)), np.abs(np.asarray(f_t))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            mob = np.where(fn > 0, ft / fn, np.inf) > mu - delta_m
+    r = rigidity.Rattlers(rule, mu=mu).compute(pairs, n, branch=branch, mobilized=mob)
+    act = r.active
+    e, mult = rigidity.pebble_edges(pairs[act], k, None if mob is None else mob[act])
+    g = rigidity.PebbleGame(k, l).compute(e, n, mult)
+    pc = rigidity.Percolation().compute(e, branch[act], box, g.clusters, n,
+                                        edge_cluster=None if l <= k else g.edge_cluster[:len(e)])
+    n_nr = n - int(r.rattler.sum())
+    nan0 = lambda v: 0.0 if n_nr == 0 else float(v)  # noqa: E731  (as steps.csv: 0 when all are rattlers)
+    cols = dict(n_contacts=int(len(pairs)), z=2.0 * len(pairs) / n, z_nr=nan0(r.z_nr),
+                n_mobilized=int(mob[act].sum()) if mob is not None else 0, z_mu=nan0(r.z_mu),
+                n_rattlers=int(r.rattler.sum()), largest_cluster=int(g.largest_cluster),
+                largest_cluster_fraction=g.largest_cluster / n,
+                largest_cluster_fraction_nr=g.largest_cluster / n_nr if n_nr else 0.0,
+                n_clusters=int(g.n_clusters), p_inf=float(pc.p_inf))
+    if force is not None:
+        f = np.asarray(force, np.float64).reshape(-1, 2)
+        area = abs(float(np.linalg.det(box)))
+        # sigma = -(1/V) sum r (x) f; P = tr(sigma)/2 > 0 in compression; tau = -sigma_xy = (1/V) dU/dgamma
+        cols["pressure"] = float(np.sum(branch * f)) / (2.0 * area)
+        cols["shear_stress"] = -float(np.sum(branch[:, 1] * f[:, 0])) / area
+        net = np.zeros((n, 2))
+        np.add.at(net, pairs[:, 0], f)
+        np.add.at(net, pairs[:, 1], -f)
+        keep = ~r.rattler
+        cols["mean_contact_force"] = float(np.mean(np.linalg.norm(f, axis=1))) if len(f) else 0.0
+        netm = np.linalg.norm(net[keep], axis=1)
+        cols["mean_net_force"] = float(netm.mean()) if netm.size else 0.0
+        cols["max_net_force"] = float(netm.max()) if netm.size else 0.0
+    return cols, np.asarray(g.node_cluster, np.int32)

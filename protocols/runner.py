@@ -277,11 +277,43 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
     summary["failed_samples"] = sorted({b for b, _, failed in problems if failed})
     summary["wall_seconds_this_session"] = time.time() - t_start
     summary["versions"] = versions()
-    summary.update(protocol.finish(out_dir))
     write_summary(out_dir / "summary.json", summary)
+    extra = protocol.finish(out_dir)  # figures and fits may read summary.json
+    if extra:
+        summary.update(extra)
+        write_summary(out_dir / "summary.json", summary)
     for b, text, failed in problems:
         log(f"{'FAILED' if failed else 'warning'}: sample {b}: {text}")
     return summary
 
 
-__all__ = ["CHECKPOINT_FORMAT", "JamjaxError", "Protocol", "read_checkpoint", "run", "run_lock"]
+def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, progress=True,
+               log=print) -> dict:
+    """One complete run per ``(rate, scene)`` into ``out_dir/rate_<rate>/``, and ``out_dir/index.json``
+    listing them (the input of ``jamjax analyze out_dir``). Returns the combined summary."""
+    out_dir = pathlib.Path(out_dir)
+    _prepare_folder(out_dir, resume, overwrite)
+    runs, failed, summaries = [], [], []
+    for rate, sc in scenes:
+        sub = f"rate_{rate:g}"
+        log(f"shear rate {rate:g} -> {out_dir / sub}")
+        s = run(protocol_cls(sc, log), out_dir / sub, resume=resume, overwrite=overwrite, progress=progress)
+        summaries.append(s)
+        runs.append(dict(shear_rate=rate, effective_rate=s.get("shear_rate", rate), dir=sub))
+        failed += [f"{sub}: sample {b}" for b in s["failed_samples"]]
+    index = dict(protocol=scenes[0][1].kind, runs=runs)
+    write_summary(out_dir / "index.json", index)
+    summary = dict(protocol=index["protocol"], runs=runs, failed_samples=failed,
+                   problems=[f"{r['dir']}: {p}" for r, s in zip(runs, summaries) for p in s["problems"]])
+    if scenes[0][1].config["outputs"].get("plot", False):
+        from protocols import analyze
+        try:
+            res = analyze.analyze(out_dir, n_boot=50)
+            summary["figures"] = res.get("figures", [])
+        except Exception as e:  # the runs are written; a failed fit must not fail them
+            summary["analysis_error"] = f"{type(e).__name__}: {e}"
+    write_summary(out_dir / "summary.json", summary)
+    return summary
+
+
+__all__ = ["CHECKPOINT_FORMAT", "JamjaxError", "Protocol", "read_checkpoint", "run", "run_lock", "run_series"]

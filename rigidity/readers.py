@@ -45,11 +45,12 @@ class Snapshot:
 # ------------------------------------------------------------------------------------ jamjax
 def read_jamjax(path, sample=0, frame=-1):
     """Frame ``frame`` of sample ``sample`` of a jamjax ``trajectory.h5`` (format
-    "jamjax-trajectory-1"): positions, radii and the tilted box ``[[L, g L], [0, L]]``."""
+    "jamjax-trajectory-1"): positions, radii and the tilted box ``[[L, g L], [0, L]]``; for
+    frictional runs also the saved contact list (pairs, f_n, f_t, branch vectors)."""
     import h5py
 
     try:
-        f = h5py.File(path, "r")
+        f = h5py.File(path, "r", locking=False)
     except OSError as exc:
         raise _err(path, 0, f"not an HDF5 file ({exc})") from None
     with f:
@@ -73,9 +74,14 @@ def read_jamjax(path, sample=0, frame=-1):
         radii = np.asarray(f["radii"], dtype=np.float64)
         side = float(np.asarray(f["side"])[sample])
         tilt = float(np.asarray(f["tilt"])[sample, frame])
+        key = f"contacts/{sample % s_n}/{frame % f_n}"
+        c = {k: np.asarray(v) for k, v in f[key].items()} if key in f else None
     if radii.shape != (x.shape[0],):
         raise _err(path, 0, f"radii has shape {radii.shape}; expected ({x.shape[0]},)")
-    return Snapshot(n_particles=len(x), positions=x, radii=radii, box=box_matrix(side, tilt))
+    snap = Snapshot(n_particles=len(x), positions=x, radii=radii, box=box_matrix(side, tilt))
+    if c is not None:
+        snap.pairs, snap.f_n, snap.f_t, snap.branch = c["pairs"].reshape(-1, 2), c["f_n"], c["f_t"], c["branch"]
+    return snap
 
 
 # ------------------------------------------------------------------------------------ LAMMPS

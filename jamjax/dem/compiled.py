@@ -23,10 +23,12 @@ UNROLL = 16  # largest group of samples whose force evaluation is unrolled in th
 
 class Compiled(NamedTuple):
     """Jitted functions of (params, particles, ...): ``chunk(p, q, states, n_steps)``,
-    ``affine(p, q, states, dg)``, ``setup(p, q, states)`` (batched); ``step(p, q, state)``,
-    ``diagnostics(p, q, state)`` (one sample)."""
+    ``cycles(p, q, states, n_cycles, dg, n_steps)`` (finite-rate shear: n_cycles times an affine
+    step dg and n_steps time steps), ``affine(p, q, states, dg)``, ``setup(p, q, states)``
+    (batched); ``step(p, q, state)``, ``diagnostics(p, q, state)`` (one sample)."""
 
     chunk: Callable
+    cycles: Callable
     affine: Callable
     setup: Callable
     step: Callable
@@ -119,11 +121,26 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
     return run_chunk
 
 
+def _cycles_fn(grid: dc.Grid, n_pairs: int):
+    """Finite-rate shear in one call: ``n_cycles`` times {affine step ``dg`` with setup forces (as
+    LAMMPS ``change_box ... remap`` then ``run``), then ``n_steps`` time steps}."""
+    run_chunk = _chunk_fn(grid, n_pairs)
+
+    def cycles(p, q, states, n_cycles, dg, n_steps):
+        def one(_, st):
+            st = jax.vmap(lambda x: ig.affine(p, q, grid, x, dg))(st)
+            return run_chunk(p, q, st, n_steps)
+        return jax.lax.fori_loop(0, n_cycles, one, states)
+
+    return cycles
+
+
 @functools.lru_cache(maxsize=None)
 def compiled(grid: dc.Grid, n_pairs: int) -> Compiled:
     """Jitted batched functions for one static structure (shared by all simulators)."""
     return Compiled(
         chunk=jax.jit(_chunk_fn(grid, n_pairs)),
+        cycles=jax.jit(_cycles_fn(grid, n_pairs)),
         affine=jax.jit(lambda p, q, states, dg: jax.vmap(lambda st: ig.affine(p, q, grid, st, dg))(states)),
         setup=jax.jit(lambda p, q, states: jax.vmap(lambda st: ig.setup(p, q, grid, st))(states)),
         step=jax.jit(lambda p, q, st: ig.step(p, q, grid, st)),

@@ -31,6 +31,8 @@ class Simulator(NamedTuple):
     setup(state) -> state            LAMMPS run-setup forces (no history increment, cap applied)
     step(state) -> state             one time step of one sample (jittable; rebuilds via cond)
     affine(states, dg) -> states     strain step + setup, batched, host side (handles overflow)
+    shear(states, n_cycles, dg, n_steps) -> states   finite-rate shear: n_cycles x {affine dg, n_steps
+                                     time steps} in one jitted call (handles overflow)
     run(states, n_steps, chunk=...) -> states   batched host loop (handles overflow)
     diagnostics(state) -> Diagnostics           one sample (vmap for a batch)
     forces(state, update_history=False) -> state   pure force evaluation on the current list
@@ -44,6 +46,7 @@ class Simulator(NamedTuple):
     setup: Callable
     step: Callable
     affine: Callable
+    shear: Callable
     run: Callable
     diagnostics: Callable
     params: DEMParams
@@ -140,6 +143,16 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         """Affine strain step ``dg`` of a batch (positions only), remap, rebuild, setup forces."""
         return guarded(lambda st, d: fns().affine(p_arr, q, st, d), states, jnp.asarray(dg, jnp.float64))
 
+    def shear(states: DEMState, n_cycles: int, dg, n_steps: int) -> DEMState:
+        """``n_cycles`` x {affine step ``dg`` + setup forces, ``n_steps`` time steps} of a batch.
+
+        The same as alternating :func:`affine` and :func:`run` (one jitted call instead of two
+        host round trips per cycle); an overflow redoes the whole call with larger capacities."""
+        if int(n_cycles) < 0 or int(n_steps) < 0:
+            raise InputError(f"n_cycles = {n_cycles}, n_steps = {n_steps}: must be >= 0")
+        return guarded(lambda st: fns().cycles(p_arr, q, st, jnp.int32(n_cycles), jnp.asarray(dg, jnp.float64),
+                                               jnp.int32(n_steps)), states)
+
     def setup(state: DEMState) -> DEMState:
         """Setup forces (rebuilds the list first); one sample or a batch (leading B)."""
         batched = state.step.ndim == 1
@@ -182,37 +195,51 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         where the force law is smooth; no rebuild, so the list must be current)."""
         return ig.forces(p_arr, q, state, update_history)
 
-    return Simulator(init, setup, step, affine, run, diagnostics, params, params.dt, radii, forces, caps, q)
+    return Simulator(init, setup, step, affine, shear, run, diagnostics, params, params.dt, radii, forces, caps, q)
 
 
-def contact_forces(sim: Simulator, state: DEMState) -> dict:
-    """Host-side per-contact table of one sample: pairs i < j, f_n and f_t magnitudes, mobilized.
-
-    Uses the stored history and the current velocities (no increment): the forces of a setup.
-    Returns NumPy arrays ``i, j`` (M,) int, ``fn, ft`` (M,) float, ``mobilized`` (M,) bool.
-    """
-    radii = sim.radii
-    n = radii.shape[0]
-    c = state.contacts
-    p = np.asarray(c.partner)
-    pj = np.minimum(p, n - 1)
-    s = jnp.asarray(state.position)
+def _slot_table(p: DEMParams, q: ig.Particles, state: DEMState):
+    """Per-slot setup forces of one sample (no history increment): touch, fx, fy, fn, ft, dx, dy (N, K)."""
+    n = state.position.shape[0]
+    pt = state.contacts.partner
+    pj = jnp.minimum(pt, n - 1)
+    s = state.position
     dx, dy = min_image(s[:, None, :] - s[pj], state.cell.side, state.cell.tilt)
-    m = masses(radii)
-    mj = np.where(p < n, m[pj], 1.0)
-    meff = m[:, None] * mj / (m[:, None] + mj)
-    v = np.asarray(state.velocity)
-    kw = {}
-    if sim.params.frictional:
-        w = np.asarray(state.omega)
-        kw = dict(wi=jnp.asarray(w[:, None] + 0 * dx), wj=jnp.asarray(w[pj]), history=c.history,
-                  dt=sim.dt, update_history=False)
-    out = slot_forces(sim.params, dx, dy, jnp.asarray(p < n), jnp.asarray(radii[:, None] + 0 * dx),
-                      jnp.asarray(np.where(p < n, radii[pj], 0.0)), jnp.asarray(meff),
-                      jnp.asarray(v[:, None, 0] + 0 * dx), jnp.asarray(v[:, None, 1] + 0 * dx),
-                      jnp.asarray(v[pj][..., 0]), jnp.asarray(v[pj][..., 1]), **kw)
-    touch = np.asarray(out.touch) & (np.arange(n)[:, None] < p)
-    i, k = np.nonzero(touch)
-    fn = np.asarray(out.fn_mag)[i, k]
-    ft = np.asarray(out.ft_mag)[i, k]
-    return {"i": i, "j": p[i, k], "fn": fn, "ft": ft, "mobilized": ft > sim.params.mu * fn * (1 - 1e-12)}
+    mi, mj = q.mass[:, None], q.mass_ext[pt]
+    v = state.velocity
+    ones = jnp.ones_like(dx)
+    args = (dx, dy, pt < n, q.radius[:, None] * ones, q.radius_ext[pt], mi * mj / (mi + mj), v[:, None, 0] * ones,
+            v[:, None, 1] * ones, v[pj][..., 0], v[pj][..., 1])
+    if p.frictional:
+        out = slot_forces(p, *args, state.omega[:, None] * ones, state.omega[pj], state.contacts.history, p.dt, False)
+    else:
+        out = slot_forces(p, *args)
+    touch = out.touch & (jnp.arange(n)[:, None] < pt)
+    return touch, out.fx, out.fy, out.fn_mag, out.ft_mag, dx, dy
+
+
+_slot_tables = jax.jit(jax.vmap(_slot_table, in_axes=(None, None, 0)))
+
+
+def contact_forces(sim: Simulator, state: DEMState) -> dict | list[dict]:
+    """Host-side per-contact table: pairs i < j, f_n and f_t magnitudes, mobilized, force, branch.
+
+    Uses the stored history and the current velocities (no increment): the forces of a setup
+    (one jitted evaluation for the whole batch). ``state`` is one sample (returns a dict) or a
+    batch (returns one dict per sample). Each dict holds NumPy arrays ``i, j`` (M,) int, ``fn, ft``
+    (M,) float, ``mobilized`` (M,) bool (|f_t| > mu |f_n| (1 - 1e-12)), ``force`` (M, 2) the
+    force on i from j and ``branch`` (M, 2) the minimum-image x_i - x_j.
+    """
+    batched = state.step.ndim == 1
+    states = state if batched else jax.tree_util.tree_map(lambda a: a[None], state)
+    tables = [np.asarray(a) for a in _slot_tables(sim.params.arrays(), sim.particles, states)]
+    partner = np.asarray(states.contacts.partner)
+    out = []
+    for b in range(partner.shape[0]):
+        touch, fx, fy, fn, ft, dx, dy = (a[b] for a in tables)
+        i, k = np.nonzero(touch)
+        fn, ft = fn[i, k], ft[i, k]
+        out.append({"i": i, "j": partner[b][i, k], "fn": fn, "ft": ft,
+                    "mobilized": ft > sim.params.mu * fn * (1 - 1e-12),
+                    "force": np.stack([fx[i, k], fy[i, k]], -1), "branch": np.stack([dx[i, k], dy[i, k]], -1)})
+    return out if batched else out[0]

@@ -1,0 +1,347 @@
+"""Frictional shear jamming: the ``finite-rate`` and ``quasi-static`` protocols.
+
+Both start from the states of a ``dem-run`` scene (a LAMMPS data file, or random positions at
+``system.phi`` relaxed by frictionless DEM and set at rest), batched over samples, and repeat
+shear cycles; ``step`` counts cycles, and one unit of the runner is ``outputs.save_every`` cycles,
+after which every sample is analysed (contacts, rattlers, the (3,2) pebble game, percolation):
+
+- ``finite-rate``: a cycle is an affine step ``dg`` (positions only, then setup forces, as LAMMPS
+  ``change_box all xy delta ... remap`` followed by ``run``) and ``round(dg / (gdot dt))`` DEM
+  steps; the effective rate ``dg / (n dt)`` is recorded. A list of rates runs one batch per rate
+  (see :func:`rate_scenes`).
+- ``quasi-static``: a cycle is an affine step ``dg`` and DEM until ``sum_i |F_i| < force_tol``
+  or the kinetic energy (translational + rotational) < ``ke_tol`` or ``max_relax_steps``; the
+  criteria are checked every ``check_every`` steps, per sample (a relaxed sample is frozen while
+  the others go on); which criterion ended each relaxation and after how many steps is recorded
+  (``relax_steps``, ``relax_criterion``: 0 start, 1 force, 2 kinetic energy, 3 step cap,
+  4 non-finite; see :data:`CRITERIA`).
+
+A sample whose state turns non-finite is reported with its cycle and frozen; the others go on.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jamjax import dem
+from jamjax.dem import contacts as dc
+from jamjax.errors import InputError
+from protocols import dem_run, runner
+from protocols.rigidity_steps import contact_rigidity
+from protocols.runner import Protocol
+from protocols.schema import Field, merge_schema
+
+_pos = dict(lo=0.0, lo_open=True)
+
+COMMON_SCHEMA = {
+    "system": dem_run.SCHEMA["system"],
+    "initial": dem_run.SCHEMA["initial"],
+    "mechanics": dem_run.SCHEMA["mechanics"],
+    "prepare": {
+        "minimize": Field(bool, True, doc="FIRE-minimise the frictionless energy of the random start (an "
+                                          "unjammed, force-free state below phi_J; replaces system.relax_steps)"),
+        "f_tol": Field(float, 1e-12, tolerance=True, doc="FIRE stops at max_i |F_i| < f_tol"),
+        "max_iterations": Field(int, 200_000, lo=1, doc="FIRE iteration cap"),
+    },
+    "analysis": {
+        "delta_m": Field(float, 1e-12, lo=0.0, doc="mobilized if |f_t|/|f_n| > mu - delta_m"),
+        "l": Field(int, 2, lo=0, hi=5, doc="trivial motions of the (3, l) pebble game (2: the paper)"),
+        "rattlers": Field(str, "auto", choices=("auto", "frictional", "force_balanced", "frictionless", "none"),
+                          doc="rattler rule (auto: frictional at finite rate, force_balanced quasi-statically)"),
+    },
+    "outputs": {
+        "save_every": Field(int, 10, lo=1, doc="shear cycles between analysed and saved steps"),
+        "checkpoint_every": Field(int, 100, lo=1, doc="shear cycles between checkpoints (a multiple of save_every)"),
+        "plot": Field(bool, True, doc="write pressure and rigidity figures"),
+    },
+}
+
+
+def _rates(value, name):
+    vals = value if isinstance(value, list) else [value]
+    if not vals or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0
+                       for v in vals):
+        raise InputError(f"{name} = {value!r}: give a positive number or a non-empty list of positive numbers")
+
+
+SCHEMAS = {
+    "finite-rate": merge_schema(COMMON_SCHEMA, {"protocol": {
+        "dg": Field(float, 1e-4, **_pos, hi=0.05, doc="strain of one affine step"),
+        "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
+        "shear_rate": Field(object, 1e-4, check=_rates, doc="gdot, a number or a list (one run per rate)"),
+    }}),
+    "quasi-static": merge_schema(COMMON_SCHEMA, {"protocol": {
+        "dg": Field(float, 1e-3, **_pos, hi=0.05, doc="strain of one affine step"),
+        "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
+        "force_tol": Field(float, 1e-11, **_pos, doc="relaxed when sum_i |F_i| < force_tol"),
+        "ke_tol": Field(float, 1e-19, **_pos, doc="relaxed when the kinetic energy < ke_tol"),
+        "max_relax_steps": Field(int, 200_000, lo=1, doc="DEM steps cap per relaxation"),
+        "check_every": Field(int, 100, lo=1, doc="DEM steps between checks of the criteria"),
+    }}),
+}
+
+# steps.csv relax_criterion: which criterion ended the last relaxation of the saved step
+CRITERIA = ("start", "force", "kinetic", "cap", "nonfinite")
+
+BASE_COLUMNS = ["sample", "step", "strain", "tilt", "time", "kinetic_energy", "pressure", "shear_stress",
+                "n_contacts", "z", "z_nr", "n_mobilized", "z_mu", "n_rattlers", "largest_cluster",
+                "largest_cluster_fraction", "largest_cluster_fraction_nr", "n_clusters", "p_inf",
+                "mean_contact_force", "mean_net_force", "max_net_force", "status"]
+
+
+def schema_for(kind: str) -> dict:
+    return SCHEMAS[kind]
+
+
+def rate_scenes(scene):
+    """For a finite-rate scene with a list of rates: ``[(rate, scene with that one rate)]``; else None."""
+    rates = scene.config["protocol"].get("shear_rate")
+    if scene.kind != "finite-rate" or not isinstance(rates, list):
+        return None
+    out = []
+    for r in rates:
+        cfg = copy.deepcopy(scene.config)
+        cfg["protocol"]["shear_rate"] = float(r)
+        out.append((float(r), type(scene)(cfg, scene.source, scene.path, scene.overrides)))
+    return out
+
+
+def _freeze(mask, old, new):
+    """``new`` where ``mask`` (B,) is False, ``old`` where True (capacities brought to ``new``'s)."""
+    if old.contacts.capacity != new.contacts.capacity:
+        old = jax.tree_util.tree_map(lambda a: a, old)
+        old = type(old)(**{**old.__dict__, "contacts": dc.resize(old.contacts, new.contacts.capacity)})
+    m = jnp.asarray(mask)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(m.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), old, new)
+
+
+class FrictionalShear(Protocol):
+    """``finite-rate`` and ``quasi-static`` shear of frictional disks (see the module docstring)."""
+
+    extendable = Protocol.extendable | {"protocol.gamma_max"}
+
+    def __init__(self, scene, log=print):
+        super().__init__(scene, log)
+        self.kind = scene.kind
+        pc, oc = self.cfg["protocol"], self.cfg["outputs"]
+        if oc["checkpoint_every"] % oc["save_every"]:
+            raise InputError(f"outputs.checkpoint_every = {oc['checkpoint_every']} is not a multiple of "
+                             f"outputs.save_every = {oc['save_every']}; choose checkpoint_every = k * save_every")
+        if isinstance(pc.get("shear_rate"), list):
+            raise InputError("protocol.shear_rate is a list: run it through `jamjax run` (one run per rate)")
+        self.params = dem_run._params(self.cfg)
+        self.dg = pc["dg"]
+        rule = self.cfg["analysis"]["rattlers"]
+        self.rule = {"auto": "frictional" if self.kind == "finite-rate" else "force_balanced"}.get(rule, rule)
+        self.columns = BASE_COLUMNS + (["shear_rate"] if self.kind == "finite-rate" else ["relax_steps", "relax_criterion"])
+        self.timing = {"dynamics_s": 0.0, "analysis_s": 0.0}
+
+    # -- state ---------------------------------------------------------------------------------
+    def _initial(self, **capacities):
+        pr = self.cfg["prepare"]
+        if self.cfg["initial"]["lammps_data"] or not pr["minimize"]:
+            return dem_run.initial_states(self.scene, self.params, **capacities)
+        from jamjax.minimize import Minimizer
+        from jamjax.neighbors import NeighborManager
+        from jamjax.packing import random_packing
+        from protocols.prepare import relax
+
+        sy = self.cfg["system"]
+        packs = [random_packing(sy["n"], sy["phi"], seed=sy["seed"] + b) for b in range(sy["samples"])]
+        radii, side = packs[0].radii, packs[0].side
+        minimizer = Minimizer(radii, pr["f_tol"], pr["max_iterations"], NeighborManager(radii))
+        b = len(packs)
+        s, e, res = relax(minimizer, jnp.stack([p.positions for p in packs]), np.full(b, side), np.zeros(b))
+        if not np.all(res.converged):
+            raise InputError(f"the FIRE preparation did not converge for samples {np.flatnonzero(~res.converged).tolist()} "
+                             f"within prepare.max_iterations = {pr['max_iterations']}; raise it")
+        self.prepared_energy = e.tolist()
+        sim = dem.simulator(radii, side, self.params, capacity=capacities.get("capacity"),
+                            cell_capacity=capacities.get("cell_capacity"), pair_capacity=capacities.get("pair_capacity"))
+        return sim, dem.stack([sim.init(x) for x in np.asarray(s)])
+
+    def start(self, out_dir):
+        self.sim, self.states = self._initial()
+        self._setup(float(np.asarray(self.states.strain)[0]))
+        b = self.states.step.shape[0]
+        self.failed_at = np.full(b, -1)
+        self.relax = np.zeros(b, np.int64), np.full(b, "", object)
+        self._analyse()
+
+    def _setup(self, start_strain: float):
+        self.B = int(self.states.step.shape[0])
+        self.start_strain = start_strain
+        # cycles: the last strain is at most gamma_max (total strain, the start's included)
+        self.n_cycles = int(np.floor((self.cfg["protocol"]["gamma_max"] - self.start_strain) / self.dg + 1e-9))
+        if self.kind == "finite-rate":
+            gdot = float(self.cfg["protocol"]["shear_rate"])
+            self.steps_per_cycle = int(round(self.dg / (gdot * self.sim.dt)))
+            if self.steps_per_cycle < 1:
+                raise InputError(
+                    f"protocol.shear_rate = {gdot:g}: dg / (gdot dt) = {self.dg / (gdot * self.sim.dt):.3g} DEM steps "
+                    f"per cycle (dt = {self.sim.dt:.4g}); need >= 1: lower the rate below {self.dg / self.sim.dt:.3g} "
+                    "or raise protocol.dg")
+            self.effective_rate = self.dg / (self.steps_per_cycle * self.sim.dt)
+
+    @property
+    def total(self):
+        return self.n_cycles
+
+    @property
+    def done(self):
+        return self.step >= self.n_cycles or bool(np.all(self.failed_at >= 0))
+
+    def advance(self):
+        t0 = time.perf_counter()
+        m = min(self.cfg["outputs"]["save_every"], self.n_cycles - self.step)
+        if self.kind == "finite-rate":
+            old = self.states
+            self.states = self.sim.shear(self.states, m, self.dg, self.steps_per_cycle)
+            self.states = _freeze(self.failed_at >= 0, old, self.states)
+        else:
+            for _ in range(m):
+                self._relax_cycle()
+        self.step += m
+        bad = (np.asarray(self.states.status) & int(dem.NONFINITE)) != 0
+        self.failed_at = np.where(bad & (self.failed_at < 0), self.step, self.failed_at)
+        self.timing["dynamics_s"] += time.perf_counter() - t0
+        self._analyse()
+
+    def _relax_cycle(self):
+        pc = self.cfg["protocol"]
+        frozen = self.failed_at >= 0
+        states = self.sim.affine(self.states, self.dg)
+        states = _freeze(frozen, self.states, states)
+        steps = np.zeros(self.B, np.int64)
+        reason = np.full(self.B, "", object)
+        done = frozen.copy()
+        q = self.sim.particles
+        m, inertia = np.asarray(q.mass), np.asarray(q.inertia)
+        while True:
+            f = np.asarray(states.force)
+            v = np.asarray(states.velocity)
+            w = np.zeros((self.B, len(m))) if states.omega is None else np.asarray(states.omega)
+            fsum = np.linalg.norm(f, axis=-1).sum(-1)
+            ke = 0.5 * np.sum(m * np.sum(v * v, -1), -1) + 0.5 * np.sum(inertia * w * w, -1)
+            new_force = ~done & (fsum < pc["force_tol"])
+            new_ke = ~done & ~new_force & (ke < pc["ke_tol"])
+            new_cap = ~done & ~new_force & ~new_ke & (steps >= pc["max_relax_steps"])
+            reason[new_force], reason[new_ke], reason[new_cap] = "force", "kinetic", "cap"
+            done |= new_force | new_ke | new_cap
+            if done.all():
+                break
+            n = int(min(pc["check_every"], pc["max_relax_steps"] - steps[~done].min()))
+            states = _freeze(done, states, self.sim.run(states, n, chunk=n))
+            steps[~done] += n
+            nonfinite = (np.asarray(states.status) & int(dem.NONFINITE)) != 0
+            reason[nonfinite & ~done] = "nonfinite"
+            done |= nonfinite
+        self.states = states
+        self.relax = steps, reason
+
+    def _analyse(self):
+        t0 = time.perf_counter()
+        st = self.states
+        n = self.sim.radii.shape[0]
+        mu = self.params.mu
+        self._rows, self._labels, self._contacts = [], [], []
+        q = self.sim.particles
+        v, m = np.asarray(st.velocity), np.asarray(q.mass)
+        ke = 0.5 * np.sum(m * np.sum(v * v, -1), -1)
+        if st.omega is not None:
+            ke = ke + 0.5 * np.sum(np.asarray(q.inertia) * np.asarray(st.omega) ** 2, -1)
+        side, tilt, strain = np.asarray(st.side), np.asarray(st.tilt), np.asarray(st.strain)
+        steps, status = np.asarray(st.step), np.asarray(st.status)
+        for b, ct in enumerate(dem.contact_forces(self.sim, st)):
+            pairs = np.stack([ct["i"], ct["j"]], -1)
+            L, g = float(side[b]), float(tilt[b])
+            box = np.array([[L, g * L], [0.0, L]])
+            cols, labels = contact_rigidity(n, box, pairs, ct["branch"], ct["force"], ct["fn"], ct["ft"], mu=mu,
+                                            rule=self.rule, k=3 if self.params.frictional else 2,
+                                            l=self.cfg["analysis"]["l"], delta_m=self.cfg["analysis"]["delta_m"])
+            row = dict(sample=b, step=self.step, strain=float(strain[b]), tilt=g, time=int(steps[b]) * self.sim.dt,
+                       kinetic_energy=float(ke[b]), status=int(status[b]), **cols)
+            if self.kind == "finite-rate":
+                row["shear_rate"] = self.effective_rate
+            else:
+                row["relax_steps"] = int(self.relax[0][b])
+                row["relax_criterion"] = CRITERIA.index(self.relax[1][b] or "start")
+            self._rows.append(row)
+            self._labels.append(labels)
+            self._contacts.append(dict(pairs=pairs, f_n=ct["fn"], f_t=ct["ft"], branch=ct["branch"]))
+        self.timing["analysis_s"] += time.perf_counter() - t0
+
+    # -- outputs -------------------------------------------------------------------------------
+    def rows(self):
+        return self._rows
+
+    def trajectory(self):
+        n = self.sim.radii.shape[0]
+        return dict(radii=self.sim.radii, sides=np.asarray(self.states.side),
+                    extra={"velocities": (n, 2), "omega": (n,), "cluster_label": ((n,), "i4")})
+
+    def frame(self):
+        st = self.states
+        v = np.asarray(st.velocity)
+        w = np.zeros(v.shape[:2]) if st.omega is None else np.asarray(st.omega)
+        return dict(strain=np.asarray(st.strain), tilt=np.asarray(st.tilt), positions=np.asarray(st.cartesian()),
+                    velocities=v, omega=w, cluster_label=np.stack(self._labels), contacts=self._contacts)
+
+    def checkpoint(self):
+        meta = dict(capacities=self.sim.capacities.as_dict(), failed_at=self.failed_at.tolist(),
+                    start_strain=self.start_strain,
+                    relax_steps=self.relax[0].tolist(), relax_reason=list(self.relax[1]))
+        return meta, dem_run.checkpoint_states(self.states)
+
+    def restore(self, meta, arrays, out_dir):
+        caps = meta["capacities"]
+        self.sim, template = self._initial(capacity=caps["K"], cell_capacity=caps["cell"] or None,
+                                           pair_capacity=caps["P"] or None)
+        self.states = dem_run.restore_states(template, arrays)
+        self._setup(float(meta["start_strain"]))
+        self.failed_at = np.asarray(meta["failed_at"])
+        self.relax = np.asarray(meta["relax_steps"], np.int64), np.asarray(meta["relax_reason"], object)
+        self._analyse()
+
+    def summary(self):
+        status = [dem.status_text(s) for s in np.asarray(self.states.status)]
+        out = dict(samples=self.B, n=int(self.sim.radii.shape[0]), dt=self.sim.dt, mu=self.params.mu,
+                   cycles=self.step, final_strain=np.asarray(self.states.strain).tolist(), status=status,
+                   rattler_rule=self.rule, timing=self.timing,
+                   analysis_share=self.timing["analysis_s"] / max(1e-12, sum(self.timing.values())))
+        if self.kind == "finite-rate":
+            out.update(shear_rate=self.effective_rate, nominal_shear_rate=float(self.cfg["protocol"]["shear_rate"]),
+                       steps_per_cycle=self.steps_per_cycle)
+        return out
+
+    def problems(self):
+        out = [(b, f"state became non-finite by cycle {c} (strain {self.start_strain + c * self.dg:.4g}); the sample "
+                   "was stopped (lower mechanics.dt)", True) for b, c in enumerate(self.failed_at) if c >= 0]
+        if self.kind == "quasi-static":
+            out += [(b, f"the last relaxation hit protocol.max_relax_steps = {self.cfg['protocol']['max_relax_steps']}",
+                     False) for b, r in enumerate(self.relax[1]) if r == "cap"]
+        return out
+
+    def finish(self, out_dir):
+        if not self.cfg["outputs"]["plot"]:
+            return {}
+        from protocols import analyze
+        try:
+            res = analyze.analyze(out_dir, n_boot=50)
+        except Exception as e:  # the run's data are written; a failed fit must not fail the run
+            return {"analysis_error": f"{type(e).__name__}: {e}"}
+        return {"analysis": str(out_dir / "analysis.json"), "figures": res.get("figures", [])}
+
+
+def protocol_for(kind: str):
+    return FrictionalShear
+
+
+def run(scene, out_dir, *, resume=False, overwrite=False, progress=True, log=print) -> dict:
+    """Run a finite-rate or quasi-static scene into ``out_dir`` (a list of rates: see :func:`rate_scenes`)."""
+    return runner.run(FrictionalShear(scene, log), out_dir, resume=resume, overwrite=overwrite, progress=progress)
