@@ -229,7 +229,9 @@ class FrictionalShear(Protocol):
             fsum = np.linalg.norm(f, axis=-1).sum(-1)
             ke = 0.5 * np.sum(m * np.sum(v * v, -1), -1) + 0.5 * np.sum(inertia * w * w, -1)
             new_force = ~done & (fsum < pc["force_tol"])
-            new_ke = ~done & ~new_force & (ke < pc["ke_tol"])
+            # right after the affine step the particles are at rest: the kinetic criterion only
+            # counts once the relaxation has run
+            new_ke = ~done & ~new_force & (ke < pc["ke_tol"]) & (steps > 0)
             new_cap = ~done & ~new_force & ~new_ke & (steps >= pc["max_relax_steps"])
             reason[new_force], reason[new_ke], reason[new_cap] = "force", "kinetic", "cap"
             done |= new_force | new_ke | new_cap

@@ -125,7 +125,8 @@ def contact_rigidity(n: int, box, pairs, branch, force=None, f_n=None, f_t=None,
     if force is not None:
         f = np.asarray(force, np.float64).reshape(-1, 2)
         area = abs(float(np.linalg.det(box)))
-        # sigma = -(1/V) sum r (x) f; P = tr(sigma)/2 > 0 in compression; tau = -sigma_xy = (1/V) dU/dgamma
+        # W = sum r_ij (x) f_ij with r_ij = x_i - x_j and f_ij the force on i: P = tr(W) / (2V) > 0 in
+        # compression, tau = -W_yx / V = (1/V) dU/dgamma (affine shear x += gamma y)
         cols["pressure"] = float(np.sum(branch * f)) / (2.0 * area)
         cols["shear_stress"] = -float(np.sum(branch[:, 1] * f[:, 0])) / area
         net = np.zeros((n, 2))
