@@ -26,7 +26,9 @@ from jamjax.minimize import Minimizer
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
 from jamjax.packing import bidisperse_radii, box_side, random_packing
+import rigidity
 from protocols import prepare, runner
+from protocols.rigidity_steps import contact_rigidity
 from protocols.runner import Protocol
 from protocols.schema import Field
 
@@ -71,11 +73,16 @@ SCHEMA = {
         "save_every": Field(int, 10, lo=1, doc="steps between trajectory frames"),
         "checkpoint_every": Field(int, 20, lo=1, doc="steps between checkpoints"),
         "plot": Field(bool, True, doc="write pressure_vs_strain.png"),
+        "rigidity": Field(bool, True, doc="(2,2) pebble game of every step: rigid-cluster columns in steps.csv and "
+                                          "cluster labels in trajectory.h5"),
     },
 }
 
 COLUMNS = ["sample", "step", "strain", "tilt", "phi", "energy_per_particle", "pressure", "shear_stress",
            "z", "z_nr", "n_contacts", "n_rattlers", "max_force", "iterations", "converged", "jammed"]
+# the (2,2) rigidity of every step (outputs.rigidity), after the engine's columns
+RIGIDITY_COLUMNS = ["largest_cluster", "largest_cluster_fraction", "largest_cluster_fraction_nr", "n_clusters",
+                    "p_inf"]
 
 
 def _check(cfg):
@@ -166,6 +173,8 @@ class AQS(Protocol):
         self.minimizer = Minimizer(self.radii, me["f_tol"], me["max_iterations"], self.neighbors)
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
         self.n_failed = np.zeros(self.B, int)
+        self.rigidity = self.cfg["outputs"]["rigidity"]
+        self.columns = COLUMNS + (RIGIDITY_COLUMNS if self.rigidity else [])
 
     @property
     def total(self):
@@ -211,17 +220,30 @@ class AQS(Protocol):
                            n_contacts=int(obs["n_contacts"][b]), n_rattlers=int(obs["n_rattlers"][b]),
                            max_force=res.max_force[b], iterations=int(res.iterations[b]),
                            converged=bool(res.converged[b]), jammed=bool(jammed[b])) for b in range(B)]
+        if self.rigidity:
+            self._labels = []
+            x = np.asarray(res.x)
+            for b, row in enumerate(self._rows):
+                box = np.asarray(box_matrix(self.side, self.tilt[b]))
+                c = rigidity.Contacts(contact_tol=me["contact_tol"]).compute(x[b], self.radii, box)
+                cols, labels = contact_rigidity(len(self.radii), box, c.pairs, c.branch, rule="frictionless", k=2, l=2)
+                row.update({k: cols[k] for k in RIGIDITY_COLUMNS})
+                self._labels.append(labels)
 
     def rows(self):
         return self._rows
 
     def trajectory(self):
-        return dict(radii=self.radii, sides=np.full(self.B, self.side))
+        extra = {"cluster_label": ((len(self.radii),), "i4")} if self.rigidity else {}
+        return dict(radii=self.radii, sides=np.full(self.B, self.side), extra=extra)
 
     def frame(self):
         sides, tilts = jnp.full(self.B, self.side), jnp.asarray(self.tilt)
-        return dict(strain=self.strain, tilt=self.tilt,
-                    positions=np.asarray(to_cartesian(self.s, sides[:, None], tilts[:, None])))
+        out = dict(strain=self.strain, tilt=self.tilt,
+                   positions=np.asarray(to_cartesian(self.s, sides[:, None], tilts[:, None])))
+        if self.rigidity:
+            out["cluster_label"] = np.stack(self._labels)
+        return out
 
     def checkpoint(self):
         nbr = {f"nbr_{k}": v for k, v in self.neighbors.state_dict().items()}
