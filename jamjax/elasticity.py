@@ -192,10 +192,10 @@ def moduli(x, radii, sides, tilts, jammed=None, pairs=None, epsilon: float = 1.0
       shear_stress, born_shear, born_bulk, converged, cg_residual, n_rattlers.
     """
     x = np.asarray(x, np.float64)
+    if x.ndim not in (2, 3) or x.shape[-1] != 2:
+        raise InputError(f"x has shape {x.shape}; expected (B, N, 2) or (N, 2)")
     single = x.ndim == 2
     x = x[None] if single else x
-    if x.ndim != 3 or x.shape[-1] != 2:
-        raise InputError(f"x has shape {x.shape}; expected (B, N, 2) or (N, 2)")
     bsz, n = x.shape[:2]
     radii = np.asarray(radii, np.float64)
     if radii.shape != (n,):
