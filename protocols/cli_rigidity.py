@@ -25,7 +25,42 @@ def add_parser(subparsers):
     p.add_argument("--rattlers", choices=("none", "frictionless", "frictional", "force_balanced"),
                    default="none", help="recursive rattler removal before the game")
     p.add_argument("--contact-tol", type=float, default=1e-11)
+    p.add_argument("--method", choices=("pebble", "matrix"), default="pebble",
+                   help="pebble game, or the rank of the rigidity matrix (SVD, needs branch vectors)")
+    p.add_argument("--tol", type=float, default=None,
+                   help="--method matrix: singular values <= tol are zero (default: NumPy's rule)")
     return p
+
+
+def _matrix_summary(snap, args, rule):
+    """Counts from the rigidity matrix (jamjax.rigidity_matrix, imported only here: JAX)."""
+    import numpy as np
+    import rigidity
+    from jamjax.rigidity_matrix import RigidityMatrix
+
+    n = snap.n_particles
+    if snap.pairs is None:
+        if snap.positions is None or snap.radii is None:
+            raise ValueError("snapshot has neither contacts nor positions and radii")
+        c = rigidity.Contacts(contact_tol=args.contact_tol).compute(snap.positions, snap.radii, snap.box)
+        pairs, branch, mob = c.pairs, c.branch, c.mobilized
+    else:
+        pairs, branch, mob = snap.pairs, snap.branch, snap.mobilized
+        if mob is None and args.mu is not None and snap.f_n is not None and snap.f_t is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                mob = np.where(np.abs(snap.f_n) > 0, np.abs(snap.f_t) / np.abs(snap.f_n),
+                               np.inf) > args.mu - 1e-12
+    if branch is None:
+        raise ValueError("--method matrix needs branch vectors (positions and the cell); this "
+                         "file has contacts only: use --method pebble")
+    keep = np.ones(len(pairs), bool)
+    if rule is not None:
+        keep = rigidity.Rattlers(rule, mu=args.mu).compute(pairs, n, branch=branch, mobilized=mob).active
+    sticking = None if (args.k == 2 or mob is None) else ~np.asarray(mob, bool)[keep]
+    out = RigidityMatrix(args.k, args.l, tol=args.tol).compute(
+        pairs[keep], np.asarray(branch)[keep], n, sticking=sticking, radii=snap.radii).summary()
+    out.update(n_contacts=int(len(pairs)), z=2 * len(pairs) / n if n else float("nan"))
+    return out
 
 
 def _detect(path):
@@ -67,8 +102,11 @@ def run(args):
         if args.n is not None and fmt in ("rigidlibrary",):
             snap.n_particles = max(snap.n_particles, args.n)
         rule = None if args.rattlers == "none" else args.rattlers
-        out = rigidity.analyse(snap, k=args.k, l=args.l, mu=args.mu, rattlers=rule,
-                               contact_tol=args.contact_tol)
+        if args.method == "matrix":
+            out = _matrix_summary(snap, args, rule)
+        else:
+            out = rigidity.analyse(snap, k=args.k, l=args.l, mu=args.mu, rattlers=rule,
+                                   contact_tol=args.contact_tol)
     except (ValueError, OSError) as exc:
         return fail(str(exc))
     out.pop("_objects", None)

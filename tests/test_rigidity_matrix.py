@@ -1,4 +1,9 @@
 """Rigidity matrix: rows are the linearised contact constraints; generic counts = pebble game."""
+import argparse
+import json
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -128,3 +133,39 @@ def test_bad_inputs_are_refused_with_the_value():
         rigidity_matrix([[0, 5]], [[1.0, 0.0]], 3)
     with pytest.raises(jamjax.InputError, match="call compute first"):
         RigidityMatrix().summary()
+
+
+DATASIM = Path(os.environ.get("JAMJAX_RIGIDLIBRARY_DATA", Path(__file__).resolve().parents[2] / "shared"
+                              / "reference" / "rigidlibrary-datasim"))
+
+
+def _cli(capsys, *argv):
+    from protocols import cli_rigidity
+
+    parser = argparse.ArgumentParser(prog="jamjax")
+    cli_rigidity.add_parser(parser.add_subparsers(dest="command"))
+    rc = cli_rigidity.run(parser.parse_args(["rigidity", *argv]))
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+@pytest.mark.skipif(not DATASIM.exists(), reason="RigidLibrary reference data not present "
+                    "(set JAMJAX_RIGIDLIBRARY_DATA)")
+def test_cli_matrix_method_on_a_frictional_packing(capsys):
+    f = str(DATASIM / "Contact5000.dat")
+    rc, out, _ = _cli(capsys, f, "--k", "3", "--l", "2", "--method", "matrix")
+    mat = json.loads(out)
+    rc2, out2, _ = _cli(capsys, f, "--k", "3", "--l", "2")
+    peb = json.loads(out2)
+    assert rc == rc2 == 0 and mat["method"] == "matrix"
+    assert mat["n_edges"] == peb["n_edges"] == 3315  # rows = the game's edge copies
+    assert mat["n_free"] == 3 * 1024 - mat["n_independent"] and mat["n_floppy"] == mat["n_free"] - 2
+    # sliding contacts pass through the centres: the matrix can only have less rank
+    assert mat["n_independent"] <= peb["n_independent"]
+
+
+def test_cli_matrix_method_needs_branch_vectors(tmp_path, capsys):
+    p = tmp_path / "g.txt"
+    p.write_text("0 1\n1 2\n2 0\n")
+    rc, _, err = _cli(capsys, str(p), "--n", "3", "--method", "matrix")
+    assert rc == 2 and "needs branch vectors" in err
