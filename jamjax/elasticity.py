@@ -88,7 +88,7 @@ def moduli_one(x, radii, box, contact_pairs, active, jammed, epsilon=1.0, cg_tol
       contact_pairs: (2, C) half list of the contacts that count (padded with N).
       active: (N,) bool, the non-rattlers; jammed: bool scalar (False: every modulus is 0).
       cg_tol: relative residual of the CG solves of H u = Xi.
-      max_iterations: CG iteration cap (default 10 * 2N).
+      max_iterations: CG iteration cap (default 20 N, i.e. 10 per dof).
     """
     n = x.shape[0]
     maxiter = 20 * n if max_iterations is None else int(max_iterations)
