@@ -324,9 +324,9 @@ def _legend(ax, **kw):
 
 def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
     """Draw the figures of ``runs`` into ``d``; returns {name: path}."""
-    from rigidity import fits
-
     import matplotlib
+
+    from rigidity import fits
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from scipy.special import zeta

@@ -19,6 +19,7 @@ import pathlib
 import jax.numpy as jnp
 import numpy as np
 
+import rigidity
 from jamjax import lammps_io
 from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian, to_fractional
 from jamjax.errors import InputError
@@ -26,7 +27,6 @@ from jamjax.minimize import Minimizer
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
 from jamjax.packing import bidisperse_radii, box_side, random_packing
-import rigidity
 from protocols import prepare, runner
 from protocols.rigidity_steps import contact_rigidity
 from protocols.runner import Protocol

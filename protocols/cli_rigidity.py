@@ -35,6 +35,7 @@ def add_parser(subparsers):
 def _matrix_summary(snap, args, rule):
     """Counts from the rigidity matrix (jamjax.rigidity_matrix, imported only here: JAX)."""
     import numpy as np
+
     import rigidity
     from jamjax.rigidity_matrix import RigidityMatrix
 
@@ -80,6 +81,7 @@ def _detect(path):
 def run(args):
     """Run the subcommand; print the JSON summary. Returns 0, or 2 on bad input."""
     import numpy as np
+
     import rigidity
 
     def fail(msg):

@@ -10,11 +10,11 @@ LAMMPS, tilt += dg at fixed fractional coordinates in jamjax, FIRE to max_i |F_i
 (``min_modify norm max``), and the relaxed energies and stresses compared.
 """
 import jax.numpy as jnp
-from jamjax import lammps_decks as lammps_helpers
 import numpy as np
 import pytest
 
 import jamjax  # noqa: F401
+from jamjax import lammps_decks as lammps_helpers
 from jamjax import lammps_io, packing, soft_disks
 from jamjax.cell import box_matrix, to_cartesian
 from jamjax.minimize import Minimizer

@@ -5,12 +5,12 @@ disks overlap, random velocities and spins so that contacts both stick and slide
 setup forces and torques, forces after step 1, the state after 1000 steps, and after affine
 strain steps (change_box ... remap) that shift the images across the y boundary.
 """
-from jamjax import lammps_decks as lammps_helpers
 import numpy as np
 import pytest
 
 import jamjax  # noqa: F401
 from jamjax import dem, lammps_io, packing
+from jamjax import lammps_decks as lammps_helpers
 
 pytestmark = pytest.mark.skipif(not lammps_helpers.available(), reason="the lammps wheel is not installed")
 

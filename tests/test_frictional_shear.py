@@ -6,7 +6,8 @@ import pytest
 
 import jamjax  # noqa: F401
 from jamjax import dem, lammps_decks, lammps_io, packing
-from protocols import frictional_shear as fs, runner, scene
+from protocols import frictional_shear as fs
+from protocols import runner, scene
 from protocols.outputs import read_steps
 from protocols.rigidity_steps import contact_rigidity
 

@@ -1,10 +1,10 @@
 """LAMMPS data files and dumps: our round trip, and LAMMPS itself reading and writing them."""
 import numpy as np
 import pytest
-from lammps_helpers import available, load_lammps
 
 import jamjax
 from jamjax import lammps_io
+from jamjax.lammps_decks import available, load_lammps
 
 
 def _packing():

@@ -19,7 +19,6 @@ from jamjax.dem.forces import slot_forces
 from jamjax.dem.params import DEMParams, choose_dt
 from jamjax.dem.state import DEMState, Diagnostics, Status
 from jamjax.errors import CapacityError, InputError
-from jamjax.packing import masses
 
 _TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
 
