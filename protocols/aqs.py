@@ -73,6 +73,9 @@ SCHEMA = {
         "save_every": Field(int, 10, lo=1, doc="steps between trajectory frames"),
         "checkpoint_every": Field(int, 20, lo=1, doc="steps between checkpoints"),
         "plot": Field(bool, True, doc="write pressure_vs_strain.png"),
+        "moduli": Field(bool, False, doc="shear and bulk moduli of every step by automatic differentiation "
+                                         "(affine part plus the non-affine Hessian correction): steps.csv columns "
+                                         "shear_modulus, bulk_modulus"),
         "rigidity": Field(bool, True, doc="(2,2) pebble game of every step: rigid-cluster columns in steps.csv and "
                                           "cluster labels in trajectory.h5"),
     },
@@ -81,6 +84,7 @@ SCHEMA = {
 COLUMNS = ["sample", "step", "strain", "tilt", "phi", "energy_per_particle", "pressure", "shear_stress",
            "z", "z_nr", "n_contacts", "n_rattlers", "max_force", "iterations", "converged", "jammed"]
 # the (2,2) rigidity of every step (outputs.rigidity), after the engine's columns
+MODULI_COLUMNS = ["shear_modulus", "bulk_modulus"]
 RIGIDITY_COLUMNS = ["largest_cluster", "largest_cluster_fraction", "largest_cluster_fraction_nr", "n_clusters",
                     "p_inf"]
 
@@ -174,7 +178,9 @@ class AQS(Protocol):
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
         self.n_failed = np.zeros(self.B, int)
         self.rigidity = self.cfg["outputs"]["rigidity"]
-        self.columns = COLUMNS + (RIGIDITY_COLUMNS if self.rigidity else [])
+        self.moduli = self.cfg["outputs"]["moduli"]
+        self.columns = COLUMNS + (RIGIDITY_COLUMNS if self.rigidity else []) + (MODULI_COLUMNS if self.moduli else [])
+        self.moduli_unconverged = np.zeros(self.B, int)
 
     @property
     def total(self):
@@ -220,6 +226,13 @@ class AQS(Protocol):
                            n_contacts=int(obs["n_contacts"][b]), n_rattlers=int(obs["n_rattlers"][b]),
                            max_force=res.max_force[b], iterations=int(res.iterations[b]),
                            converged=bool(res.converged[b]), jammed=bool(jammed[b])) for b in range(B)]
+        if self.moduli:
+            from jamjax.elasticity import moduli
+            m = moduli(res.x, self.radii, sides, tilts, jammed=jammed, pairs=res.idx, contact_tol=me["contact_tol"],
+                       e_tol=me["e_tol"])
+            self.moduli_unconverged += ~np.asarray(m["converged"], bool)
+            for b, row in enumerate(self._rows):
+                row.update(shear_modulus=float(m["shear_modulus"][b]), bulk_modulus=float(m["bulk_modulus"][b]))
         if self.rigidity:
             self._labels = []
             x = np.asarray(res.x)
@@ -270,6 +283,8 @@ class AQS(Protocol):
         out = [(b, f"{n} minimisation(s) did not reach max|F| < {self.cfg['mechanics']['f_tol']:g} within "
                    f"{self.cfg['mechanics']['max_iterations']} iterations (raise mechanics.max_iterations)", True)
                for b, n in enumerate(self.n_failed) if n]
+        out += [(b, f"{n} moduli solve(s) (conjugate gradients) did not converge", False)
+                for b, n in enumerate(self.moduli_unconverged) if n]
         stop = self.cfg["protocol"]["stop_after_jammed"]
         if stop > 0:
             for b in range(self.B):

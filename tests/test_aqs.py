@@ -172,3 +172,13 @@ def test_aqs_starts_from_a_lammps_data_file(tmp_path):
     bad.write_text(scene_file.read_text().replace("n = 32", "n = 30"))
     with pytest.raises(jamjax.InputError, match="system.n"):
         aqs.run(scene.load(bad), tmp_path / "bad", progress=False, log=lambda *a: None)
+
+
+def test_moduli_columns_are_zero_unjammed_and_positive_jammed(tmp_path):
+    _run(tmp_path, ["system.phi=0.87", "prepare.anneal=false", "outputs.moduli=true", "protocol.gamma_max=0.004"])
+    d = read_steps(tmp_path / "steps.csv")
+    assert "shear_modulus" in d and "bulk_modulus" in d
+    jam = d["jammed"] == 1
+    assert jam.any()
+    assert np.all(d["bulk_modulus"][jam] > 0) and np.all(d["shear_modulus"][~jam] == 0)
+    assert np.all(d["bulk_modulus"][~jam] == 0)
