@@ -12,6 +12,9 @@ import pathlib
 import sys
 
 DEMO_SCENE = "frictionless-aqs-small"
+# the demo's frictional part: frictional-rate-small at half the size, to strain 0.3
+DEMO_FRICTIONAL = ("frictional-rate-small", ["system.n=128", "system.samples=2", "protocol.gamma_max=0.3",
+                                             "outputs.save_every=25", "outputs.checkpoint_every=250"])
 
 
 def _version() -> str:
@@ -39,8 +42,9 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     g.add_argument("--overwrite", action="store_true", help="replace a run already in DIR")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    d = sub.add_parser("demo", help=f"run the bundled {DEMO_SCENE} scene, analyse the rigidity of every saved "
-                                    "frame, and say where the results and figures are")
+    r.add_argument("--dry-run", action="store_true", help="print the resolved scene and the estimated cost; run nothing")
+    d = sub.add_parser("demo", help=f"run the bundled {DEMO_SCENE} scene and a small frictional finite-rate run at "
+                                    "two rates, with their rigidity analysis and figures, and say where they are")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     sub.add_parser("scenes", help="list the bundled scenes")
@@ -49,7 +53,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _run_scene(name, out, overrides, resume, progress, overwrite=False) -> dict:
+def _run_scene(name, out, overrides, resume, progress, overwrite=False, dry_run=False) -> dict:
     import jamjax  # noqa: F401  (float64 on)
     from protocols import registry, runner
     from protocols import scene as scene_mod
@@ -57,6 +61,10 @@ def _run_scene(name, out, overrides, resume, progress, overwrite=False) -> dict:
     sc = scene_mod.load(name, overrides)
     module = registry.module(sc.kind)
     split = module.rate_scenes(sc) if hasattr(module, "rate_scenes") else None
+    if dry_run:
+        for _, one in split or [(None, sc)]:
+            runner.dry_run(registry.protocol(one.kind)(one))
+        return {"dry_run": True}
     if split is None:
         protocol = registry.protocol(sc.kind)(sc)
         return runner.run(protocol, pathlib.Path(out), resume=resume, overwrite=overwrite, progress=progress)
@@ -74,15 +82,12 @@ def _commands(args) -> int:
         from protocols import cli_rigidity
         return cli_rigidity.run(args)
     if args.command == "run":
-        summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite)
+        summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite,
+                             args.dry_run)
+        if summary.get("dry_run"):
+            return 0
     else:
-        summary = _run_scene(DEMO_SCENE, args.out, args.set, False, True, overwrite=True)
-        from protocols import rigidity_steps
-        out = pathlib.Path(args.out)
-        rows = rigidity_steps.analyse_trajectory(out / "trajectory.h5", out / "rigidity.csv")
-        figs = rigidity_steps.plot_rigidity(rows, out / "trajectory.h5", out)
-        print(f"rigidity: {out / 'rigidity.csv'} ((2,2) pebble game on every saved frame)")
-        print("figures: " + ", ".join(map(str, figs)))
+        return _demo(args)
     out = pathlib.Path(args.out)
     print(f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, "
           f"{out / 'summary.json'}")
@@ -91,6 +96,28 @@ def _commands(args) -> int:
     if summary.get("failed_samples"):
         print(f"jamjax: run finished with failed samples {summary['failed_samples']}: see the lines above and "
               f"{out / 'summary.json'} (problems)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _demo(args) -> int:
+    """Frictionless AQS (out/aqs) and frictional finite rate at two rates (out/frictional)."""
+    from protocols import rigidity_steps
+
+    out = pathlib.Path(args.out)
+    aqs = _run_scene(DEMO_SCENE, out / "aqs", args.set, False, True, overwrite=True)
+    rows = rigidity_steps.analyse_trajectory(out / "aqs" / "trajectory.h5", out / "aqs" / "rigidity.csv")
+    figs = rigidity_steps.plot_rigidity(rows, out / "aqs" / "trajectory.h5", out / "aqs")
+    name, overrides = DEMO_FRICTIONAL
+    fr = _run_scene(name, out / "frictional", overrides, False, True, overwrite=True)
+    print(f"frictionless AQS: {out / 'aqs'}: steps.csv (with (2,2) rigid clusters of every step), trajectory.h5, "
+          f"summary.json; figures {aqs.get('figure')}, " + ", ".join(map(str, figs)))
+    fr_figs = fr.get("figures") or {}
+    print(f"frictional finite rate (gdot = 1e-3, 1e-4): {out / 'frictional'}: index.json, rate_*/steps.csv, "
+          f"analysis.json; figures " + ", ".join(map(str, fr_figs.values() if isinstance(fr_figs, dict) else fr_figs)))
+    failed = (aqs.get("failed_samples") or []) + (fr.get("failed_samples") or [])
+    if failed:
+        print(f"jamjax: demo finished with failed samples {failed}: see summary.json", file=sys.stderr)
         return 1
     return 0
 

@@ -192,6 +192,33 @@ class FrictionalShear(Protocol):
     def total(self):
         return self.n_cycles
 
+    def estimate(self):
+        """Time two cycles (finite rate) or one check interval (quasi-static) of the real kernel."""
+        n, b = self.sim.radii.shape[0], self.B
+        if self.kind == "finite-rate":
+            call = lambda: self.sim.shear(self.states, 2, self.dg, self.steps_per_cycle)  # noqa: E731
+            per_call = 2 * self.steps_per_cycle
+            steps = self.n_cycles * self.steps_per_cycle
+        else:
+            k = self.cfg["protocol"]["check_every"]
+            call = lambda: self.sim.run(self.states, k, chunk=k)  # noqa: E731
+            per_call, steps = k, None
+        call().step.block_until_ready()  # compile
+        t0 = time.perf_counter()
+        call().step.block_until_ready()
+        rate = per_call * n * b / (time.perf_counter() - t0)  # particle-steps per second
+        if steps is None:
+            text = (f"{self.n_cycles} strain steps, each relaxed for an unknown number of DEM steps; "
+                    f"{rate:.3g} particle-steps/s here, i.e. {1e4 * n * b / rate / 3600:.3g} h per 1e4 DEM steps "
+                    f"of the batch (max {self.cfg['protocol']['max_relax_steps']} per strain step)")
+            return dict(steps=None, particle_steps=None, seconds=None, particle_steps_per_second=rate, text=text)
+        seconds = steps * n * b / rate
+        text = (f"{self.n_cycles} cycles x {self.steps_per_cycle} DEM steps = {steps:.3g} steps, "
+                f"{steps * n * b:.3g} particle-steps at {rate:.3g}/s here: {seconds / 3600:.3g} h "
+                f"(analysis not included)")
+        return dict(steps=steps, particle_steps=steps * n * b, seconds=seconds, particle_steps_per_second=rate,
+                    text=text)
+
     @property
     def done(self):
         return self.step >= self.n_cycles or bool(np.all(self.failed_at >= 0))

@@ -92,6 +92,11 @@ class Protocol:
     def restore(self, meta: dict, arrays: dict, out_dir: pathlib.Path) -> None:
         raise NotImplementedError
 
+    def estimate(self) -> dict | None:
+        """After :meth:`start`: the expected cost from a quick timing (``steps``, ``particle_steps``,
+        ``seconds``, ``text``), or None when the protocol cannot tell."""
+        return None
+
     def summary(self) -> dict:
         return {}
 
@@ -230,6 +235,9 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
             for f in existing:
                 (out_dir / f).unlink()
         protocol.start(out_dir)
+        est = protocol.estimate()
+        if est:
+            log(f"estimated cost: {est['text']}")
         layout = protocol.trajectory()
         table = StepsTable(out_dir / "steps.csv", protocol.columns)
         traj = TrajectoryFile(out_dir / "trajectory.h5", layout["radii"], layout["sides"], scene.to_toml(),
@@ -285,6 +293,15 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
     for b, text, failed in problems:
         log(f"{'FAILED' if failed else 'warning'}: sample {b}: {text}")
     return summary
+
+
+def dry_run(protocol: Protocol, log=print) -> dict:
+    """Prepare step 0 without writing anything; print the resolved scene and the estimated cost."""
+    log(protocol.scene.to_toml())
+    protocol.start(None)
+    est = protocol.estimate() or {"text": "no estimate for this protocol"}
+    log(f"estimated cost: {est['text']}")
+    return est
 
 
 def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, progress=True,
