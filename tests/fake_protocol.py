@@ -11,8 +11,8 @@ import time
 import numpy as np
 
 from protocols import runner
-from protocols.schema import COMMON, Field, merge_schema, validate
 from protocols.scene import Scene
+from protocols.schema import COMMON, Field, merge_schema, validate
 
 SCHEMA = {
     "system": {"samples": Field(int, 2, lo=1), "seed": Field(int, 0, lo=0)},

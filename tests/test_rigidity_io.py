@@ -1,7 +1,6 @@
 """Readers, the CLI piece and the pictures."""
 import argparse
 import json
-from pathlib import Path
 
 import h5py
 import matplotlib
@@ -12,8 +11,7 @@ matplotlib.use("Agg")
 
 import rigidity  # noqa: E402
 from protocols import cli_rigidity  # noqa: E402
-
-DATASIM = Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim"
+from tests.reference import DATASIM, SKIP_REASON
 
 
 def cli(capsys, *argv):
@@ -141,7 +139,7 @@ def test_lammps_reader(tmp_path, capsys):
     assert rc == 2 and "atoms.dump:13:" in err
 
 
-@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 def test_rigidlibrary_reader_and_cli(capsys):
     s = rigidity.read_rigidlibrary(DATASIM / "Contact5000.dat")
     raw = np.loadtxt(DATASIM / "Contact5000.dat")

@@ -2,8 +2,16 @@
 import numpy as np
 import pytest
 
-from rigidity import (Contacts, NotComputedError, PebbleGame, Percolation, Rattlers,
-                      RigidityError, box_matrix, find_pairs)
+from rigidity import (
+    Contacts,
+    NotComputedError,
+    PebbleGame,
+    Percolation,
+    Rattlers,
+    RigidityError,
+    box_matrix,
+    find_pairs,
+)
 
 
 def brute_pairs(x, box, r_cut):

@@ -1,13 +1,11 @@
 """The (k, l) pebble game against brute force, PyRigi and the published RigidLibrary table."""
 import itertools
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rigidity import NotComputedError, PebbleGame, RigidityError, RigidLibraryWalk
-
-DATASIM = Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim"
+from tests.reference import DATASIM, SKIP_REASON
 
 
 def random_multigraph(rng, n, m, max_mult=2):
@@ -116,7 +114,7 @@ def load_datasim(snap=5000):
     return d[:, :2].astype(np.int64), d[:, 4] > 0
 
 
-@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 @pytest.mark.parametrize("k,l,redundant,free,clusters,largest", [
     (3, 3, 330, 87, 1, 996), (3, 2, 329, 86, 1, 996), (2, 2, 0, 120, 0, 0)])
 def test_rigidlibrary_published(k, l, redundant, free, clusters, largest):
@@ -126,7 +124,7 @@ def test_rigidlibrary_published(k, l, redundant, free, clusters, largest):
         (redundant, free, clusters, largest)
 
 
-@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 def test_rigidlibrary_23():
     """Published: 0 redundant, 120 free, largest 7, 1380 clusters. The maximal (2,3)-tight
     subgraphs number exactly 1376 (PyRigi's rigid_components agrees, slow test). RigidLibrary

@@ -6,14 +6,12 @@ first two neighbour checks only if both checks found a rigid neighbour, so a com
 labelled in part first and found whole later, which makes the duplicate entry. Our maximal
 components (PebbleGame) are the distinct labels; the entries are what RigidLibrary counts.
 """
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rigidity import NotComputedError, PebbleGame, RigidityError, RigidLibraryWalk
-
-DATASIM = Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim"
+from tests.reference import DATASIM, SKIP_REASON
 
 
 def load(snap):
@@ -46,7 +44,7 @@ def test_no_duplicate_on_triangle_chain():
     assert nodesets(w.clusters) == {frozenset({0, 1, 2}), frozenset({2, 3, 4})}
 
 
-@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 @pytest.mark.parametrize("k,l,redundant,free,entries,largest", [
     (3, 3, 330, 87, 1, 996), (3, 2, 329, 86, 1, 996), (2, 3, 0, 120, 1380, 7),
     (2, 2, 0, 120, 0, 0)])
@@ -62,7 +60,7 @@ def test_published_table(k, l, redundant, free, entries, largest):
     assert w.n_entries == g.n_clusters + len(w.duplicates)
 
 
-@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 def test_23_duplicates_snapshot_5000():
     e, _ = load(5000)
     w = RigidLibraryWalk(2, 3).compute(e, 1024)
@@ -76,7 +74,7 @@ def test_23_duplicates_snapshot_5000():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 def test_23_all_snapshots():
     """On all 11 snapshots the distinct labels are our components, entries = components + dups."""
     for snap in range(5000, 5011):
