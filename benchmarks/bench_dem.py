@@ -38,7 +38,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import jamjax  # noqa: E402,F401
-from jamjax import dem, lammps_io, packing
+from jamjax import dem, lammps_io, packing  # noqa: E402
 from jamjax.dem import contacts as dc  # noqa: E402
 
 PARAMS = dict(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=1.0, eta=3.0)

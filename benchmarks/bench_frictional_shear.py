@@ -17,11 +17,9 @@ import platform
 import sys
 import time
 
-import numpy as np
-
 import jamjax  # noqa: F401
-from jamjax import dem
-from protocols import frictional_shear as fs, scene
+from protocols import frictional_shear as fs
+from protocols import scene
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 QUICK = "--quick" in sys.argv

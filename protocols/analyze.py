@@ -77,7 +77,7 @@ class Run:
     strain_all: np.ndarray
     pressure_all: np.ndarray
     n_rows: int
-    fit: "fits.LogisticFit | None" = None
+    fit: "rigidity.fits.LogisticFit | None" = None  # noqa: F821  (imported lazily)
     windows: dict | None = None
 
 
