@@ -10,7 +10,8 @@ after which every sample is analysed (contacts, rattlers, the (3,2) pebble game,
   steps; the effective rate ``dg / (n dt)`` is recorded. A list of rates runs one batch per rate
   (see :func:`rate_scenes`).
 - ``quasi-static``: a cycle is an affine step ``dg`` and DEM until ``sum_i |F_i| < force_tol``
-  or the kinetic energy (translational + rotational) < ``ke_tol`` or ``max_relax_steps``; the
+  or the kinetic energy (translational, plus rotational of the disks in contact: a free disk's spin
+  is never damped) < ``ke_tol`` or ``max_relax_steps``; the
   criteria are checked every ``check_every`` steps, per sample (a relaxed sample is frozen while
   the others go on); which criterion ended each relaxation and after how many steps is recorded
   (``relax_steps``, ``relax_criterion``: 0 start, 1 force, 2 kinetic energy, 3 step cap,
@@ -247,14 +248,9 @@ class FrictionalShear(Protocol):
         steps = np.zeros(self.B, np.int64)
         reason = np.full(self.B, "", object)
         done = frozen.copy()
-        q = self.sim.particles
-        m, inertia = np.asarray(q.mass), np.asarray(q.inertia)
         while True:
-            f = np.asarray(states.force)
-            v = np.asarray(states.velocity)
-            w = np.zeros((self.B, len(m))) if states.omega is None else np.asarray(states.omega)
-            fsum = np.linalg.norm(f, axis=-1).sum(-1)
-            ke = 0.5 * np.sum(m * np.sum(v * v, -1), -1) + 0.5 * np.sum(inertia * w * w, -1)
+            fsum = np.linalg.norm(np.asarray(states.force), axis=-1).sum(-1)
+            ke = self._kinetic(states)
             new_force = ~done & (fsum < pc["force_tol"])
             # right after the affine step the particles are at rest: the kinetic criterion only
             # counts once the relaxation has run
@@ -273,17 +269,30 @@ class FrictionalShear(Protocol):
         self.states = states
         self.relax = steps, reason
 
+    def _kinetic(self, states) -> np.ndarray:
+        """(B,) kinetic energy of the relaxation criterion: translational, plus rotational of the
+        particles that touch another one. A disk out of contact keeps its spin for ever (the drag
+        acts on translations only, as LAMMPS ``fix viscous``) without exerting any force: its spin
+        would keep the total above any tolerance."""
+        q = self.sim.particles
+        m = np.asarray(q.mass)
+        v = np.asarray(states.velocity)
+        ke = 0.5 * np.sum(m * np.sum(v * v, -1), -1)
+        if states.omega is not None:
+            w = np.asarray(states.omega)
+            touching = np.zeros(w.shape, bool)
+            for b, ct in enumerate(dem.contact_forces(self.sim, states)):
+                touching[b, ct["i"]] = touching[b, ct["j"]] = True
+            ke = ke + 0.5 * np.sum(np.where(touching, np.asarray(q.inertia) * w * w, 0.0), -1)
+        return ke
+
     def _analyse(self):
         t0 = time.perf_counter()
         st = self.states
         n = self.sim.radii.shape[0]
         mu = self.params.mu
         self._rows, self._labels, self._contacts = [], [], []
-        q = self.sim.particles
-        v, m = np.asarray(st.velocity), np.asarray(q.mass)
-        ke = 0.5 * np.sum(m * np.sum(v * v, -1), -1)
-        if st.omega is not None:
-            ke = ke + 0.5 * np.sum(np.asarray(q.inertia) * np.asarray(st.omega) ** 2, -1)
+        ke = self._kinetic(st)
         side, tilt, strain = np.asarray(st.side), np.asarray(st.tilt), np.asarray(st.strain)
         steps, status = np.asarray(st.step), np.asarray(st.status)
         for b, ct in enumerate(dem.contact_forces(self.sim, st)):
