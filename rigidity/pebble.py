@@ -1,7 +1,7 @@
 """The (k, l) pebble game with rigid-cluster (component) detection."""
 import numpy as np
 
-from . import _pebble_core as core
+from . import _pebble_contracted as contracted, _pebble_core as core
 from ._checks import Computed, NotComputedError, RigidityError, array, edges as _edges
 
 
@@ -27,7 +27,12 @@ class PebbleGame(Computed):
     do not depend on it, which copies are called redundant does. Each row of ``edges``
     stands for ``multiplicity`` parallel edges (default 1). Rigid clusters are the maximal
     (k, l)-tight subgraphs with two or more nodes; they are disjoint for ``l <= k`` and may share
-    single nodes (hinges) for ``k < l < 2k``. Clusters are numbered by size, largest first.
+    single nodes (hinges) for ``k < l < 2k``. Clusters are numbered by size, largest first
+    (ties: by smallest node).
+
+    ``method="auto"``: for ``l <= k`` the contracted game (each component a union-find body
+    with l pebbles, ``_pebble_contracted``), otherwise the node-level component game
+    (``"reference"``, ``_pebble_core``); both give the same results.
 
     Results (after ``compute``):
       n_nodes, n_edges (edge copies), n_independent, n_redundant, n_free = k n_nodes - n_independent.
@@ -40,7 +45,7 @@ class PebbleGame(Computed):
         bool; n_clusters; largest_cluster (0 when there is none).
     """
 
-    def __init__(self, k=2, l=2, order="random", seed=0):
+    def __init__(self, k=2, l=2, order="random", seed=0, method="auto"):
         k, l = int(k), int(l)
         if order not in ("random", "given"):
             raise RigidityError(f"order = {order!r}; expected 'random' or 'given'")
@@ -48,41 +53,38 @@ class PebbleGame(Computed):
         if k < 1 or not 0 <= l < 2 * k:
             raise RigidityError(f"(k, l) = ({k}, {l}): need k >= 1 and 0 <= l < 2k")
         self.k, self.l = k, l
+        if method not in ("auto", "contracted", "reference"):
+            raise RigidityError(f"method = {method!r}; expected 'auto', 'contracted' or 'reference'")
+        if method == "contracted" and l > k:
+            raise RigidityError(f"method 'contracted' needs l <= k; got (k, l) = ({k}, {l})")
+        self.method = ("contracted" if l <= k else "reference") if method == "auto" else method
 
     def compute(self, edges, n_nodes, multiplicity=None):
         n, e, mult = edge_input(edges, n_nodes, multiplicity)
         row = np.repeat(np.arange(len(e)), mult)
         eu = e[row, 0].copy()
         ev = e[row, 1].copy()
-        # undirected adjacency (CSR) of all copies, for the reverse search
-        deg = np.bincount(np.concatenate([eu, ev]), minlength=n).astype(np.int64)
-        start = np.zeros(n + 1, dtype=np.int64)
-        np.cumsum(deg, out=start[1:])
-        order = np.argsort(np.concatenate([eu, ev]), kind="stable")
-        adj = np.concatenate([ev, eu])[order].astype(np.int64)
         # counts and clusters do not depend on the order; a random order keeps the giant
-        # cluster from forming early and being re-walked at each step (about 2x faster)
+        # cluster from forming early and being re-walked at each step
         perm = (np.random.default_rng(self.seed).permutation(len(eu)) if self.order == "random"
                 else np.arange(len(eu)))
-        ind_p, clist, cstart, ccount, n_comp, anomalies = core.pebble_game(
-            n, self.k, self.l, eu[perm], ev[perm], start, adj)
+        if self.method == "contracted":
+            ind_p, nodes, comps, ecomp, anomalies = _contracted(n, self.k, self.l, eu, ev, perm)
+        else:
+            ind_p, nodes, comps, ecomp, anomalies = _reference(n, self.k, self.l, eu, ev, perm)
         ind = np.empty_like(ind_p)
         ind[perm] = ind_p
         if anomalies:
             raise RuntimeError(f"pebble game: {anomalies} redundant edges outside components (bug)")
-        ecomp = core.edge_components(eu, ev, clist, cstart, ccount)
-        # pairs (node, component) of live components
-        nodes = np.repeat(np.arange(n), ccount)
-        idx = np.concatenate([np.arange(s, s + c) for s, c in zip(cstart, ccount)]) if n else \
-            np.zeros(0, np.int64)
-        comps = clist[idx.astype(np.int64)] if idx.size else np.zeros(0, np.int64)
+        # dense labels by size, largest first, ties by smallest node
         live, comps_dense = np.unique(comps, return_inverse=True)
         sizes = np.bincount(comps_dense, minlength=len(live))
-        rank = np.argsort(-sizes, kind="stable")
+        first = np.full(len(live), n, dtype=np.int64)
+        np.minimum.at(first, comps_dense, nodes)
+        rank = np.lexsort((first, -sizes))
         relabel = np.empty(len(live), dtype=np.int64)
         relabel[rank] = np.arange(len(live))
         node_lab = relabel[comps_dense]
-        # edge -> dense label
         ecl = -np.ones(len(ecomp), dtype=np.int64)
         has = ecomp >= 0
         ecl[has] = relabel[np.searchsorted(live, ecomp[has])]
@@ -127,6 +129,33 @@ class PebbleGame(Computed):
         if not name.startswith("_") and name in _RESULTS:
             raise NotComputedError(f"PebbleGame: call compute first (before reading {name})")
         raise AttributeError(name)
+
+
+def _contracted(n, k, l, eu, ev, perm):
+    """(independent in play order, nodes and components of (node, component) pairs, component
+    of each edge copy or -1, anomalies) from the contracted game."""
+    ind_p, root, body, anomalies = contracted.pebble_game(n, k, l, eu[perm], ev[perm])
+    comp = np.where(body[root], root, -1)
+    nodes = np.flatnonzero(comp >= 0)
+    ecomp = np.where(root[eu] == root[ev], comp[eu], -1)
+    return ind_p, nodes, comp[nodes], ecomp, anomalies
+
+
+def _reference(n, k, l, eu, ev, perm):
+    """As ``_contracted``, from the node-level component game (any 0 <= l < 2k)."""
+    # undirected adjacency (CSR) of all copies, for the reverse search
+    deg = np.bincount(np.concatenate([eu, ev]), minlength=n).astype(np.int64)
+    start = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(deg, out=start[1:])
+    order = np.argsort(np.concatenate([eu, ev]), kind="stable")
+    adj = np.concatenate([ev, eu])[order].astype(np.int64)
+    ind_p, clist, cstart, ccount, _, anomalies = core.pebble_game(
+        n, k, l, eu[perm], ev[perm], start, adj)
+    ecomp = core.edge_components(eu, ev, clist, cstart, ccount)
+    nodes = np.repeat(np.arange(n), ccount)
+    offset = np.arange(len(nodes)) - np.repeat(np.cumsum(ccount) - ccount, ccount)
+    comps = clist[np.repeat(cstart, ccount) + offset]
+    return ind_p, nodes, comps, ecomp, anomalies
 
 
 _RESULTS = {"n_nodes", "n_edges", "independent", "redundant", "n_independent", "n_redundant",

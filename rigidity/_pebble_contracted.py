@@ -1,0 +1,258 @@
+"""Numba kernel of the (k, l) component pebble game with components contracted, for l <= k.
+
+For ``l <= k`` a rigid component C (a maximal (k, l)-tight set) can be replaced by a single
+"body" holding ``l`` pebbles: adding edges outside C keeps the graph sparse iff it does in the
+contracted graph (a set S cutting C has span(S) <= span(S u C) + span(S n C) - span(C)
+<= k|S| - l, using span(S n C) <= k|S n C| - l, true for l <= k). Components are kept as
+union-find sets; a new component is found on the contracted graph (Lee & Streinu's detection:
+Reach(u, v) holds no other free pebble, then reverse searches grow it) and its members are
+merged in time proportional to the number of bodies merged, never their nodes. A fresh body has
+l free pebbles and no out-edges (everything reachable from its members lies inside it).
+
+State, on union-find roots ``r`` (a single node or a body): ``cap[r]`` pebbles (k, or l for a
+body), ``out[r, s]`` for ``s < cap[r]``: -1 a free pebble, else a node id (resolved with ``find``)
+that the edge covered by pebble s points to. In-lists: slot ``q = r k + s`` sits in a circular
+doubly linked list headed by sentinel ``n k + t``, ``t`` the root it points to; merging splices.
+"""
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _find(parent, x):
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@njit(cache=True)
+def _link(nxt, prv, q, head):
+    """Insert slot q into the list of sentinel ``head``."""
+    last = prv[head]
+    nxt[last] = q
+    prv[q] = last
+    nxt[q] = head
+    prv[head] = q
+
+
+@njit(cache=True)
+def _unlink(nxt, prv, q):
+    nxt[prv[q]] = nxt[q]
+    prv[nxt[q]] = prv[q]
+    nxt[q] = q
+    prv[q] = q
+
+
+@njit(cache=True)
+def _n_free(out, cap, x):
+    c = 0
+    for s in range(cap[x]):
+        if out[x, s] < 0:
+            c += 1
+    return c
+
+
+@njit(cache=True)
+def _free_slot(out, cap, x):
+    for s in range(cap[x]):
+        if out[x, s] < 0:
+            return s
+    return -1
+
+
+@njit(cache=True)
+def _cover(out, nxt, prv, k, n, x, s, y):
+    """Pebble s of root x covers an edge towards root y."""
+    out[x, s] = y
+    _link(nxt, prv, x * k + s, n * k + y)
+
+
+@njit(cache=True)
+def _search(root, out, cap, uf, k, n, nxt, prv, visit, stamp, blocked, bval, par, pslot, queue):
+    """Breadth-first search over roots from ``root`` for a free pebble, never entering roots
+    marked ``visit == stamp`` or ``blocked == bval``. On success the path is reversed (``root``
+    gains a free pebble) and -1 is returned; on failure the number of roots visited (in
+    ``queue``)."""
+    visit[root] = stamp
+    queue[0] = root
+    head = 0
+    tail = 1
+    while head < tail:
+        x = queue[head]
+        head += 1
+        for s in range(cap[x]):
+            t = out[x, s]
+            if t < 0:
+                continue
+            y = _find(uf, t)
+            out[x, s] = y
+            if visit[y] == stamp or blocked[y] == bval:
+                continue
+            visit[y] = stamp
+            par[y] = x
+            pslot[y] = s
+            if _free_slot(out, cap, y) >= 0:
+                while y != root:
+                    p = par[y]
+                    t = pslot[y]
+                    _unlink(nxt, prv, p * k + t)
+                    out[p, t] = -1
+                    _cover(out, nxt, prv, k, n, y, _free_slot(out, cap, y), p)
+                    y = p
+                return -1
+            queue[tail] = y
+            tail += 1
+    return tail
+
+
+@njit(cache=True)
+def pebble_game(n, k, l, eu, ev):
+    """Play the contracted component game (l <= k) on the edges ``(eu[i], ev[i])`` in order.
+
+    Returns ``(independent (E,) bool, root (n,) int: the union-find root of each node,
+    body (n,) bool: root r is a rigid component, n_anomalies)``.
+    """
+    m = eu.shape[0]
+    out = -np.ones((n, k), dtype=np.int64)
+    cap = np.full(n, k, dtype=np.int64)
+    uf = np.arange(n)
+    size = np.ones(n, dtype=np.int64)
+    body = np.zeros(n, dtype=np.bool_)
+    nxt = np.arange(n * k + n)
+    prv = np.arange(n * k + n)
+    visit = np.zeros(n, dtype=np.int64)
+    inv = np.zeros(n, dtype=np.int64)
+    bad = np.zeros(n, dtype=np.int64)
+    noblock = np.zeros(n, dtype=np.int64)
+    par = np.zeros(n, dtype=np.int64)
+    pslot = np.zeros(n, dtype=np.int64)
+    queue = np.zeros(n, dtype=np.int64)
+    buf = np.zeros(n, dtype=np.int64)
+    acc_deg = np.zeros(n, dtype=np.int64)
+    independent = np.zeros(m, dtype=np.bool_)
+    need = l + 1
+    stamp = 0
+    rnd = 0
+    anomalies = 0
+    for e in range(m):
+        u = _find(uf, eu[e])
+        v = _find(uf, ev[e])
+        if u == v:
+            continue  # both ends in one component: redundant
+        while _n_free(out, cap, u) < cap[u] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
+            stamp += 1
+            visit[v] = stamp
+            if _search(u, out, cap, uf, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
+                       queue) >= 0:
+                break
+        while _n_free(out, cap, v) < cap[v] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
+            stamp += 1
+            visit[u] = stamp
+            if _search(v, out, cap, uf, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
+                       queue) >= 0:
+                break
+        if _n_free(out, cap, u) + _n_free(out, cap, v) < need:
+            anomalies += 1  # redundant although not inside a known component
+            continue
+        independent[e] = True
+        s = _free_slot(out, cap, u)
+        if s >= 0:
+            _cover(out, nxt, prv, k, n, u, s, v)
+        else:
+            _cover(out, nxt, prv, k, n, v, _free_slot(out, cap, v), u)
+        acc_deg[eu[e]] += 1
+        acc_deg[ev[e]] += 1
+        if _n_free(out, cap, u) + _n_free(out, cap, v) != l:
+            continue
+        # a single node of a tight set has >= k of its edges inside it (l <= k)
+        if (not body[u] and acc_deg[u] < k) or (not body[v] and acc_deg[v] < k):
+            continue
+        # --- Reach(u, v) must hold no other free pebble
+        rnd += 1
+        inv[u] = rnd
+        inv[v] = rnd
+        buf[0] = u
+        buf[1] = v
+        nb = 2
+        head = 0
+        found_free = False
+        while head < nb and not found_free:
+            x = buf[head]
+            head += 1
+            for s in range(cap[x]):
+                t = out[x, s]
+                if t < 0:
+                    continue
+                y = _find(uf, t)
+                out[x, s] = y
+                if inv[y] == rnd:
+                    continue
+                if _free_slot(out, cap, y) >= 0:
+                    found_free = True
+                    break
+                inv[y] = rnd
+                buf[nb] = y
+                nb += 1
+        if found_free:
+            continue
+        # --- grow by reverse search over in-edges: w joins iff no free pebble is reachable
+        head = 0
+        while head < nb:
+            x = buf[head]
+            head += 1
+            q = nxt[n * k + x]
+            while q != n * k + x:
+                w = q // k
+                q = nxt[q]
+                if inv[w] == rnd or bad[w] == rnd:
+                    continue
+                if _free_slot(out, cap, w) >= 0:
+                    bad[w] = rnd
+                    continue
+                stamp += 1
+                nq = _search(w, out, cap, uf, k, n, nxt, prv, visit, stamp, inv, rnd, par, pslot,
+                             queue)
+                if nq < 0:
+                    bad[w] = rnd
+                else:
+                    for t in range(nq):
+                        z = queue[t]
+                        inv[z] = rnd
+                        buf[nb] = z
+                        nb += 1
+        # --- merge the nb roots into one body with l free pebbles and no out-edges
+        r = buf[0]
+        for t in range(nb):
+            if size[buf[t]] > size[r]:
+                r = buf[t]
+        for t in range(nb):
+            x = buf[t]
+            for s in range(cap[x]):
+                if out[x, s] >= 0:
+                    _unlink(nxt, prv, x * k + s)
+                    out[x, s] = -1
+        for t in range(nb):
+            x = buf[t]
+            if x == r:
+                continue
+            a = n * k + x
+            b = n * k + r
+            if nxt[a] != a:  # splice x's in-list into r's
+                first = nxt[a]
+                last = prv[a]
+                nxt[prv[b]] = first
+                prv[first] = prv[b]
+                nxt[last] = b
+                prv[b] = last
+                nxt[a] = a
+                prv[a] = a
+            uf[x] = r
+            size[r] += size[x]
+            body[x] = False
+        body[r] = True
+        cap[r] = l
+    root = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        root[i] = _find(uf, i)
+    return independent, root, body, anomalies
