@@ -12,7 +12,12 @@ l free pebbles and no out-edges (everything reachable from its members lies insi
 State, on union-find roots ``r`` (a single node or a body): ``cap[r]`` pebbles (k, or l for a
 body), ``out[r, s]`` for ``s < cap[r]``: -1 a free pebble, else a node id (resolved with ``find``)
 that the edge covered by pebble s points to. In-lists: slot ``q = r k + s`` sits in a circular
-doubly linked list headed by sentinel ``n k + t``, ``t`` the root it points to; merging splices.
+doubly linked list of the root ``t`` it points to; merging splices. Each root has two: an active
+list (sentinel ``n k + t``) of slots whose owner has no free pebble, and a passive list (sentinel
+``n k + n + t``) of the others. A reverse search can only grow a component through an owner with
+no free pebble, so it scans active lists only; a probe that fails to join leaves its owner with a
+free pebble, hence passive. Every scanned entry therefore pays for a change of state, and the
+boundary of a large component is not re-scanned at each detection.
 """
 import numpy as np
 from numba import njit
@@ -62,14 +67,31 @@ def _free_slot(out, cap, x):
 
 
 @njit(cache=True)
-def _cover(out, nxt, prv, k, n, x, s, y):
-    """Pebble s of root x covers an edge towards root y."""
+def _cover(out, active, nxt, prv, k, n, x, s, y):
+    """Pebble s of root x covers an edge towards root y (in y's list for x's current state)."""
     out[x, s] = y
-    _link(nxt, prv, x * k + s, n * k + y)
+    _link(nxt, prv, x * k + s, n * k + y if active[x] else n * k + n + y)
 
 
 @njit(cache=True)
-def _search(root, out, cap, uf, k, n, nxt, prv, visit, stamp, blocked, bval, par, pslot, queue):
+def _restate(out, cap, uf, active, nxt, prv, k, n, x):
+    """Move x's slots to the active (no free pebble) or passive lists after a change."""
+    now = _free_slot(out, cap, x) < 0
+    if now == active[x]:
+        return
+    active[x] = now
+    for s in range(cap[x]):
+        t = out[x, s]
+        if t >= 0:
+            y = _find(uf, t)
+            out[x, s] = y
+            _unlink(nxt, prv, x * k + s)
+            _link(nxt, prv, x * k + s, n * k + y if now else n * k + n + y)
+
+
+@njit(cache=True)
+def _search(root, out, cap, uf, active, k, n, nxt, prv, visit, stamp, blocked, bval, par, pslot,
+            queue):
     """Breadth-first search over roots from ``root`` for a free pebble, never entering roots
     marked ``visit == stamp`` or ``blocked == bval``. On success the path is reversed (``root``
     gains a free pebble) and -1 is returned; on failure the number of roots visited (in
@@ -93,13 +115,16 @@ def _search(root, out, cap, uf, k, n, nxt, prv, visit, stamp, blocked, bval, par
             par[y] = x
             pslot[y] = s
             if _free_slot(out, cap, y) >= 0:
+                end = y
                 while y != root:
                     p = par[y]
                     t = pslot[y]
                     _unlink(nxt, prv, p * k + t)
                     out[p, t] = -1
-                    _cover(out, nxt, prv, k, n, y, _free_slot(out, cap, y), p)
+                    _cover(out, active, nxt, prv, k, n, y, _free_slot(out, cap, y), p)
                     y = p
+                _restate(out, cap, uf, active, nxt, prv, k, n, end)
+                _restate(out, cap, uf, active, nxt, prv, k, n, root)
                 return -1
             queue[tail] = y
             tail += 1
@@ -119,8 +144,10 @@ def pebble_game(n, k, l, eu, ev):
     uf = np.arange(n)
     size = np.ones(n, dtype=np.int64)
     body = np.zeros(n, dtype=np.bool_)
-    nxt = np.arange(n * k + n)
-    prv = np.arange(n * k + n)
+    active = np.zeros(n, dtype=np.bool_)
+    nxt = np.arange(n * k + 2 * n)
+    prv = np.arange(n * k + 2 * n)
+    snap = np.zeros(n * k, dtype=np.int64)
     visit = np.zeros(n, dtype=np.int64)
     inv = np.zeros(n, dtype=np.int64)
     bad = np.zeros(n, dtype=np.int64)
@@ -143,14 +170,14 @@ def pebble_game(n, k, l, eu, ev):
         while _n_free(out, cap, u) < cap[u] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
             stamp += 1
             visit[v] = stamp
-            if _search(u, out, cap, uf, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
-                       queue) >= 0:
+            if _search(u, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par,
+                       pslot, queue) >= 0:
                 break
         while _n_free(out, cap, v) < cap[v] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
             stamp += 1
             visit[u] = stamp
-            if _search(v, out, cap, uf, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
-                       queue) >= 0:
+            if _search(v, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par,
+                       pslot, queue) >= 0:
                 break
         if _n_free(out, cap, u) + _n_free(out, cap, v) < need:
             anomalies += 1  # redundant although not inside a known component
@@ -158,9 +185,11 @@ def pebble_game(n, k, l, eu, ev):
         independent[e] = True
         s = _free_slot(out, cap, u)
         if s >= 0:
-            _cover(out, nxt, prv, k, n, u, s, v)
+            _cover(out, active, nxt, prv, k, n, u, s, v)
+            _restate(out, cap, uf, active, nxt, prv, k, n, u)
         else:
-            _cover(out, nxt, prv, k, n, v, _free_slot(out, cap, v), u)
+            _cover(out, active, nxt, prv, k, n, v, _free_slot(out, cap, v), u)
+            _restate(out, cap, uf, active, nxt, prv, k, n, v)
         acc_deg[eu[e]] += 1
         acc_deg[ev[e]] += 1
         if _n_free(out, cap, u) + _n_free(out, cap, v) != l:
@@ -196,22 +225,27 @@ def pebble_game(n, k, l, eu, ev):
                 nb += 1
         if found_free:
             continue
-        # --- grow by reverse search over in-edges: w joins iff no free pebble is reachable
+        # --- grow by reverse search over active in-edges: w joins iff no free pebble is
+        # reachable; the list is copied first, as a probe moves its owner to passive lists
         head = 0
         while head < nb:
             x = buf[head]
             head += 1
+            ns = 0
             q = nxt[n * k + x]
             while q != n * k + x:
-                w = q // k
+                snap[ns] = q
+                ns += 1
                 q = nxt[q]
+            for a in range(ns):
+                w = snap[a] // k
                 if inv[w] == rnd or bad[w] == rnd:
                     continue
                 if _free_slot(out, cap, w) >= 0:
                     bad[w] = rnd
                     continue
                 stamp += 1
-                nq = _search(w, out, cap, uf, k, n, nxt, prv, visit, stamp, inv, rnd, par, pslot,
+                nq = _search(w, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, rnd, par, pslot,
                              queue)
                 if nq < 0:
                     bad[w] = rnd
@@ -236,22 +270,24 @@ def pebble_game(n, k, l, eu, ev):
             x = buf[t]
             if x == r:
                 continue
-            a = n * k + x
-            b = n * k + r
-            if nxt[a] != a:  # splice x's in-list into r's
-                first = nxt[a]
-                last = prv[a]
-                nxt[prv[b]] = first
-                prv[first] = prv[b]
-                nxt[last] = b
-                prv[b] = last
-                nxt[a] = a
-                prv[a] = a
+            for h in range(2):  # splice x's active and passive lists into r's
+                a = n * k + h * n + x
+                b = n * k + h * n + r
+                if nxt[a] != a:
+                    first = nxt[a]
+                    last = prv[a]
+                    nxt[prv[b]] = first
+                    prv[first] = prv[b]
+                    nxt[last] = b
+                    prv[b] = last
+                    nxt[a] = a
+                    prv[a] = a
             uf[x] = r
             size[r] += size[x]
             body[x] = False
         body[r] = True
         cap[r] = l
+        active[r] = l == 0
     root = np.empty(n, dtype=np.int64)
     for i in range(n):
         root[i] = _find(uf, i)
