@@ -132,19 +132,61 @@ def _search(root, out, cap, uf, active, k, n, nxt, prv, visit, stamp, blocked, b
 
 
 @njit(cache=True)
-def pebble_game(n, k, l, eu, ev):
-    """Play the contracted component game (l <= k) on the edges ``(eu[i], ev[i])`` in order.
+def _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l):
+    """Merge the roots ``buf[:nb]`` (a tight set) into one body with l free pebbles and no
+    out-edges (the largest becomes the root)."""
+    r = buf[0]
+    for t in range(nb):
+        if size[buf[t]] > size[r]:
+            r = buf[t]
+    for t in range(nb):
+        x = buf[t]
+        for s in range(cap[x]):
+            if out[x, s] >= 0:
+                _unlink(nxt, prv, x * k + s)
+                out[x, s] = -1
+    for t in range(nb):
+        x = buf[t]
+        if x == r:
+            continue
+        for h in range(2):  # splice x's active and passive lists into r's
+            a = n * k + h * n + x
+            b = n * k + h * n + r
+            if nxt[a] != a:
+                first = nxt[a]
+                last = prv[a]
+                nxt[prv[b]] = first
+                prv[first] = prv[b]
+                nxt[last] = b
+                prv[b] = last
+                nxt[a] = a
+                prv[a] = a
+        uf[x] = r
+        size[r] += size[x]
+        body[x] = False
+    body[r] = True
+    cap[r] = l
+    active[r] = l == 0
 
+
+@njit(cache=True)
+def pebble_game(n, k, l, eu, ev, cap0, size0, body0, detect):
+    """Play the contracted game (l <= k) on the edges ``(eu[i], ev[i])`` in order, from roots
+    with ``cap0`` (n,) pebbles (k, or l for a body: ``body0``) holding ``size0`` nodes each.
+
+    ``detect``: Lee & Streinu's detection after each edge, so that bodies are the maximal tight
+    sets at the end; otherwise only the tight set that makes an edge redundant (Reach(u, v)
+    once no pebble can be gathered) is merged, and bodies are tight but maybe not maximal.
     Returns ``(independent (E,) bool, root (n,) int: the union-find root of each node,
-    body (n,) bool: root r is a rigid component, n_anomalies)``.
+    body (n,) bool: root r is a tight body, n_anomalies)``.
     """
     m = eu.shape[0]
     out = -np.ones((n, k), dtype=np.int64)
-    cap = np.full(n, k, dtype=np.int64)
+    cap = cap0.copy()
     uf = np.arange(n)
-    size = np.ones(n, dtype=np.int64)
-    body = np.zeros(n, dtype=np.bool_)
-    active = np.zeros(n, dtype=np.bool_)
+    size = size0.copy()
+    body = body0.copy()
+    active = cap == 0
     nxt = np.arange(n * k + 2 * n)
     prv = np.arange(n * k + 2 * n)
     snap = np.zeros(n * k, dtype=np.int64)
@@ -180,7 +222,28 @@ def pebble_game(n, k, l, eu, ev):
                        pslot, queue) >= 0:
                 break
         if _n_free(out, cap, u) + _n_free(out, cap, v) < need:
-            anomalies += 1  # redundant although not inside a known component
+            if detect:
+                anomalies += 1  # redundant although not inside a known component
+                continue
+            # Reach(u, v) holds only the l pebbles on u and v: a tight set
+            rnd += 1
+            inv[u] = rnd
+            inv[v] = rnd
+            buf[0] = u
+            buf[1] = v
+            nb = 2
+            head = 0
+            while head < nb:
+                x = buf[head]
+                head += 1
+                for s in range(cap[x]):
+                    if out[x, s] >= 0:
+                        y = _find(uf, out[x, s])
+                        if inv[y] != rnd:
+                            inv[y] = rnd
+                            buf[nb] = y
+                            nb += 1
+            _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
             continue
         independent[e] = True
         s = _free_slot(out, cap, u)
@@ -192,7 +255,7 @@ def pebble_game(n, k, l, eu, ev):
             _restate(out, cap, uf, active, nxt, prv, k, n, v)
         acc_deg[eu[e]] += 1
         acc_deg[ev[e]] += 1
-        if _n_free(out, cap, u) + _n_free(out, cap, v) != l:
+        if not detect or _n_free(out, cap, u) + _n_free(out, cap, v) != l:
             continue
         # a single node of a tight set has >= k of its edges inside it (l <= k)
         if (not body[u] and acc_deg[u] < k) or (not body[v] and acc_deg[v] < k):
@@ -255,39 +318,7 @@ def pebble_game(n, k, l, eu, ev):
                         inv[z] = rnd
                         buf[nb] = z
                         nb += 1
-        # --- merge the nb roots into one body with l free pebbles and no out-edges
-        r = buf[0]
-        for t in range(nb):
-            if size[buf[t]] > size[r]:
-                r = buf[t]
-        for t in range(nb):
-            x = buf[t]
-            for s in range(cap[x]):
-                if out[x, s] >= 0:
-                    _unlink(nxt, prv, x * k + s)
-                    out[x, s] = -1
-        for t in range(nb):
-            x = buf[t]
-            if x == r:
-                continue
-            for h in range(2):  # splice x's active and passive lists into r's
-                a = n * k + h * n + x
-                b = n * k + h * n + r
-                if nxt[a] != a:
-                    first = nxt[a]
-                    last = prv[a]
-                    nxt[prv[b]] = first
-                    prv[first] = prv[b]
-                    nxt[last] = b
-                    prv[b] = last
-                    nxt[a] = a
-                    prv[a] = a
-            uf[x] = r
-            size[r] += size[x]
-            body[x] = False
-        body[r] = True
-        cap[r] = l
-        active[r] = l == 0
+        _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
     root = np.empty(n, dtype=np.int64)
     for i in range(n):
         root[i] = _find(uf, i)
