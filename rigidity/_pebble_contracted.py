@@ -170,22 +170,112 @@ def _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l):
 
 
 @njit(cache=True)
-def pebble_game(n, k, l, eu, ev, cap0, size0, body0, detect):
-    """Play the contracted game (l <= k) on the edges ``(eu[i], ev[i])`` in order, from roots
-    with ``cap0`` (n,) pebbles (k, or l for a body: ``body0``) holding ``size0`` nodes each.
+def _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, par, pslot,
+            queue):
+    """Bring up to ``need`` free pebbles onto roots u and v; returns (gathered, stamp)."""
+    while _n_free(out, cap, u) < cap[u] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
+        stamp += 1
+        visit[v] = stamp
+        if _search(u, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
+                   queue) >= 0:
+            break
+    while _n_free(out, cap, v) < cap[v] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
+        stamp += 1
+        visit[u] = stamp
+        if _search(v, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
+                   queue) >= 0:
+            break
+    return _n_free(out, cap, u) + _n_free(out, cap, v), stamp
 
-    ``detect``: Lee & Streinu's detection after each edge, so that bodies are the maximal tight
-    sets at the end; otherwise only the tight set that makes an edge redundant (Reach(u, v)
-    once no pebble can be gathered) is merged, and bodies are tight but maybe not maximal.
+
+@njit(cache=True)
+def _reach(u, v, rnd, out, cap, uf, inv, buf):
+    """Roots reachable from u and v into ``buf`` (marked ``inv == rnd``); returns (count, whether
+    one of them other than u, v holds a free pebble)."""
+    inv[u] = rnd
+    inv[v] = rnd
+    buf[0] = u
+    buf[1] = v
+    nb = 2
+    head = 0
+    while head < nb:
+        x = buf[head]
+        head += 1
+        for s in range(cap[x]):
+            t = out[x, s]
+            if t < 0:
+                continue
+            y = _find(uf, t)
+            out[x, s] = y
+            if inv[y] == rnd:
+                continue
+            if _free_slot(out, cap, y) >= 0:
+                return nb, True
+            inv[y] = rnd
+            buf[nb] = y
+            nb += 1
+    return nb, False
+
+
+@njit(cache=True)
+def _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad, par, pslot,
+          queue, buf, snap):
+    """Lee & Streinu's reverse growth of the closed set ``buf[:nb]``: a root w pointing into it
+    joins iff no free pebble is reachable from w outside it. Active in-lists only (an owner with
+    a free pebble cannot join); each list is copied first, as a probe moves its owner to the
+    passive lists. Returns (count, stamp)."""
+    head = 0
+    while head < nb:
+        x = buf[head]
+        head += 1
+        ns = 0
+        q = nxt[n * k + x]
+        while q != n * k + x:
+            snap[ns] = q
+            ns += 1
+            q = nxt[q]
+        for a in range(ns):
+            w = snap[a] // k
+            if inv[w] == rnd or bad[w] == rnd:
+                continue
+            if _free_slot(out, cap, w) >= 0:
+                bad[w] = rnd
+                continue
+            stamp += 1
+            nq = _search(w, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, rnd, par,
+                         pslot, queue)
+            if nq < 0:
+                bad[w] = rnd
+            else:
+                for t in range(nq):
+                    z = queue[t]
+                    inv[z] = rnd
+                    buf[nb] = z
+                    nb += 1
+    return nb, stamp
+
+
+@njit(cache=True)
+def pebble_game(n, k, l, eu, ev):
+    """The contracted game (l <= k) on the edges ``(eu[i], ev[i])`` in order, then the rigid
+    components.
+
+    Pass 1 plays every edge; the cheap half of Lee & Streinu's detection merges Reach(u, v)
+    into a body whenever it holds no free pebble besides the l on u and v (after an accepted
+    edge, or when no pebble can be gathered: the edge is redundant). Bodies are then tight,
+    maybe not maximal. Pass 2, on the final pebbles, visits the independent edges between
+    different roots: if l + 1 pebbles can be gathered on (u, v) no tight set holds both;
+    otherwise Reach(u, v) grown by reverse searches is the maximal one, and is merged. Each
+    component is grown once, so each in-list is scanned once per component it borders.
     Returns ``(independent (E,) bool, root (n,) int: the union-find root of each node,
-    body (n,) bool: root r is a tight body, n_anomalies)``.
+    body (n,) bool: root r is a rigid component, n_anomalies)``.
     """
     m = eu.shape[0]
     out = -np.ones((n, k), dtype=np.int64)
-    cap = cap0.copy()
+    cap = np.full(n, k, dtype=np.int64)
     uf = np.arange(n)
-    size = size0.copy()
-    body = body0.copy()
+    size = np.ones(n, dtype=np.int64)
+    body = np.zeros(n, dtype=np.bool_)
     active = cap == 0
     nxt = np.arange(n * k + 2 * n)
     prv = np.arange(n * k + 2 * n)
@@ -208,41 +298,15 @@ def pebble_game(n, k, l, eu, ev, cap0, size0, body0, detect):
         u = _find(uf, eu[e])
         v = _find(uf, ev[e])
         if u == v:
-            continue  # both ends in one component: redundant
-        while _n_free(out, cap, u) < cap[u] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
-            stamp += 1
-            visit[v] = stamp
-            if _search(u, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par,
-                       pslot, queue) >= 0:
-                break
-        while _n_free(out, cap, v) < cap[v] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
-            stamp += 1
-            visit[u] = stamp
-            if _search(v, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par,
-                       pslot, queue) >= 0:
-                break
-        if _n_free(out, cap, u) + _n_free(out, cap, v) < need:
-            if detect:
-                anomalies += 1  # redundant although not inside a known component
-                continue
-            # Reach(u, v) holds only the l pebbles on u and v: a tight set
+            continue  # both ends in one body: redundant
+        got, stamp = _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp,
+                             noblock, par, pslot, queue)
+        if got < need:  # redundant: Reach(u, v) holds only the l pebbles on u and v
             rnd += 1
-            inv[u] = rnd
-            inv[v] = rnd
-            buf[0] = u
-            buf[1] = v
-            nb = 2
-            head = 0
-            while head < nb:
-                x = buf[head]
-                head += 1
-                for s in range(cap[x]):
-                    if out[x, s] >= 0:
-                        y = _find(uf, out[x, s])
-                        if inv[y] != rnd:
-                            inv[y] = rnd
-                            buf[nb] = y
-                            nb += 1
+            nb, found = _reach(u, v, rnd, out, cap, uf, inv, buf)
+            if found:
+                anomalies += 1
+                continue
             _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
             continue
         independent[e] = True
@@ -255,69 +319,33 @@ def pebble_game(n, k, l, eu, ev, cap0, size0, body0, detect):
             _restate(out, cap, uf, active, nxt, prv, k, n, v)
         acc_deg[eu[e]] += 1
         acc_deg[ev[e]] += 1
-        if not detect or _n_free(out, cap, u) + _n_free(out, cap, v) != l:
+        if _n_free(out, cap, u) + _n_free(out, cap, v) != l:
             continue
         # a single node of a tight set has >= k of its edges inside it (l <= k)
         if (not body[u] and acc_deg[u] < k) or (not body[v] and acc_deg[v] < k):
             continue
-        # --- Reach(u, v) must hold no other free pebble
         rnd += 1
-        inv[u] = rnd
-        inv[v] = rnd
-        buf[0] = u
-        buf[1] = v
-        nb = 2
-        head = 0
-        found_free = False
-        while head < nb and not found_free:
-            x = buf[head]
-            head += 1
-            for s in range(cap[x]):
-                t = out[x, s]
-                if t < 0:
-                    continue
-                y = _find(uf, t)
-                out[x, s] = y
-                if inv[y] == rnd:
-                    continue
-                if _free_slot(out, cap, y) >= 0:
-                    found_free = True
-                    break
-                inv[y] = rnd
-                buf[nb] = y
-                nb += 1
-        if found_free:
+        nb, found = _reach(u, v, rnd, out, cap, uf, inv, buf)
+        if not found:
+            _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
+    for e in range(m):
+        if not independent[e]:
             continue
-        # --- grow by reverse search over active in-edges: w joins iff no free pebble is
-        # reachable; the list is copied first, as a probe moves its owner to passive lists
-        head = 0
-        while head < nb:
-            x = buf[head]
-            head += 1
-            ns = 0
-            q = nxt[n * k + x]
-            while q != n * k + x:
-                snap[ns] = q
-                ns += 1
-                q = nxt[q]
-            for a in range(ns):
-                w = snap[a] // k
-                if inv[w] == rnd or bad[w] == rnd:
-                    continue
-                if _free_slot(out, cap, w) >= 0:
-                    bad[w] = rnd
-                    continue
-                stamp += 1
-                nq = _search(w, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, rnd, par, pslot,
-                             queue)
-                if nq < 0:
-                    bad[w] = rnd
-                else:
-                    for t in range(nq):
-                        z = queue[t]
-                        inv[z] = rnd
-                        buf[nb] = z
-                        nb += 1
+        u = _find(uf, eu[e])
+        v = _find(uf, ev[e])
+        if u == v:
+            continue
+        got, stamp = _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp,
+                             noblock, par, pslot, queue)
+        if got >= need:
+            continue
+        rnd += 1
+        nb, found = _reach(u, v, rnd, out, cap, uf, inv, buf)
+        if found:
+            anomalies += 1
+            continue
+        nb, stamp = _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad,
+                          par, pslot, queue, buf, snap)
         _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
     root = np.empty(n, dtype=np.int64)
     for i in range(n):

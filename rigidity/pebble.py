@@ -133,21 +133,9 @@ class PebbleGame(Computed):
 
 def _contracted(n, k, l, eu, ev, perm):
     """(independent in play order, nodes and components of (node, component) pairs, component
-    of each edge copy or -1, anomalies) from the contracted game, in two passes: the game
-    merging only the tight sets that make edges redundant, then Lee & Streinu's detection on
-    the bodies left and the independent edges between them."""
-    ones = np.ones(n, dtype=np.int64)
-    ind_p, root1, body1, _ = contracted.pebble_game(
-        n, k, l, eu[perm], ev[perm], np.full(n, k, dtype=np.int64), ones, np.zeros(n, bool), False)
-    roots, dense = np.unique(root1, return_inverse=True)
-    du, dv = dense[eu[perm]], dense[ev[perm]]
-    keep = ind_p & (du != dv)
-    cap0 = np.where(body1[roots], l, k).astype(np.int64)
-    size0 = np.bincount(dense, minlength=len(roots)).astype(np.int64)
-    _, root2, body2, anomalies = contracted.pebble_game(
-        len(roots), k, l, du[keep], dv[keep], cap0, size0, body1[roots], True)
-    root = root2[dense]
-    comp = np.where(body2[root], root, -1)
+    of each edge copy or -1, anomalies) from the contracted game."""
+    ind_p, root, body, anomalies = contracted.pebble_game(n, k, l, eu[perm], ev[perm])
+    comp = np.where(body[root], root, -1)
     nodes = np.flatnonzero(comp >= 0)
     ecomp = np.where(root[eu] == root[ev], comp[eu], -1)
     return ind_p, nodes, comp[nodes], ecomp, anomalies
