@@ -256,6 +256,80 @@ def _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad,
 
 
 @njit(cache=True)
+def _core(n, eu, ev, independent, uf, cap):
+    """Roots left after pruning, again and again, every root with fewer independent edges to
+    other live roots than its pebbles (a root of a tight set T of two roots or more has at least
+    cap edges inside T: span(T) - span(T minus it) >= cap, so pruned roots are in no component).
+    Returns (alive (n,) bool, order (n,) position in ``seq`` or -1, seq: live roots breadth
+    first, start (n + 1,), adj: CSR adjacency of the roots by independent edges)."""
+    deg = np.zeros(n + 1, dtype=np.int64)
+    for e in range(eu.shape[0]):
+        if independent[e]:
+            u = _find(uf, eu[e])
+            v = _find(uf, ev[e])
+            if u != v:
+                deg[u + 1] += 1
+                deg[v + 1] += 1
+    start = np.cumsum(deg)
+    fill = start[:-1].copy()
+    adj = np.empty(start[n], dtype=np.int64)
+    for e in range(eu.shape[0]):
+        if independent[e]:
+            u = _find(uf, eu[e])
+            v = _find(uf, ev[e])
+            if u != v:
+                adj[fill[u]] = v
+                fill[u] += 1
+                adj[fill[v]] = u
+                fill[v] += 1
+    d = start[1:] - start[:-1]
+    alive = np.zeros(n, dtype=np.bool_)
+    queue = np.empty(n, dtype=np.int64)
+    nq = 0
+    for x in range(n):
+        if uf[x] == x:
+            alive[x] = True
+            if d[x] < cap[x]:
+                alive[x] = False
+                queue[nq] = x
+                nq += 1
+    head = 0
+    while head < nq:
+        x = queue[head]
+        head += 1
+        for a in range(start[x], start[x + 1]):
+            y = adj[a]
+            if alive[y]:
+                d[y] -= 1
+                if d[y] < cap[y]:
+                    alive[y] = False
+                    queue[nq] = y
+                    nq += 1
+    # breadth-first order of the live roots: pass 2 then meets edges near each other, and a
+    # gather mostly finds the pebbles that the previous one brought close
+    order = np.full(n, -1, dtype=np.int64)
+    seq = np.empty(n, dtype=np.int64)
+    ns = 0
+    for x0 in range(n):
+        if not alive[x0] or order[x0] >= 0:
+            continue
+        order[x0] = ns
+        seq[ns] = x0
+        ns += 1
+        head = ns - 1
+        while head < ns:
+            x = seq[head]
+            head += 1
+            for a in range(start[x], start[x + 1]):
+                y = adj[a]
+                if alive[y] and order[y] < 0:
+                    order[y] = ns
+                    seq[ns] = y
+                    ns += 1
+    return alive, order, seq[:ns], start, adj
+
+
+@njit(cache=True)
 def pebble_game(n, k, l, eu, ev):
     """The contracted game (l <= k) on the edges ``(eu[i], ev[i])`` in order, then the rigid
     components.
@@ -264,7 +338,7 @@ def pebble_game(n, k, l, eu, ev):
     into a body whenever it holds no free pebble besides the l on u and v (after an accepted
     edge, or when no pebble can be gathered: the edge is redundant). Bodies are then tight,
     maybe not maximal. Pass 2, on the final pebbles, visits the independent edges between
-    different roots: if l + 1 pebbles can be gathered on (u, v) no tight set holds both;
+    different roots that survive the pruning of ``_core``: if l + 1 pebbles can be gathered on (u, v) no tight set holds both;
     otherwise Reach(u, v) grown by reverse searches is the maximal one, and is merged. Each
     component is grown once, so each in-list is scanned once per component it borders.
     Returns ``(independent (E,) bool, root (n,) int: the union-find root of each node,
@@ -328,25 +402,29 @@ def pebble_game(n, k, l, eu, ev):
         nb, found = _reach(u, v, rnd, out, cap, uf, inv, buf)
         if not found:
             _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
-    for e in range(m):
-        if not independent[e]:
-            continue
-        u = _find(uf, eu[e])
-        v = _find(uf, ev[e])
-        if u == v:
-            continue
-        got, stamp = _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp,
-                             noblock, par, pslot, queue)
-        if got >= need:
-            continue
-        rnd += 1
-        nb, found = _reach(u, v, rnd, out, cap, uf, inv, buf)
-        if found:
-            anomalies += 1
-            continue
-        nb, stamp = _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad,
-                          par, pslot, queue, buf, snap)
-        _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
+    alive, order, seq, start, adj = _core(n, eu, ev, independent, uf, cap)
+    for i in range(seq.shape[0]):
+        x = seq[i]
+        for a in range(start[x], start[x + 1]):
+            y = adj[a]
+            if not alive[y] or order[y] < i:
+                continue
+            u = _find(uf, x)
+            v = _find(uf, y)
+            if u == v:
+                continue
+            got, stamp = _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp,
+                                 noblock, par, pslot, queue)
+            if got >= need:
+                continue
+            rnd += 1
+            nb, found = _reach(u, v, rnd, out, cap, uf, inv, buf)
+            if found:
+                anomalies += 1
+                continue
+            nb, stamp = _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad,
+                              par, pslot, queue, buf, snap)
+            _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
     root = np.empty(n, dtype=np.int64)
     for i in range(n):
         root[i] = _find(uf, i)
