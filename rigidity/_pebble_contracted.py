@@ -337,8 +337,10 @@ def pebble_game(n, k, l, eu, ev):
     Pass 1 plays every edge; the cheap half of Lee & Streinu's detection merges Reach(u, v)
     into a body whenever it holds no free pebble besides the l on u and v (after an accepted
     edge, or when no pebble can be gathered: the edge is redundant). Bodies are then tight,
-    maybe not maximal. Pass 2, on the final pebbles, visits the independent edges between
-    different roots that survive the pruning of ``_core``: if l + 1 pebbles can be gathered on (u, v) no tight set holds both;
+    maybe not maximal. A component of two roots or more holds a body: the last of its edges
+    played made it tight, with l pebbles on its ends and nothing else free in Reach, so that
+    Reach was merged then. Pass 2, on the final pebbles, therefore visits only the independent
+    edges from a body of pass 1 to another root that survive the pruning of ``_core``: if l + 1 pebbles can be gathered on (u, v) no tight set holds both;
     otherwise Reach(u, v) grown by reverse searches is the maximal one, and is merged. Each
     component is grown once, so each in-list is scanned once per component it borders.
     Returns ``(independent (E,) bool, root (n,) int: the union-find root of each node,
@@ -403,11 +405,14 @@ def pebble_game(n, k, l, eu, ev):
         if not found:
             _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
     alive, order, seq, start, adj = _core(n, eu, ev, independent, uf, cap)
+    seed = body.copy()
     for i in range(seq.shape[0]):
         x = seq[i]
+        if not seed[x]:
+            continue
         for a in range(start[x], start[x + 1]):
             y = adj[a]
-            if not alive[y] or order[y] < i:
+            if not alive[y] or (seed[y] and order[y] < i):
                 continue
             u = _find(uf, x)
             v = _find(uf, y)
