@@ -19,7 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from rigidity import Contacts, Percolation, PebbleGame, Rattlers, box_matrix, pebble_edges
+from rigidity import (
+    Contacts,
+    PebbleGame,
+    Percolation,
+    Rattlers,
+    box_matrix,
+    pebble_edges,
+)
 from rigidity.tiling import image_shifts, tile_network
 
 RESULTS = Path(__file__).resolve().parent / "results"

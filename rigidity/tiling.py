@@ -9,7 +9,9 @@ so any per-edge array (branch, mobilized) tiles with ``np.tile(a, (kx ky, ...))`
 """
 import numpy as np
 
-from ._checks import RigidityError, array, box as _box, edges as _edges
+from ._checks import RigidityError, array
+from ._checks import box as _box
+from ._checks import edges as _edges
 
 
 def image_shifts(pairs, branch, positions, box):

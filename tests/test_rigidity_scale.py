@@ -5,7 +5,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rigidity import Contacts, Percolation, PebbleGame, RigidityError, box_matrix, pebble_edges
+from rigidity import (
+    Contacts,
+    PebbleGame,
+    Percolation,
+    RigidityError,
+    box_matrix,
+    pebble_edges,
+)
 from rigidity.readers import read_rigidlibrary
 from rigidity.tiling import image_shifts, tile_network, tile_positions
 
@@ -68,7 +75,7 @@ def test_tiled_rigid_lattice_stays_one_rigid_cluster(k_tile):
     g = PebbleGame(2, 2).compute(e, nt)
     assert g.n_free == 2 and g.n_clusters == 1 and g.largest_cluster == nt
     assert g.n_redundant == 3 * nt - (2 * nt - 2)
-    xt, bt = tile_positions(x, box, k_tile)
+    _, bt = tile_positions(x, box, k_tile)
     pc = Percolation().compute(e, np.tile(branch, (k_tile**2, 1)), bt, g.clusters, nt)
     assert pc.wrap_rank.tolist() == [2] and pc.p_inf == 1.0
 
