@@ -111,7 +111,8 @@ def contact_rigidity(n: int, box, pairs, branch, force=None, f_n=None, f_t=None,
     r = rigidity.Rattlers(rule, mu=mu).compute(pairs, n, branch=branch, mobilized=mob)
     act = r.active
     e, mult = rigidity.pebble_edges(pairs[act], k, None if mob is None else mob[act])
-    g = rigidity.PebbleGame(k, l).compute(e, n, mult)
+    # edges in breadth-first order: the same counts and clusters as any order, faster on large networks
+    g = rigidity.PebbleGame(k, l, order="local").compute(e, n, mult)
     pc = rigidity.Percolation().compute(e, branch[act], box, g.clusters, n,
                                         edge_cluster=None if l <= k else g.edge_cluster[:len(e)])
     n_nr = n - int(r.rattler.sum())

@@ -7,14 +7,23 @@ from ._checks import NotComputedError, RigidityError, box_matrix
 from .analysis import analyse, pebble_edges
 from .contacts import Contacts, find_pairs, minimum_image
 from .draw import draw_clusters, to_networkx
-from .fits import (FitError, LogisticFit, PowerLawFit, PowerLawMLE, collapse, detect_jumps,
-                   fit_logistic, fit_power_law, log_binned_histogram, power_law_mle)
+from .fits import (
+                   FitError,
+                   LogisticFit,
+                   PowerLawFit,
+                   PowerLawMLE,
+                   collapse,
+                   detect_jumps,
+                   fit_logistic,
+                   fit_power_law,
+                   log_binned_histogram,
+                   power_law_mle,
+)
 from .pebble import PebbleGame
 from .percolation import Percolation
 from .rattlers import Rattlers
+from .readers import ReadError, Snapshot, read_edgelist, read_jamjax, read_lammps, read_rigidlibrary
 from .rigidlibrary_walk import RigidLibraryWalk
-from .readers import (ReadError, Snapshot, read_edgelist, read_jamjax, read_lammps,
-                      read_rigidlibrary)
 
 __all__ = [
     "Contacts", "FitError", "LogisticFit", "NotComputedError", "PebbleGame", "Percolation",

@@ -2,7 +2,9 @@
 import numpy as np
 from numba import njit
 
-from ._checks import Computed, NotComputedError, RigidityError, array, box as _box, edges as _edges
+from ._checks import Computed, NotComputedError, RigidityError, array
+from ._checks import box as _box
+from ._checks import edges as _edges
 
 
 def minimum_image(dr, box):

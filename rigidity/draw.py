@@ -1,7 +1,8 @@
 """Pictures of rigid clusters (the paper's Fig. 1 look) and a networkx export."""
 import numpy as np
 
-from ._checks import array, edges as _edges
+from ._checks import array
+from ._checks import edges as _edges
 
 
 def draw_clusters(ax, positions, radii, pairs, node_cluster, rattler=None, box=None,

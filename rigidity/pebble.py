@@ -1,8 +1,10 @@
 """The (k, l) pebble game with rigid-cluster (component) detection."""
 import numpy as np
 
-from . import _pebble_contracted as contracted, _pebble_core as core
-from ._checks import Computed, NotComputedError, RigidityError, array, edges as _edges
+from . import _pebble_contracted as contracted
+from . import _pebble_core as core
+from ._checks import Computed, NotComputedError, RigidityError, array
+from ._checks import edges as _edges
 
 
 def edge_input(edges, n_nodes, multiplicity=None):

@@ -1,7 +1,8 @@
 """Recursive rattler removal and the contact numbers Z, Z_NR, n_m, Z_mu."""
 import numpy as np
 
-from ._checks import Computed, NotComputedError, RigidityError, array, edges as _edges
+from ._checks import Computed, NotComputedError, RigidityError, array
+from ._checks import edges as _edges
 
 RULES = ("frictionless", "frictional", "force_balanced")
 
