@@ -289,8 +289,10 @@ class AQS(Protocol):
         if stop > 0:
             for b in range(self.B):
                 if not self.strain[b] - self.jam_strain[b] >= stop - 1e-12:
-                    out.append((b, f"never jammed for {stop:g} strain without a break before protocol.gamma_max = "
-                                   f"{self.cfg['protocol']['gamma_max']:g} (the stop rule was not met)", False))
+                    first = "never jammed" if np.isnan(self.first_jam[b]) else \
+                        f"first jammed at strain {self.first_jam[b]:.4g} but not jammed for the last {stop:g}"
+                    out.append((b, f"{first} at protocol.gamma_max = {self.cfg['protocol']['gamma_max']:g}: the stop "
+                                   "rule (every sample jammed for stop_after_jammed at once) was not met", False))
         return out
 
     def finish(self, out_dir):
