@@ -332,11 +332,49 @@ def test_default_dt_and_refusal_message():
     assert "dt =" in str(e.value)
     assert dem.choose_dt(radii, dem.DEMParams(dt=0.99 * lim["dt_limit"])) == 0.99 * lim["dt_limit"]
     # without damping the limit is velocity Verlet's 2 / omega of the small-small normal mode
-    lim0 = dem.time_step_limits(radii, dem.DEMParams(gn=0.0, gt=0.0, eta=0.0, mu=0.0))["dt_limit"]
-    assert abs(lim0 - 2.0 / math.sqrt(2.0 / (m / 2))) < 1e-9
+    lim0 = dem.time_step_limits(radii, dem.DEMParams(gn=0.0, gt=0.0, eta=0.0, mu=0.0))
+    assert abs(lim0["dt_limit_pair"] - 2.0 / math.sqrt(2.0 / (m / 2))) < 1e-9
+    # a dense packing: modes up to Z_MAX times stiffer
+    assert abs(lim0["dt_limit"] - 2.0 / math.sqrt(dem.Z_MAX * 2.0 / (m / 2))) < 1e-9
     # and with friction the sticking tangential mode (sqrt(3) faster) sets it
-    lim1 = dem.time_step_limits(radii, dem.DEMParams(gn=0.0, gt=0.0, eta=0.0, mu=1.0))["dt_limit"]
+    lim1 = dem.time_step_limits(radii, dem.DEMParams(gn=0.0, gt=0.0, eta=0.0, mu=1.0))["dt_limit_pair"]
     assert abs(lim1 - 2.0 / math.sqrt(3 * 2.0 / (m / 2))) < 1e-9
+
+
+def test_dense_limit_keeps_a_packing_at_rest_cold_where_the_pair_limit_heats_it():
+    import dataclasses
+
+    p = packing.random_packing(128, 0.90, seed=1)
+    base = dem.DEMParams()
+    pre = dem.simulator(p.radii, p.side, dataclasses.replace(base, frictional=False))
+    s0 = np.asarray(pre.run(dem.stack([pre.init(p.positions)]), 2000).position[0])
+    lim = dem.time_step_limits(p.radii, base)
+
+    def kinetic(dt):
+        sim = dem.simulator(p.radii, p.side, dataclasses.replace(base, dt=dt))
+        b = sim.run(dem.stack([sim.init(s0)]), 1500)
+        d = sim.diagnostics(dem.unstack(b)[0])
+        return float(d.kinetic_energy + d.rotational_energy)
+
+    assert kinetic(0.99 * lim["dt_limit"]) < 1e-6  # relaxes towards rest
+    with pytest.raises(InputError, match="dense packing"):
+        dem.choose_dt(p.radii, dataclasses.replace(base, dt=0.8 * lim["dt_limit_pair"]))
+    # what the old (pair) limit allowed: the packing heats up
+    import jamjax.dem.params as dp
+    old = dp.Z_MAX
+    try:
+        dp.Z_MAX = 1
+        assert kinetic(0.8 * lim["dt_limit_pair"]) > 1e-2
+    finally:
+        dp.Z_MAX = old
+
+
+def test_very_soft_contacts_get_a_stable_default_time_step():
+    # t_c / 50 = 39 for kn = 1e-6, far beyond the drag-limited stability limit
+    params = dem.DEMParams(kn=1e-6, gn=0.0, gt=0.0)
+    lim = dem.time_step_limits(packing.bidisperse_radii(64), params)
+    assert lim["contact_time"] / 50 > lim["dt_limit"]
+    assert dem.choose_dt(packing.bidisperse_radii(64), params) == 0.9 * lim["dt_limit"]
 
 
 def test_forces_are_differentiable_in_positions():

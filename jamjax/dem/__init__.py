@@ -19,13 +19,13 @@ Status, Diagnostics), :mod:`~jamjax.dem.forces` (the contact force law),
 from jamjax.dem.compiled import UNROLL, Compiled
 from jamjax.dem.driver import CapacityError, Simulator, contact_forces, simulator
 from jamjax.dem.integrate import Particles, select_slots
-from jamjax.dem.params import DEMParams, choose_dt, contact_time, time_step_limits
+from jamjax.dem.params import Z_MAX, DEMParams, choose_dt, contact_time, time_step_limits
 from jamjax.dem.state import DEMState, Diagnostics, Status, stack, status_text, unstack
 
 OK, OVERFLOW, LOST_CONTACT, NONFINITE = Status.OK, Status.OVERFLOW, Status.LOST_CONTACT, Status.NONFINITE
 
 __all__ = [
     "CapacityError", "Compiled", "DEMParams", "DEMState", "Diagnostics", "LOST_CONTACT", "NONFINITE", "OK",
-    "OVERFLOW", "Particles", "Simulator", "Status", "UNROLL", "choose_dt", "contact_forces", "contact_time",
+    "OVERFLOW", "Particles", "Simulator", "Status", "UNROLL", "Z_MAX", "choose_dt", "contact_forces", "contact_time",
     "select_slots", "simulator", "stack", "status_text", "time_step_limits", "unstack",
 ]

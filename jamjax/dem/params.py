@@ -31,8 +31,8 @@ class DEMParams:
         dashpots are ``meff gn v_n`` and ``meff gt v_t``; paper gt = gn / 2).
       mu: Coulomb friction coefficient (mu = 0 is a valid frictional law: no tangential force).
       eta: global viscous drag on translations, F -= eta v (LAMMPS ``fix viscous``).
-      dt: time step; 0 asks :func:`choose_dt` for ``t_c / 50`` (a built simulator holds the
-        resolved value).
+      dt: time step; 0 asks :func:`choose_dt` for the default ``t_c / 50`` (a built simulator
+        holds the resolved value); refused above the dense-packing stability limit.
       skin: neighbour skin (candidates within R_i + R_j + skin).
       frictional: static. Carry rotations and tangential history; False is the frictionless
         DEM model (normal forces only, no history, no torques).
@@ -115,29 +115,46 @@ def _stable_limit(w2: float, c: float) -> float:
     return lo
 
 
-def time_step_limits(radii, params: DEMParams) -> dict:
-    """Default time step and stability limit for these radii and parameters.
+# Most contacts a disk of the 1 : 1.4 mixture can have (a small disk among small ones, hexagonal).
+Z_MAX = 6
 
-    The limit is where one velocity-Verlet step of the stiffest isolated contact, the small-small
-    pair, stops being stable: normal mode ``w^2 = kn/meff``, damping ``gn + eta/m``; tangential
-    mode (sticking, with rotations) ``w^2 = 3 kt/meff``, damping ``3 gt + eta/m`` (the factor 3 is
-    1 + m R^2 / I for solid discs). A particle with z contacts has modes up to about sqrt(z) times
-    faster, so dense packings need dt well under the limit; the default is ``t_c / 50``.
-    Returns ``{"dt_default", "dt_limit", "contact_time"}``.
+
+def time_step_limits(radii, params: DEMParams) -> dict:
+    """Default time step and stability limits for these radii and parameters.
+
+    ``dt_limit_pair``: where one velocity-Verlet step of the stiffest isolated contact, the
+    small-small pair, stops being stable: normal mode ``w^2 = kn/meff``, damping ``gn + eta/m``;
+    tangential mode (sticking, with rotations) ``w^2 = 3 kt/meff``, damping ``3 gt + eta/m`` (the
+    factor 3 is 1 + m R^2 / I for solid discs).
+
+    ``dt_limit``: the limit for a dense packing, the one that is enforced. A disk with z contacts
+    has modes up to z times stiffer (Gershgorin's bound on the mass-weighted stiffness matrix:
+    w^2 <= z kn / meff for small disks), with up to z times the contact damping; with
+    z = :data:`Z_MAX` the bound holds for any packing. Measured: a packing at phi = 0.9 at rest
+    heats up at 0.8 dt_limit_pair and stays cold at 0.5 dt_limit_pair (docs/dem.md).
+
+    ``dt_default``: ``t_c / 50``, or 0.9 ``dt_limit`` where that is smaller (very soft or
+    strongly damped contacts). Returns ``{"dt_default", "dt_limit", "dt_limit_pair", "contact_time"}``.
     """
     p = params.checked()
     r = np.asarray(radii, np.float64)
     m_small = float(masses(r.min()))
     meff = 0.5 * m_small
     tc = contact_time(p.kn, p.gn, meff)
-    limit = _stable_limit(p.kn / meff, p.gn + p.eta / m_small)
-    if p.frictional and p.mu > 0:
-        limit = min(limit, _stable_limit(3.0 * p.kt / meff, 3.0 * p.gt + p.eta / m_small))
-    return {"dt_default": tc / 50.0, "dt_limit": limit, "contact_time": tc}
+    drag = p.eta / m_small
+
+    def limit(z):
+        lim = _stable_limit(z * p.kn / meff, z * p.gn + drag)
+        if p.frictional and p.mu > 0:
+            lim = min(lim, _stable_limit(3.0 * z * p.kt / meff, 3.0 * z * p.gt + drag))
+        return lim
+
+    pair, dense = limit(1), limit(Z_MAX)
+    return {"dt_default": min(tc / 50.0, 0.9 * dense), "dt_limit": dense, "dt_limit_pair": pair, "contact_time": tc}
 
 
 def choose_dt(radii, params: DEMParams) -> float:
-    """``params.dt`` checked against the stability limit, or the default ``t_c / 50`` if 0."""
+    """``params.dt`` checked against the dense-packing stability limit, or the default if 0."""
     lim = time_step_limits(radii, params)
     dt = float(params.dt)
     if dt == 0.0:
@@ -146,7 +163,8 @@ def choose_dt(radii, params: DEMParams) -> float:
         raise InputError(f"dt = {dt!r}: the time step must be positive (or 0 for the default)")
     if dt > lim["dt_limit"]:
         raise InputError(
-            f"dt = {dt:.6g} is beyond the stability limit dt_max = {lim['dt_limit']:.6g} of the stiffest "
-            f"contact (small-small, kn = {params.kn}, kt = {params.kt}, gn = {params.gn}, eta = {params.eta}); "
-            f"use dt < {lim['dt_limit']:.6g} (default t_c/50 = {lim['dt_default']:.6g})")
+            f"dt = {dt:.6g} is beyond the stability limit dt_max = {lim['dt_limit']:.6g} of a dense packing "
+            f"({Z_MAX} small-small contacts on a disk; one isolated contact: {lim['dt_limit_pair']:.6g}; kn = "
+            f"{params.kn}, kt = {params.kt}, gn = {params.gn}, eta = {params.eta}); use dt < {lim['dt_limit']:.6g} "
+            f"(default {lim['dt_default']:.6g})")
     return dt
