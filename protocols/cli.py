@@ -12,9 +12,11 @@ import pathlib
 import sys
 
 DEMO_SCENE = "frictionless-aqs-small"
-# the demo's frictional part: frictional-rate-small at half the size, to strain 0.3
-DEMO_FRICTIONAL = ("frictional-rate-small", ["system.n=128", "system.samples=2", "protocol.gamma_max=0.3",
-                                             "outputs.save_every=25", "outputs.checkpoint_every=250"])
+# the demo stops both runs at strain 0.2 (past the jamming of every sample seen) to stay within
+# minutes; the frictional part is frictional-rate-small at half the size, saved every 10 cycles
+DEMO_AQS = ["protocol.gamma_max=0.2"]
+DEMO_FRICTIONAL = ("frictional-rate-small", ["system.n=128", "system.samples=2", "protocol.gamma_max=0.2",
+                                             "outputs.save_every=10", "outputs.checkpoint_every=500"])
 
 
 def _version() -> str:
@@ -105,7 +107,7 @@ def _demo(args) -> int:
     from protocols import rigidity_steps
 
     out = pathlib.Path(args.out)
-    aqs = _run_scene(DEMO_SCENE, out / "aqs", args.set, False, True, overwrite=True)
+    aqs = _run_scene(DEMO_SCENE, out / "aqs", DEMO_AQS + list(args.set), False, True, overwrite=True)
     rows = rigidity_steps.analyse_trajectory(out / "aqs" / "trajectory.h5", out / "aqs" / "rigidity.csv")
     figs = rigidity_steps.plot_rigidity(rows, out / "aqs" / "trajectory.h5", out / "aqs")
     name, overrides = DEMO_FRICTIONAL
