@@ -50,6 +50,8 @@ def _parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="out/demo")
     d.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     sub.add_parser("scenes", help="list the bundled scenes")
+    k = sub.add_parser("keys", help="every scene key of a protocol with its default, range and meaning")
+    k.add_argument("kind", choices=list(registry.KINDS), help="the protocol ([protocol] kind)")
     cli_rigidity.add_parser(sub)
     analyze.add_parser(sub)
     return p
@@ -83,6 +85,8 @@ def _commands(args) -> int:
     if args.command == "rigidity":
         from protocols import cli_rigidity
         return cli_rigidity.run(args)
+    if args.command == "keys":
+        return _keys(args.kind)
     if args.command == "run":
         summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite,
                              args.dry_run)
@@ -99,6 +103,25 @@ def _commands(args) -> int:
         print(f"jamjax: run finished with failed samples {summary['failed_samples']}: see the lines above and "
               f"{out / 'summary.json'} (problems)", file=sys.stderr)
         return 1
+    return 0
+
+
+def _keys(kind: str) -> int:
+    from protocols import registry
+    from protocols.schema import COMMON, merge_schema
+
+    for sec, fields in merge_schema(COMMON, registry.schema(kind)).items():
+        for key, f in fields.items():
+            rng = []
+            if f.lo is not None:
+                rng.append(f"{'>' if f.lo_open else '>='} {f.lo:g}")
+            if f.hi is not None:
+                rng.append(f"{'<' if f.hi_open else '<='} {f.hi:g}")
+            if f.choices:
+                rng.append("one of " + ", ".join(map(str, f.choices)))
+            default = "required" if f.required else repr(f.default)
+            name = "number or list" if f.type is object else f.type.__name__
+            print(f"{sec + '.' + key:32s} {name:14s} default {default:12s} {' and '.join(rng):24s} {f.doc}")
     return 0
 
 

@@ -91,6 +91,14 @@ def run(args):
     path = args.file
     if not Path(path).exists():
         return fail(f"{path}: no such file")
+    if Path(path).is_dir():
+        return fail(f"{path} is a directory; give a file (a run's trajectory.h5, a LAMMPS dump, an edge list)")
+    if Path(path).stat().st_size == 0:
+        return fail(f"{path} is empty: there is no network to analyse")
+    if not (args.contact_tol > 0 and np.isfinite(args.contact_tol)):
+        return fail(f"--contact-tol {args.contact_tol!r}: give a positive overlap (default 1e-11)")
+    if args.mu is not None and not (args.mu >= 0 and np.isfinite(args.mu)):
+        return fail(f"--mu {args.mu!r}: give a friction coefficient >= 0")
     fmt = args.format if args.format != "auto" else _detect(path)
     try:
         if fmt == "jamjax":
@@ -109,8 +117,12 @@ def run(args):
         else:
             out = rigidity.analyse(snap, k=args.k, l=args.l, mu=args.mu, rattlers=rule,
                                    contact_tol=args.contact_tol)
+    except UnicodeDecodeError:
+        return fail(f"{path} is not a text file (not UTF-8); for a jamjax run give its trajectory.h5")
     except (ValueError, OSError) as exc:
         return fail(str(exc))
+    if out.get("n_nodes", 1) == 0:
+        return fail(f"{path}: no particles or contacts found; is it the right file and --format?")
     out.pop("_objects", None)
     out["file"] = str(path)
     out["format"] = fmt

@@ -156,6 +156,15 @@ class _Interrupt:
         return False
 
 
+def _tee(log, path: pathlib.Path):
+    """``log`` that also appends each message, time-stamped, to ``path`` (the run's log file)."""
+    def both(msg):
+        log(msg)
+        with open(path, "a") as fh:
+            fh.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {msg}\n")
+    return both
+
+
 def _config_diff(old: dict, new: dict, allowed: frozenset[str]) -> list[str]:
     keys = sorted({f"{s}.{k}" for cfg in (old, new) for s, body in cfg.items() for k in body})
     out = []
@@ -201,11 +210,21 @@ def run(protocol: Protocol, out_dir, *, resume: bool = False, overwrite: bool = 
 
 
 def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interrupt) -> dict:
-    scene, cfg, log = protocol.scene, protocol.cfg, protocol.log
+    scene, cfg = protocol.scene, protocol.cfg
     oc = cfg["outputs"]
     save_every, ck_every = oc["save_every"], oc["checkpoint_every"]
     ck_path = out_dir / "checkpoint.npz"
     t_start = time.time()
+    existing = [f for f in RUN_FILES if (out_dir / f).exists()]
+    if not resume and existing and not overwrite:
+        raise InputError(f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
+                         "--overwrite to replace it, or another --out")
+    if not resume:
+        for f in existing:
+            (out_dir / f).unlink()
+    log = protocol.log = _tee(protocol.log, out_dir / "run.log")
+    log(f"jamjax {versions().get('jamjax', '?')}: {protocol.kind} scene {cfg['scene']['name']!r} into {out_dir}"
+        + (" (resumed)" if resume else ""))
     for note in scene.notes:
         log(f"note: {note}")
     if resume:
@@ -227,13 +246,6 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
                               extra=layout.get("extra"), keep_frames=meta["frames"])
         log(f"resuming at step {protocol.step} from {ck_path}")
     else:
-        existing = [f for f in RUN_FILES if (out_dir / f).exists()]
-        if existing and not overwrite:
-            raise InputError(f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
-                             "--overwrite to replace it, or another --out")
-        if overwrite:
-            for f in existing:
-                (out_dir / f).unlink()
         protocol.start(out_dir)
         est = protocol.estimate()
         if est:

@@ -47,7 +47,8 @@ def test_an_existing_run_is_not_overwritten_without_asking(tmp_path):
         run(tmp_path, protocol__steps=3)
     (tmp_path / "run.log").write_text("old")
     run(tmp_path, overwrite=True, protocol__steps=2)
-    assert not (tmp_path / "run.log").exists()
+    log = (tmp_path / "run.log").read_text()
+    assert "old" not in log and "fake scene" in log  # the old run's files are gone, the new run logs
     assert read_steps(tmp_path / "steps.csv")["step"].max() == 2
 
 
