@@ -5,6 +5,7 @@ import pathlib
 import re
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 
@@ -58,3 +59,62 @@ def _figures_written(ns, tmp_path, names):
     assert set(names) <= set(ns["FIGS"]), sorted(ns["FIGS"])
     for n in names:
         assert (tmp_path / "figures" / f"{n}.png").stat().st_size > 5000
+
+
+RATE_TINY = ["system.n=64", "system.samples=2", "protocol.gamma_max=0.15", "protocol.shear_rate=[3e-3, 1.5e-3]",
+             "outputs.save_every=30", "outputs.checkpoint_every=1500", "outputs.plot=false"]
+
+
+def test_shear_rate_scaling_notebook_fits_every_rate(tmp_path):
+    ns = _exec_notebook("shear_rate_scaling.ipynb", tmp_path, RATE_TINY)
+    runs = ns["runs"]
+    assert [r["nominal"] for r in runs] == [3e-3, 1.5e-3] and runs[0]["rate"] > runs[1]["rate"]
+    for r in runs:
+        assert len(r["steps"]["step"]) == 2 * (1500 // 30 + 1)  # samples x (step 0 and every 30 cycles)
+        assert r["x"].shape == r["y"].shape and r["x"].size > 0
+    fitted = ns["fitted"]
+    assert len(fitted) == 2, [r["fit"] for r in runs]
+    for _, r in fitted:
+        f = r["fit"]
+        assert 2.5 < f.z_c < 3.5 and 0 < f.w < 0.5 and math.isfinite(f.z_c_err) and math.isfinite(f.w_err)
+        frames = sum(r["windows"][w]["n_frames"] for w in ("before", "across", "after"))
+        assert frames == r["x"].size  # every analysed frame falls in one window
+    assert math.isfinite(ns["power"].beta) and ns["W"].shape == (2,)
+    _figures_written(ns, tmp_path, ["pressure_strain", "largest_cluster_z_mu", "collapse", "w_vs_rate",
+                                    "cluster_sizes"])
+
+
+QS_TINY = ["system.n=32", "protocol.dg=5e-3", "protocol.gamma_max=0.03", "protocol.max_relax_steps=2000",
+           "protocol.check_every=500", "outputs.checkpoint_every=50", "outputs.plot=false"]
+
+
+def test_quasistatic_jump_notebook_finds_the_jump_and_the_forces(tmp_path):
+    ns = _exec_notebook("quasistatic_jump.ipynb", tmp_path, QS_TINY)
+    steps = ns["steps"]
+    assert len(steps["step"]) == 2 * 7  # 2 samples x (step 0 .. 6)
+    assert set(ns["crit"].tolist()) <= {1, 2, 3}  # every relaxation ended by a criterion
+    jumps = ns["jumps"]
+    assert [j.sample for j in jumps] == [0, 1]
+    assert ns["disc"] and all(2.5 < j.x_after < 3.6 for j in ns["disc"])  # a rise > 0.5 at Z_mu ~ 3
+    sheared = steps["step"] > 0
+    assert np.all(steps["mean_contact_force"][sheared] > 0) and np.all(np.isfinite(steps["mean_net_force"]))
+    _figures_written(ns, tmp_path, ["jump", "forces"])
+
+
+AQS_TINY = ["system.n=32", "system.samples=1", "system.phi=0.8302", "prepare.anneal=false",
+            "prepare.search_phi_start=0.79", "prepare.search_dphi_min=1e-3", "protocol.gamma_max=0.1",
+            "protocol.stop_after_jammed=0.004", "outputs.save_every=1", "outputs.checkpoint_every=50",
+            "outputs.plot=false"]
+
+
+def test_frictionless_jump_notebook_removes_redundant_bonds_then_one_more(tmp_path):
+    ns = _exec_notebook("frictionless_jump.ipynb", tmp_path, AQS_TINY)
+    (j,) = ns["disc"]  # one sample, starting unjammed, jumps
+    assert 3.8 < j.x_after < 4.2 and j.y_after > 0.5
+    n_nr, iso, history = ns["n_nr"], ns["iso"], ns["history"]
+    assert iso == 2 * (n_nr - 1)
+    assert history[0][0] - iso == history[0][2] >= 1  # the bonds above isostatic are the redundant ones
+    assert all(big == n_nr for _, big, _ in history)  # removing redundant bonds keeps the cluster whole
+    assert history[-1][0] == iso and history[-1][2] == 0
+    assert len(ns["after"]) == iso and ns["largest_after"].max() < n_nr  # one bond fewer: it falls apart
+    _figures_written(ns, tmp_path, ["jump", "remove_one_bond"])
