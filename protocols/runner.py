@@ -32,7 +32,7 @@ import zipfile
 from jamjax.errors import InputError, JamjaxError
 from protocols.outputs import StepsTable, TrajectoryFile, load_checkpoint, save_checkpoint, versions, write_summary
 
-RUN_FILES = ("steps.csv", "trajectory.h5", "summary.json", "checkpoint.npz", "run.log")
+RUN_FILES = ("steps.csv", "trajectory.h5", "summary.json", "checkpoint.npz")  # a run has started here
 CHECKPOINT_FORMAT = "jamjax-checkpoint-2"
 
 
@@ -220,7 +220,7 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
         raise InputError(f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
                          "--overwrite to replace it, or another --out")
     if not resume:
-        for f in existing:
+        for f in existing + ["run.log"] * (out_dir / "run.log").exists():
             (out_dir / f).unlink()
     log = protocol.log = _tee(protocol.log, out_dir / "run.log")
     log(f"jamjax {versions().get('jamjax', '?')}: {protocol.kind} scene {cfg['scene']['name']!r} into {out_dir}"

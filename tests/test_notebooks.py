@@ -21,9 +21,9 @@ def test_aqs_small_notebook_runs_on_a_run_directory(tmp_path):
     aqs.run(sc, tmp_path, progress=False, log=lambda *a: None)
     nb = json.loads((NOTEBOOKS / "aqs_small.ipynb").read_text())
     code = "\n".join("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code")
-    assert "pathlib.Path('../out/demo')" in code
+    assert "pathlib.Path('../out/demo/aqs')" in code
     ns = {}
-    exec(compile(code.replace("pathlib.Path('../out/demo')", f"pathlib.Path({str(tmp_path)!r})"), "nb", "exec"), ns)
+    exec(compile(code.replace("pathlib.Path('../out/demo/aqs')", f"pathlib.Path({str(tmp_path)!r})"), "nb", "exec"), ns)
     assert len(ns["steps"]["step"]) == 4 and len(ns["rows"]) == 2  # steps 0..3; frames 0 and the last
     assert ns["z"].shape == ns["f"].shape
     assert ns["f"].max() > 0.5  # jammed at phi = 0.86: a spanning rigid cluster
