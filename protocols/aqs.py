@@ -104,6 +104,26 @@ def _check(cfg):
         )
 
 
+def _check_box(cfg, radii) -> None:
+    """Refuse systems whose box is too small for the minimum image of their contacts.
+
+    The minimum image is exact for separations below L / (2 sqrt(1 + g^2)) (0.447 L at |g| = 1/2);
+    the largest contact distance is the large diameter. The densest state the run visits is the
+    annealing density or the jamming search's compressions (below 0.9)."""
+    sy, pr = cfg["system"], cfg["prepare"]
+    if cfg["initial"]["lammps_data"]:
+        return
+    phi = max(sy["phi"], pr["anneal_phi"] if pr["anneal"] else 0.0, 0.9)
+    side = box_side(radii, phi)
+    d = 2.0 * float(np.max(radii))
+    need = d * 2.0 * np.sqrt(1.25)
+    if side < need:
+        n_min = int(np.ceil(sy["n"] * (need / side) ** 2))
+        raise InputError(f"system.n = {sy['n']}: the box side L = {side:.3g} at phi = {phi:g} is too small for the "
+                         f"contact distance {d:g} (minimum image in a cell tilted to 1/2 needs L > {need:.3g}); "
+                         f"use system.n >= {n_min}")
+
+
 def _prepared(cfg, scene_dir: pathlib.Path, minimizer: Minimizer, radii, log):
     """Fractional positions (B, N, 2), side, and per-sample preparation info."""
     sy, pr = cfg["system"], cfg["prepare"]
@@ -173,6 +193,7 @@ class AQS(Protocol):
         sy, me, pc = self.cfg["system"], self.cfg["mechanics"], self.cfg["protocol"]
         self.radii = bidisperse_radii(sy["n"], sy["ratio"])
         self.B = sy["samples"]
+        _check_box(self.cfg, self.radii)
         self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"])
         self.minimizer = Minimizer(self.radii, me["f_tol"], me["max_iterations"], self.neighbors)
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))

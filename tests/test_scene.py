@@ -34,3 +34,11 @@ def test_every_bundled_scene_names_a_registered_protocol():
         assert scene.load(name).kind in registry.KINDS
     with pytest.raises(jamjax.InputError, match="choose one of aqs, dem-run"):
         scene.loads('[protocol]\nkind = "nope"\n')
+
+
+@pytest.mark.parametrize("n", [2, 3, 4, 6])
+def test_aqs_refuses_boxes_too_small_for_the_minimum_image(n):
+    sc = scene.load("frictionless-aqs-small", [f"system.n={n}"])
+    with pytest.raises(jamjax.InputError, match=rf"system\.n = {n}: the box side .* use system\.n >= \d+"):
+        registry.protocol(sc.kind)(sc)
+    registry.protocol(sc.kind)(scene.load("frictionless-aqs-small", ["system.n=16"]))  # large enough
