@@ -44,7 +44,6 @@ ALL_PAIRS = dc.Grid(0, 0, 0)
 """The grid of an all-pairs candidate search (the default; fine below a few hundred disks)."""
 
 STATE_FIELDS = ("position", "velocity", "omega")
-SLIDE_TOL = 1e-12  # a touching contact slides where |F_t| >= mu F_n (1 - SLIDE_TOL)
 
 
 class Events(NamedTuple):
@@ -62,7 +61,9 @@ class Events(NamedTuple):
     overflow: bool, the one rebuild ran out of slots (``OVERFLOW`` or ``LOST_CONTACT``); the
       result is wrong: give the state a larger contact capacity.
     min_gap: float, the smallest |r - (R_i + R_j)| of a candidate pair over the run (length): how
-      far the nearest contact was from forming or breaking.
+      far the nearest contact came to forming or breaking.
+    min_slip: float, the smallest |F_t trial - mu F_n| / (mu F_n) of a touching contact over the
+      run (inf if none, or frictionless): how close a contact came to a stick/slide switch.
     """
 
     formed: jax.Array
@@ -74,6 +75,7 @@ class Events(NamedTuple):
     stale: jax.Array
     overflow: jax.Array
     min_gap: jax.Array
+    min_slip: jax.Array
 
     @property
     def smooth(self) -> jax.Array:
@@ -108,22 +110,28 @@ class _Flags(NamedTuple):
     touch: jax.Array  # (N K,) bool
     slide: jax.Array  # (N K,) bool
     gap: jax.Array    # () smallest |r - R_i - R_j| over candidate slots
+    slip: jax.Array   # () smallest |F_t trial - mu F_n| / (mu F_n) over touching slots
 
 
 def _flags(p: DEMParams, q: ig.Particles, state: DEMState, update: bool) -> _Flags:
-    """Which branch every slot takes in one force evaluation (no gradient flows)."""
+    """Which branch every slot takes in one force evaluation, and how far from the switches (no
+    gradient flows). The trial tangential force comes from the same law with an infinite
+    friction coefficient (1e300: nothing slides), so ``slide`` is the law's own test
+    ``|F_t trial| > mu F_n``, including a contact without history (its force is then 0)."""
     p, state = jax.lax.stop_gradient((p, state))
-    out, dx, dy = _slots(p, q, state, update)
+    out, dx, dy = _slots(dataclasses.replace(p, mu=jnp.asarray(1e300)), q, state, update)
     n = state.position.shape[0]
-    valid = state.contacts.partner.reshape(-1) < n
-    if p.frictional:
-        slide = out.touch & (out.ft_mag >= p.mu * out.fn_mag * (1.0 - SLIDE_TOL))
-    else:
-        slide = jnp.zeros_like(out.touch)
     pf = state.contacts.partner.reshape(-1)
+    valid = pf < n
     radsum = jnp.repeat(q.radius, state.contacts.capacity) + q.radius_ext[pf]
     gap = jnp.min(jnp.where(valid, jnp.abs(jnp.sqrt(dx * dx + dy * dy) - radsum), jnp.inf))
-    return _Flags(out.touch, slide, gap)
+    if not p.frictional:
+        return _Flags(out.touch, jnp.zeros_like(out.touch), gap, jnp.asarray(jnp.inf))
+    cap = p.mu * out.fn_mag
+    slide = out.touch & (out.ft_mag > cap)
+    rel = jnp.abs(out.ft_mag - cap) / jnp.where(cap > 0, cap, 1.0)
+    slip = jnp.min(jnp.where(out.touch & (cap > 0), rel, jnp.inf))
+    return _Flags(out.touch, slide, gap, slip)
 
 
 def _count(before: _Flags, after: _Flags) -> dict:
@@ -173,20 +181,23 @@ def rollout(p: DEMParams, q: ig.Particles, state: DEMState, n_steps: int, dg=0.0
     flags = _flags(p, q, st, False)
     counts = _count(before, flags)
     gap = jnp.minimum(before.gap, flags.gap)
+    slip = jnp.minimum(before.slip, flags.slip)
     st = ig.forces(p, q, st, False)
 
     def body(carry, _):
-        st, prev, counts, gap, stale = carry
+        st, prev, counts, gap, slip, stale = carry
         mid = ig.drift(p, ig.kick(p, q, st))
         now = _flags(p, q, mid, True)
         stale = stale | ig.need_rebuild(p, jax.lax.stop_gradient(mid))
         st = ig.kick(p, q, ig.forces(p, q, mid, True))
         st = dataclasses.replace(st, step=st.step + 1)
-        return (st, now, _add(counts, _count(prev, now)), jnp.minimum(gap, now.gap), stale), None
+        margins = jnp.minimum(gap, now.gap), jnp.minimum(slip, now.slip)
+        return (st, now, _add(counts, _count(prev, now)), *margins, stale), None
 
-    carry = (st, flags, counts, gap, jnp.bool_(False))
-    (st, _, counts, gap, stale), _ = jax.lax.scan(body, carry, None, length=n_steps)
-    return ig.finite(st), Events(**counts, remapped=remapped, stale=stale, overflow=overflow, min_gap=gap)
+    carry = (st, flags, counts, gap, slip, jnp.bool_(False))
+    (st, _, counts, gap, slip, stale), _ = jax.lax.scan(body, carry, None, length=n_steps)
+    return ig.finite(st), Events(**counts, remapped=remapped, stale=stale, overflow=overflow, min_gap=gap,
+                                 min_slip=slip)
 
 
 def stress(p: DEMParams, q: ig.Particles, state: DEMState) -> tuple[jax.Array, jax.Array]:
