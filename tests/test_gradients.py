@@ -163,3 +163,14 @@ def test_gradient_refuses_unknown_names_and_components():
         ro.stress_after(10, 0.0, "energy")
     with pytest.raises(InputError, match="n_steps = -1"):
         ro.rollout(*lattice(), -1)
+
+
+def test_new_parameter_values_reuse_the_compiled_gradient(fns, sticking, spinning):
+    # what optax relies on: parameters and state are arguments, so new values (another kn, mu, state)
+    # find the one compilation
+    grad = fns[0]
+    p, q, st = sticking
+    grad(p, q, st)
+    grad(dataclasses.replace(p, kn=jnp.asarray(3.0), mu=jnp.asarray(0.5)), q, st)
+    grad(*spinning)
+    assert grad._cache_size() == 1
