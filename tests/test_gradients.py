@@ -167,10 +167,11 @@ def test_gradient_refuses_unknown_names_and_components():
 
 def test_new_parameter_values_reuse_the_compiled_gradient(fns, sticking, spinning):
     # what optax relies on: parameters and state are arguments, so new values (another kn, mu, state)
-    # find the one compilation
+    # find the one compilation, as long as they are float64 arrays (a bare Python float is weakly
+    # typed: another signature, one more trace)
     grad = fns[0]
     p, q, st = sticking
     grad(p, q, st)
-    grad(dataclasses.replace(p, kn=jnp.asarray(3.0), mu=jnp.asarray(0.5)), q, st)
+    grad(dataclasses.replace(p, kn=jnp.asarray(3.0, jnp.float64), mu=jnp.asarray(0.5, jnp.float64)), q, st)
     grad(*spinning)
     assert grad._cache_size() == 1
