@@ -14,18 +14,21 @@ Modules: :mod:`~jamjax.dem.params` (DEMParams, time step), :mod:`~jamjax.dem.sta
 Status, Diagnostics), :mod:`~jamjax.dem.forces` (the contact force law),
 :mod:`~jamjax.dem.contacts` (candidate list with tangential history), :mod:`~jamjax.dem.integrate`
 (one time step), :mod:`~jamjax.dem.compiled` (jitted batched chunk), :mod:`~jamjax.dem.driver`
-(simulator and host loops).
+(simulator and host loops), :mod:`~jamjax.dem.rollout` (differentiable short runs on a fixed list:
+``dem.rollout.rollout``, the module keeps the name; ``stress``, ``stress_after``, ``gradient``, ``Events``).
 """
 from jamjax.dem.compiled import UNROLL, Compiled
 from jamjax.dem.driver import CapacityError, Simulator, contact_forces, simulator
 from jamjax.dem.integrate import Particles, select_slots
 from jamjax.dem.params import DEMParams, choose_dt, contact_time, time_step_limits
+from jamjax.dem.rollout import Events, gradient, stress, stress_after
 from jamjax.dem.state import DEMState, Diagnostics, Status, stack, status_text, unstack
 
 OK, OVERFLOW, LOST_CONTACT, NONFINITE = Status.OK, Status.OVERFLOW, Status.LOST_CONTACT, Status.NONFINITE
 
 __all__ = [
-    "CapacityError", "Compiled", "DEMParams", "DEMState", "Diagnostics", "LOST_CONTACT", "NONFINITE", "OK",
-    "OVERFLOW", "Particles", "Simulator", "Status", "UNROLL", "choose_dt", "contact_forces", "contact_time",
-    "select_slots", "simulator", "stack", "status_text", "time_step_limits", "unstack",
+    "CapacityError", "Compiled", "DEMParams", "DEMState", "Diagnostics", "Events", "LOST_CONTACT", "NONFINITE",
+    "OK", "OVERFLOW", "Particles", "Simulator", "Status", "UNROLL", "choose_dt", "contact_forces", "contact_time",
+    "gradient", "select_slots", "simulator", "stack", "status_text", "stress", "stress_after", "time_step_limits",
+    "unstack",
 ]
