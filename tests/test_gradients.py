@@ -130,9 +130,9 @@ def test_event_counter_sees_a_contact_form(fns):
     assert not bool(events.stale) and not bool(events.overflow)
 
 
-def test_stress_is_the_contact_virial_of_the_simulator_table(sticking):
+def test_stress_is_the_contact_virial_of_the_simulator_table(fns, sticking):
     p, q, st = sticking
-    st, _ = jax.jit(lambda p, q, st: ro.rollout(p, q, st, 0, DG))(p, q, st)
+    st, _ = fns[1](p, q, st)
     side = float(st.cell.side)
     sim = dem.simulator(np.asarray(q.radius), side, dem.DEMParams(mu=1.0, dt=float(p.dt)))
     table = dem.contact_forces(sim, st)

@@ -20,9 +20,10 @@ switches (|F_t| = mu F_n), a remap of the cell (|tilt| crossing 1/2; the forces 
 there and d tilt/d dg = 1 on both sides) and a stale list (a pair missing from the fixed list
 could have touched). :class:`Events` counts them along the run so a caller knows whether the
 gradient it got is a derivative. What is returned on a branch: while every contact sticks, mu
-enters only the sliding test, so d/dmu is exactly 0; on a sliding contact the tangential force is
-mu F_n and d/dmu = F_n-terms; a pair that does not touch contributes exactly 0 to every gradient
-(also of its kn, gn); jnp.round in the minimum image and the remap contributes 0.
+enters only the sliding test, so d/dmu is exactly 0; on a sliding contact |F_t| = mu F_n (the
+history rescaled onto the cone) and d/dmu is that branch's; a pair that does not touch contributes
+exactly 0 to every gradient (also of its kn, gn); jnp.round in the minimum image and the remap
+contributes 0.
 """
 from __future__ import annotations
 
