@@ -76,8 +76,13 @@ _HEADER_KEYS = {
 def read_data(path) -> LammpsData:
     """Read a 2D ``atom_style sphere`` data file (orthogonal or xy-tilted box)."""
     path = os.fspath(path)
-    with open(path) as f:
-        lines = f.read().splitlines()
+    if os.path.isdir(path):
+        raise InputError(f"{path} is a directory; give a LAMMPS data file")
+    try:
+        with open(path) as f:
+            lines = f.read().splitlines()
+    except UnicodeDecodeError:
+        raise InputError(f"{path} is not a text file (not UTF-8); give a LAMMPS data file") from None
     header: dict[str, list[float]] = {}
     i = 1
     sections: dict[str, list[tuple[int, str]]] = {}
@@ -97,7 +102,7 @@ def read_data(path) -> LammpsData:
                     try:
                         header[key] = [float(w) for w in words[:nval]]
                     except ValueError:
-                        raise InputError(f"{path}:{i}: cannot read the numbers of header line {raw!r}")
+                        raise InputError(f"{path}:{i}: cannot read the numbers of header line {raw!r}") from None
                     matched = True
                     break
             if matched:
@@ -119,7 +124,13 @@ def read_data(path) -> LammpsData:
     lx, ly = xhi - xlo, yhi - ylo
     if abs(lx - ly) > 1e-9 * lx:
         raise InputError(f"{path}: box is {lx} x {ly}; jamjax needs a square box")
-    xy = header.get("xy xz yz", [0.0, 0.0, 0.0])[0]
+    xy, xz, yz = header.get("xy xz yz", [0.0, 0.0, 0.0])
+    if xz != 0.0 or yz != 0.0:
+        raise InputError(f"{path}: tilt factors xz = {xz:g}, yz = {yz:g}: a 2D sheared box has only xy; "
+                         "write the file from a 2D simulation")
+    bad = [k for k, v in header.items() if not np.all(np.isfinite(v))]
+    if bad:
+        raise InputError(f"{path}: header {bad[0]!r} holds a non-finite number")
     rows = sections["Atoms"]
     if len(rows) != n:
         raise InputError(f"{path}: header says {n} atoms but the Atoms section has {len(rows)} rows")
@@ -135,7 +146,14 @@ def read_data(path) -> LammpsData:
             ids[k], types[k] = int(w[0]), int(w[1])
             diam[k], x[k, 0], x[k, 1] = float(w[2]), float(w[4]), float(w[5])
         except ValueError:
-            raise InputError(f"{path}:{lineno}: cannot parse atom row {line!r}")
+            raise InputError(f"{path}:{lineno}: cannot parse atom row {line!r}") from None
+        if w[6] != "0" and float(w[6]) != 0.0:
+            raise InputError(f"{path}:{lineno}: z = {w[6]} in a 2D data file (atom {w[0]}); jamjax is 2D: "
+                             "write z = 0")
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(diam)) and np.all(diam > 0)):
+        k = int(np.flatnonzero(~(np.isfinite(x).all(1) & np.isfinite(diam) & (diam > 0)))[0])
+        raise InputError(f"{path}: atom {ids[k]} has a non-finite position or a non-positive or non-finite "
+                         f"diameter ({diam[k]}, {x[k, 0]}, {x[k, 1]})")
     order = np.argsort(ids)
     ids, types, diam, x = ids[order], types[order], diam[order], x[order]
     tilt = xy / lx
@@ -153,9 +171,14 @@ def read_data(path) -> LammpsData:
             w = line.split()
             if len(w) < 7:
                 raise InputError(f"{path}:{lineno}: a sphere Velocities row needs 'id vx vy vz wx wy wz', got {line!r}")
-            vid[k] = int(w[0])
-            vel[k] = float(w[1]), float(w[2])
-            omega[k] = float(w[6])
+            try:
+                vid[k] = int(w[0])
+                vel[k] = float(w[1]), float(w[2])
+                omega[k] = float(w[6])
+            except ValueError:
+                raise InputError(f"{path}:{lineno}: cannot parse velocity row {line!r}") from None
+        if not (np.all(np.isfinite(vel)) and np.all(np.isfinite(omega))):
+            raise InputError(f"{path}: a Velocities row holds a non-finite number")
         o = np.argsort(vid)
         if not np.array_equal(vid[o], ids):
             raise InputError(f"{path}: the Velocities ids do not match the Atoms ids")

@@ -386,3 +386,21 @@ def test_forces_are_differentiable_in_positions():
 
     g = jax.jit(jax.grad(fx_sum))(st.position)
     assert bool(jnp.all(jnp.isfinite(g))) and float(jnp.max(jnp.abs(g))) > 0
+
+
+def test_coincident_particles_and_exact_contact():
+    radii = packing.bidisperse_radii(16)
+    p = packing.random_packing(16, 0.3, seed=2)
+    sim = dem.simulator(radii, p.side, dem.DEMParams())
+    s = np.array(p.positions)
+    s[1] = s[0]  # r = 0: no contact normal
+    with pytest.raises(InputError, match="same place"):
+        sim.init(s)
+    s = np.array(p.positions)
+    with pytest.raises(InputError, match="non-finite"):
+        sim.init(np.where(np.arange(16)[:, None] == 3, np.nan, s))
+    # exact contact r = R_i + R_j: no force, finite state
+    s[1] = s[0] + np.array([(radii[0] + radii[1]) / p.side, 0.0])
+    st = sim.init(s)
+    assert int(st.status) == 0 and np.all(np.isfinite(np.asarray(st.force)))
+    assert float(jnp.linalg.norm(st.force[0])) == 0.0

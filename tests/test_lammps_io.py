@@ -74,3 +74,27 @@ def test_malformed_data_file_names_the_line(tmp_path):
     path.write_text("title\n\n2 atoms\n1 atom types\n0 5 xlo xhi\n0 5 ylo yhi\n\nAtoms # sphere\n\n1 1 1.0 1.0 0.5 0.5 0\n2 1 x 1.0 1 1 0\n")
     with pytest.raises(jamjax.InputError, match=r"bad.data:11"):
         lammps_io.read_data(path)
+
+
+@pytest.mark.parametrize("change, message", [
+    (("0.5 0.5 0\n", "0.5 0.5 0.3\n"), "z = 0.3 in a 2D data file"),
+    (("1 1 1.0 1.0 0.5 0.5 0", "1 1 1.0 1.0 nan 0.5 0"), "non-finite position"),
+    (("0 0 0 xy xz yz", "0 0.1 0 xy xz yz"), "xz = 0.1"),
+])
+def test_data_files_that_are_not_2d_or_not_finite_are_refused(tmp_path, change, message):
+    from jamjax import lammps_io
+
+    text = ("LAMMPS data\n\n2 atoms\n1 atom types\n0 5 xlo xhi\n0 5 ylo yhi\n-0.5 0.5 zlo zhi\n0 0 0 xy xz yz\n\n"
+            "Atoms # sphere\n\n1 1 1.0 1.0 0.5 0.5 0\n2 1 1.0 1.0 3.0 3.0 0\n")
+    good = tmp_path / "good.data"
+    good.write_text(text)
+    assert lammps_io.read_data(good).packing.n == 2
+    bad = tmp_path / "bad.data"
+    bad.write_text(text.replace(*change, 1))
+    with pytest.raises(jamjax.InputError, match=message):
+        lammps_io.read_data(bad)
+    (tmp_path / "bin.data").write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(jamjax.InputError, match="not a text file"):
+        lammps_io.read_data(tmp_path / "bin.data")
+    with pytest.raises(jamjax.InputError, match="is a directory"):
+        lammps_io.read_data(tmp_path)

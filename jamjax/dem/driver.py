@@ -179,7 +179,12 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
             position=jnp.where(s >= 1.0, 0.0, s), velocity=v, omega=w, force=jnp.zeros((n, 2)),
             torque=jnp.zeros(n) if fr else None, cell=Cell.square(side, tilt, strain),
             contacts=dc.empty(n, caps["K"], fr), step=jnp.int64(0), status=jnp.int32(0))
-        return setup(state)
+        state = setup(state)
+        if int(state.status) & int(Status.NONFINITE):
+            raise InputError(
+                "the initial state gives non-finite forces: non-finite positions, velocities or spins, or two "
+                "particles at the same place (r = 0 has no contact normal); check the start or move them apart")
+        return state
 
     def step(state: DEMState) -> DEMState:
         """One time step of one sample (jitted; a rebuild through ``lax.cond``; no overflow
