@@ -26,7 +26,7 @@ from jamjax.errors import InputError
 from jamjax.minimize import Minimizer
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
-from jamjax.packing import bidisperse_radii, box_side, random_packing
+from jamjax.packing import Packing, bidisperse_radii, box_side, random_packing
 from protocols import prepare, runner
 from protocols.rigidity_steps import contact_rigidity
 from protocols.runner import Protocol
@@ -317,9 +317,16 @@ class AQS(Protocol):
         return out
 
     def finish(self, out_dir):
+        """The figure, and the last state of every sample as ``final_sample<b>.data`` (LAMMPS)."""
+        paths = []
+        for b in range(self.B):
+            pk = Packing(self.radii, self.side, np.asarray(self.s[b]), float(self.tilt[b]), float(self.strain[b]))
+            paths.append(str(out_dir / f"final_sample{b}.data"))
+            lammps_io.write_data(paths[-1], pk)
+        out = {"final_data": paths}
         if self.cfg["outputs"]["plot"]:
-            return {"figure": str(_plot(out_dir, out_dir / "steps.csv"))}
-        return {}
+            out["figure"] = str(_plot(out_dir, out_dir / "steps.csv"))
+        return out
 
 
 PROTOCOL = AQS

@@ -114,6 +114,21 @@ def restore_states(template, arrays: dict):
     return jax.tree_util.tree_unflatten(treedef, [jax.numpy.asarray(arrays[f"leaf{i}"]) for i in range(len(leaves))])
 
 
+def write_final_data(out_dir, radii, states) -> list[str]:
+    """The last state of every sample as a LAMMPS data file ``final_sample<b>.data`` (positions in
+    the tilted cell, velocities and spins): a start for LAMMPS or for another jamjax scene."""
+    paths = []
+    v = np.asarray(states.velocity)
+    w = np.zeros(v.shape[:2]) if states.omega is None else np.asarray(states.omega)
+    for b in range(v.shape[0]):
+        pk = packing.Packing(radii, float(states.side[b]), np.asarray(states.position[b]), float(states.tilt[b]),
+                             float(states.strain[b]))
+        path = pathlib.Path(out_dir) / f"final_sample{b}.data"
+        lammps_io.write_data(path, pk, v[b], w[b])
+        paths.append(str(path))
+    return paths
+
+
 class DEMRun(Protocol):
     """The ``dem-run`` protocol on the runner: one unit is ``outputs.save_every`` time steps."""
 
@@ -195,6 +210,9 @@ class DEMRun(Protocol):
                 "dt": self.sim.dt, "time": self.step * self.sim.dt, "status": status,
                 "all_ok": all(s == "ok" for s in status), "contact_capacity": int(self.states.contacts.capacity),
                 "params": dataclasses.asdict(self.params)}
+
+    def finish(self, out_dir):
+        return {"final_data": write_final_data(out_dir, self.sim.radii, self.states)}
 
     def problems(self):
         return [(b, f"state {dem.status_text(s)} (positions, velocities or forces not finite) at step <= {self.step}", True)

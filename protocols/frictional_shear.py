@@ -366,14 +366,15 @@ class FrictionalShear(Protocol):
         return out
 
     def finish(self, out_dir):
+        out = {"final_data": dem_run.write_final_data(out_dir, self.sim.radii, self.states)}
         if not self.cfg["outputs"]["plot"]:
-            return {}
+            return out
         from protocols import analyze
         try:
             res = analyze.analyze(out_dir, n_boot=50)
         except Exception as e:  # the run's data are written; a failed fit must not fail the run
-            return {"analysis_error": f"{type(e).__name__}: {e}"}
-        return {"analysis": str(out_dir / "analysis.json"), "figures": res.get("figures", [])}
+            return {**out, "analysis_error": f"{type(e).__name__}: {e}"}
+        return {**out, "analysis": str(out_dir / "analysis.json"), "figures": res.get("figures", [])}
 
 
 def protocol_for(kind: str):

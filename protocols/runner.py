@@ -220,7 +220,7 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
         raise InputError(f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
                          "--overwrite to replace it, or another --out")
     if not resume:
-        for f in existing + ["run.log"] * (out_dir / "run.log").exists():
+        for f in existing + ["run.log"] * (out_dir / "run.log").exists() + [p.name for p in out_dir.glob("final_sample*.data")]:
             (out_dir / f).unlink()
     log = protocol.log = _tee(protocol.log, out_dir / "run.log")
     log(f"jamjax {versions().get('jamjax', '?')}: {protocol.kind} scene {cfg['scene']['name']!r} into {out_dir}"

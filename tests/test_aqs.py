@@ -182,3 +182,17 @@ def test_moduli_columns_are_zero_unjammed_and_positive_jammed(tmp_path):
     assert jam.any()
     assert np.all(d["bulk_modulus"][jam] > 0) and np.all(d["shear_modulus"][~jam] == 0)
     assert np.all(d["bulk_modulus"][~jam] == 0)
+
+
+def test_final_state_is_written_as_a_lammps_data_file(tmp_path):
+    from jamjax import lammps_io
+
+    s = _run(tmp_path / "a", ["system.phi=0.86", "prepare.anneal=false"])
+    d = lammps_io.read_data(tmp_path / "a" / "final_sample1.data")
+    assert s["final_data"][1].endswith("final_sample1.data")
+    np.testing.assert_allclose(d.packing.strain, s["final_strain"][1], atol=1e-15)
+    with h5py.File(tmp_path / "a" / "trajectory.h5") as h:
+        x = h["positions"][1, -1]
+    dx = d.packing.cartesian() - x
+    dx -= d.packing.side * np.round(dx / d.packing.side)
+    assert np.max(np.abs(dx)) < 1e-9
