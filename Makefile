@@ -22,7 +22,7 @@ test: $(STAMP) lint
 
 # under a minute: schemas, runner, CLI messages, force law, rigidity on small networks
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow" tests/test_imports.py tests/test_runner.py tests/test_scene.py \
+	$(PY) -m pytest -q -m "not slow" tests/test_imports.py tests/test_runner.py tests/test_scene.py tests/test_cli.py \
 		tests/test_rigidity_network.py tests/test_lammps_io.py
 
 lint: $(STAMP)

@@ -72,6 +72,9 @@ class Fake(runner.Protocol):
         return [(b, f"made to fail at step {self.step}", True)] if b >= 0 else []
 
 
+PROTOCOL = Fake  # for protocols.registry (the CLI tests register it as kind "fake")
+
+
 if __name__ == "__main__":
     out, steps = sys.argv[1], int(sys.argv[2])
     sleep = float(sys.argv[sys.argv.index("--sleep") + 1]) if "--sleep" in sys.argv else 0.0
@@ -80,3 +83,4 @@ if __name__ == "__main__":
                    resume="--resume" in sys.argv, progress=False)
     except KeyboardInterrupt:
         sys.exit(130)
+
