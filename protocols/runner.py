@@ -7,8 +7,8 @@ step 0, ``advance`` does one unit of work, ``rows``/``frame`` say what to write,
 - the run folder: a lock (a second run into the same ``--out`` is refused while one is running),
   a finished or started run is never overwritten without ``overwrite=True`` (which clears it);
 - ``steps.csv`` (``protocol.rows()`` after every unit), ``trajectory.h5`` (every
-  ``outputs.save_every`` steps and the last), ``checkpoint.npz`` (every
-  ``outputs.checkpoint_every`` steps and the last; atomic), ``summary.json``;
+  ``outputs.save_every`` steps and the last), ``checkpoint.npz`` (right after the preparation,
+  every ``outputs.checkpoint_every`` steps and at the last; atomic), ``summary.json``, ``run.log``;
 - ``resume=True``: continues from the checkpoint with bit-for-bit the same rows and frames; it
   refuses a checkpoint written by a different scene and names the keys that differ (only the
   protocol's ``extendable`` keys, such as the end of the run, may change);
@@ -262,8 +262,8 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
         save_checkpoint(ck_path, dict(format=CHECKPOINT_FORMAT, kind=protocol.kind, config=cfg, step=protocol.step,
                                       rows=table.n_rows, frames=traj.n_frames, protocol=meta), **arrays)
 
-    if not resume and protocol.done:
-        write_checkpoint()
+    if not resume:
+        write_checkpoint()  # the preparation (annealing, jamming search) survives a kill from here on
     bar = None
     if progress:
         from tqdm import tqdm

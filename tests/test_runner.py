@@ -119,3 +119,26 @@ def test_a_signalled_run_resumes_to_identical_outputs(tmp_path, sig):
     with h5py.File(full / "trajectory.h5") as a, h5py.File(cut / "trajectory.h5") as b:
         np.testing.assert_array_equal(a["positions"][:], b["positions"][:])
         np.testing.assert_array_equal(a["saved_steps"][:], b["saved_steps"][:])
+
+
+def test_the_prepared_state_is_checkpointed_before_the_first_step(tmp_path, monkeypatch):
+    def dying_advance(self):
+        raise KeyboardInterrupt("killed during the first step")
+
+    monkeypatch.setattr(Fake, "advance", dying_advance)
+    with pytest.raises(KeyboardInterrupt):
+        run(tmp_path, protocol__steps=5)
+    monkeypatch.undo()
+    assert (tmp_path / "checkpoint.npz").exists()
+    starts = {"n": 0}
+    orig = Fake.start
+
+    def counting_start(self, out_dir):
+        starts["n"] += 1
+        return orig(self, out_dir)
+
+    monkeypatch.setattr(Fake, "start", counting_start)
+    run(tmp_path, resume=True, protocol__steps=5)
+    assert starts["n"] == 0  # resumed from the prepared state, not prepared again
+    run(tmp_path / "full", protocol__steps=5)
+    assert (tmp_path / "steps.csv").read_bytes() == (tmp_path / "full" / "steps.csv").read_bytes()
