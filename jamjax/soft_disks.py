@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax_md import energy as jmd_energy
 
 
 def _ends(n, pairs):
@@ -70,6 +69,8 @@ def per_particle(values, n, pairs, antisymmetric=False):
 def energy(x, radii, box, pairs, epsilon: float = 1.0):
     """Total energy (scalar)."""
     _, r, sigma, inside = _pair_terms(x, radii, box, pairs)
+    from jax_md import energy as jmd_energy  # imported when first traced: importing jax_md costs seconds
+
     e = jmd_energy.soft_sphere(r, sigma=sigma, epsilon=epsilon, alpha=2)
     return _weight(pairs) * jnp.sum(jnp.where(inside, e, 0.0))
 
