@@ -126,6 +126,12 @@ def run(args):
     out.pop("_objects", None)
     out["file"] = str(path)
     out["format"] = fmt
+    if fmt == "jamjax":  # which configuration was analysed
+        import h5py
+        with h5py.File(path, "r", locking=False) as h:
+            f = args.frame % h["saved_steps"].shape[0]
+            out.update(sample=args.sample, frame=int(f), step=int(h["saved_steps"][f]),
+                       strain=float(h["strain"][args.sample, f]))
     print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v)
                       for k, v in out.items()}))
     return 0

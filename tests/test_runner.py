@@ -142,3 +142,23 @@ def test_the_prepared_state_is_checkpointed_before_the_first_step(tmp_path, monk
     assert starts["n"] == 0  # resumed from the prepared state, not prepared again
     run(tmp_path / "full", protocol__steps=5)
     assert (tmp_path / "steps.csv").read_bytes() == (tmp_path / "full" / "steps.csv").read_bytes()
+
+
+def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
+    from protocols.outputs import TrajectoryFile
+
+    path = tmp_path / "t.h5"
+    traj = TrajectoryFile(path, np.ones(2), np.ones(1), "scene")
+    traj.append(0, np.zeros(1), np.zeros(1), np.zeros((1, 2, 2)))
+    # another process inspecting the live run, with h5py's default file locking
+    code = (f"import h5py, sys, time; f = h5py.File({str(path)!r}, 'r'); print(f['positions'].shape[1], flush=True); "
+            "time.sleep(30)")
+    reader = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert reader.stdout.readline().strip() == "1"
+        traj.append(1, np.ones(1), np.zeros(1), np.ones((1, 2, 2)))
+    finally:
+        reader.kill()
+        reader.communicate()
+    with h5py.File(path, "r") as h:
+        assert h["saved_steps"][:].tolist() == [0, 1]
