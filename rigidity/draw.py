@@ -35,6 +35,16 @@ def draw_clusters(ax, positions, radii, pairs, node_cluster, rattler=None, box=N
     b = x[p[:, 1]] - x[p[:, 0]] if branch is None else array("branch", branch, (len(p), 2))
     segs = np.stack([x[p[:, 0]], x[p[:, 0]] + b], axis=1)
     ax.add_collection(LineCollection(segs, colors=line_color, linewidths=line_width))
+    from matplotlib.patches import Patch
+
+    sizes = np.bincount(lab[has]) if has.any() else np.zeros(0, int)
+    handles = [Patch(facecolor=colours(c % colours.N), edgecolor="0.3",
+                     label=f"rigid cluster {c} ({sizes[c]} disks)") for c in np.argsort(-sizes)[:4] if sizes[c]]
+    if len(sizes) > 4:
+        handles.append(Patch(facecolor="none", edgecolor="none", label=f"... {int((sizes > 0).sum())} clusters"))
+    handles += [Patch(facecolor="white", edgecolor="0.3", label="floppy"),
+                Patch(facecolor=(0.6, 0.6, 0.6), edgecolor="0.3", label="rattler")]
+    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     if box is not None:
         bx = np.asarray(box, dtype=float)
         corners = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]]) @ bx.T
