@@ -18,6 +18,7 @@ comparison (``BENCH_CORE=k`` picks the core). jamjax compile time is measured ap
 Writes ``benchmarks/results/aqs_lammps.json``.
 Usage: ``python benchmarks/bench_aqs_lammps.py [--steps 20] [--quick]``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -80,12 +81,22 @@ def aqs_step(mz, nm, bt, x, L, g, dg, k, label="jamjax"):
     jax.block_until_ready(res.x)
     wall = time.perf_counter() - t
     x = res.x
-    r = {"step": k + 1, "tilt": g, "wall_s": wall, "iterations": int(res.iterations[0]),
-         "converged": bool(res.converged[0]), "builds": nm.stats.builds - b0,
-         "reallocations": nm.stats.reallocations - r0,
-         "build_s": bt[0] - bt0, **observe(x, mz.radii, L, g, res.idx)}
-    print(f"  {label} step {k + 1}: {wall:.3f} s, {r['iterations']} it, {r['builds']} builds, "
-          f"max|F|={r['max_force']:.3g}, E/N={r['energy_per_particle']:.12g}", flush=True)
+    r = {
+        "step": k + 1,
+        "tilt": g,
+        "wall_s": wall,
+        "iterations": int(res.iterations[0]),
+        "converged": bool(res.converged[0]),
+        "builds": nm.stats.builds - b0,
+        "reallocations": nm.stats.reallocations - r0,
+        "build_s": bt[0] - bt0,
+        **observe(x, mz.radii, L, g, res.idx),
+    }
+    print(
+        f"  {label} step {k + 1}: {wall:.3f} s, {r['iterations']} it, {r['builds']} builds, "
+        f"max|F|={r['max_force']:.3g}, E/N={r['energy_per_particle']:.12g}",
+        flush=True,
+    )
     return r, x, g
 
 
@@ -117,17 +128,25 @@ def prepare(n, phi, seed, f_tol, preshear_steps, dg):
     compile_s = time.perf_counter() - t
     rows, x, g = aqs_steps(mz, nm, bt, res.x, p.side, 0.0, preshear_steps, dg, label="pre-shear")
     pk = packing.Packing.from_cartesian(p.radii, p.side, np.asarray(x[0]), tilt=g, strain=g)
-    info = {"compile_s": compile_s, "compile_call_iterations": int(res0.iterations[0]),
-            "quench_iterations": int(res.iterations[0]), "quench_wall_s_incl_compile": wall, "quench": quench,
-            "preshear_steps": preshear_steps, "preshear_tilt": g,
-            "preshear": [{k: r[k] for k in ("step", "iterations", "energy_per_particle", "pressure", "shear_stress")}
-                         for r in rows]}
+    info = {
+        "compile_s": compile_s,
+        "compile_call_iterations": int(res0.iterations[0]),
+        "quench_iterations": int(res.iterations[0]),
+        "quench_wall_s_incl_compile": wall,
+        "quench": quench,
+        "preshear_steps": preshear_steps,
+        "preshear_tilt": g,
+        "preshear": [
+            {k: r[k] for k in ("step", "iterations", "energy_per_particle", "pressure", "shear_stress")} for r in rows
+        ],
+    }
     return pk, info, (mz, nm, bt)
 
 
 def observe(x, radii, side, tilt, idx):
-    o = batched_observables(jnp.asarray(x), jnp.asarray(radii), box_matrix(jnp.array([side]), jnp.array([tilt])),
-                            idx, 1e-11)
+    o = batched_observables(
+        jnp.asarray(x), jnp.asarray(radii), box_matrix(jnp.array([side]), jnp.array([tilt])), idx, 1e-11
+    )
     return {k: float(np.asarray(v)[0]) for k, v in o.items()}
 
 
@@ -145,8 +164,13 @@ def per_iteration(pk, dg, mode, iterations):
     jax.block_until_ready(res.x)
     wall = time.perf_counter() - t
     it = int(res.iterations[0])
-    return {"mode": mode, "iterations": it, "wall_s": wall, "s_per_iteration": wall / it,
-            "builds": nm.stats.builds - b0}
+    return {
+        "mode": mode,
+        "iterations": it,
+        "wall_s": wall,
+        "s_per_iteration": wall / it,
+        "builds": nm.stats.builds - b0,
+    }
 
 
 def lammps_deck(data_file, pk):
@@ -159,8 +183,14 @@ def lammps_state(lmp, n):
     area = (boxhi[0] - boxlo[0]) * (boxhi[1] - boxlo[1])
     press = [lmp.extract_compute("press", 0, 1)[i] for i in range(6)]
     e = lmp.extract_compute("epot", 0, 0)
-    return {"energy_per_particle": e / n, "pressure": 0.5 * (press[0] + press[1]), "shear_stress": -press[3],
-            "max_force": float(np.sqrt(np.max(np.sum(f * f, 1)))), "area": area, "xy": xy}
+    return {
+        "energy_per_particle": e / n,
+        "pressure": 0.5 * (press[0] + press[1]),
+        "shear_stress": -press[3],
+        "max_force": float(np.sqrt(np.max(np.sum(f * f, 1)))),
+        "area": area,
+        "xy": xy,
+    }
 
 
 class LammpsAQS:
@@ -168,6 +198,7 @@ class LammpsAQS:
 
     def __init__(self, pk, f_tol, workdir):
         from jamjax import lammps_decks as lammps_helpers
+
         self.n, self.side, self.tilt, self.f_tol = pk.n, pk.side, pk.tilt, f_tol
         path = pathlib.Path(workdir) / "start.data"
         lammps_io.write_data(path, pk)
@@ -188,10 +219,19 @@ class LammpsAQS:
         it = int(lmp.extract_global("ntimestep")) - t0
         self.tilt += dg
         st = lammps_state(lmp, self.n)
-        r = {"step": k + 1, "tilt": self.tilt, "wall_s": wall, "iterations": it,
-             "converged": st["max_force"] < self.f_tol, **st}
-        print(f"  LAMMPS step {k + 1}: {wall:.3f} s, {it} it, max|F|={st['max_force']:.3g}, "
-              f"E/N={st['energy_per_particle']:.12g}", flush=True)
+        r = {
+            "step": k + 1,
+            "tilt": self.tilt,
+            "wall_s": wall,
+            "iterations": it,
+            "converged": st["max_force"] < self.f_tol,
+            **st,
+        }
+        print(
+            f"  LAMMPS step {k + 1}: {wall:.3f} s, {it} it, max|F|={st['max_force']:.3g}, "
+            f"E/N={st['energy_per_particle']:.12g}",
+            flush=True,
+        )
         return r
 
     def close(self):
@@ -216,8 +256,12 @@ def force_profile(pk, minimizer, repeats=500):
     jax.block_until_ready(loop(x))
     wall = time.perf_counter() - t
     n_pairs = int(soft_disks.count_contacts(soft_disks.contacts(x, r, box, idx, 0.0), idx))
-    return {"force_eval_s": wall / repeats, "half_list_capacity_P": int(idx.shape[1]),
-            "candidate_pairs": int(np.sum(np.asarray(idx[0]) < x.shape[0])), "overlapping_pairs": n_pairs}
+    return {
+        "force_eval_s": wall / repeats,
+        "half_list_capacity_P": int(idx.shape[1]),
+        "candidate_pairs": int(np.sum(np.asarray(idx[0]) < x.shape[0])),
+        "overlapping_pairs": n_pairs,
+    }
 
 
 def rel_diff(a, b):
@@ -241,9 +285,12 @@ def main():
     t = time.perf_counter()
     pk, prep, mini = prepare(a.n, a.phi, a.seed, a.ftol, a.preshear, a.dg)
     q = prep["quench"]
-    print(f"  quench: {prep['quench_iterations']} FIRE iterations, E/N={q['energy_per_particle']:.4g}, "
-          f"P={q['pressure']:.4g}, Z_NR={q['z_nr']:.3f}; pre-sheared to tilt {pk.tilt:.4g} "
-          f"({time.perf_counter() - t:.1f} s incl. compile)", flush=True)
+    print(
+        f"  quench: {prep['quench_iterations']} FIRE iterations, E/N={q['energy_per_particle']:.4g}, "
+        f"P={q['pressure']:.4g}, Z_NR={q['z_nr']:.3f}; pre-sheared to tilt {pk.tilt:.4g} "
+        f"({time.perf_counter() - t:.1f} s incl. compile)",
+        flush=True,
+    )
     # the same steps, interleaved (jamjax step k, then LAMMPS step k), so that load from other
     # processes on the shared machine hits both codes alike
     mz, nm, bt = mini
@@ -276,8 +323,14 @@ def main():
     l_it = float(np.mean([r["iterations"] for r in ls]))
     comparison = []
     for rj, rl in zip(js, ls):
-        comparison.append({"step": rj["step"], **{f"rel_diff_{k}": rel_diff(rj[k], rl[k])
-                                                   for k in ("energy_per_particle", "pressure", "shear_stress")}})
+        comparison.append(
+            {
+                "step": rj["step"],
+                **{
+                    f"rel_diff_{k}": rel_diff(rj[k], rl[k]) for k in ("energy_per_particle", "pressure", "shear_stress")
+                },
+            }
+        )
     keys = ("energy_per_particle", "pressure", "shear_stress")
     maxdiff = {k: max(c[f"rel_diff_{k}"] for c in comparison) for k in keys}
     # the codes follow the same branch of minima until a plastic event that each minimiser's
@@ -289,9 +342,12 @@ def main():
     drops = [r["step"] for r, prev in zip(js[1:], js) if r["energy_per_particle"] < prev["energy_per_particle"]]
     build_s = sum(r["build_s"] for r in js)
     summary = {
-        "jamjax_s_per_step": j_wall, "lammps_s_per_step": l_wall,
-        "jamjax_over_lammps": j_wall / l_wall, "lammps_over_jamjax": l_wall / j_wall,
-        "jamjax_iterations_per_step": j_it, "lammps_iterations_per_step": l_it,
+        "jamjax_s_per_step": j_wall,
+        "lammps_s_per_step": l_wall,
+        "jamjax_over_lammps": j_wall / l_wall,
+        "lammps_over_jamjax": l_wall / j_wall,
+        "jamjax_iterations_per_step": j_it,
+        "lammps_iterations_per_step": l_it,
         "jamjax_s_per_iteration": sum(r["wall_s"] for r in js) / sum(r["iterations"] for r in js),
         "lammps_s_per_iteration": sum(r["wall_s"] for r in ls) / max(sum(r["iterations"] for r in ls), 1),
         "jamjax_neighbor_builds_per_step": float(np.mean([r["builds"] for r in js])),
@@ -305,12 +361,25 @@ def main():
         "jamjax_energy_drops_at_steps": drops,
     }
     results = {
-        "machine": platform.processor() or platform.machine(), "cores_used": 1, "core": CORE,
-        "xla_flags": os.environ.get("XLA_FLAGS"), "jax": jax.__version__,
-        "n": a.n, "phi": a.phi, "seed": a.seed, "dg": a.dg, "steps": a.steps, "f_tol": a.ftol,
-        "lammps_version": lm["version"], "summary": summary, "preparation": prep, "force_profile": prof,
+        "machine": platform.processor() or platform.machine(),
+        "cores_used": 1,
+        "core": CORE,
+        "xla_flags": os.environ.get("XLA_FLAGS"),
+        "jax": jax.__version__,
+        "n": a.n,
+        "phi": a.phi,
+        "seed": a.seed,
+        "dg": a.dg,
+        "steps": a.steps,
+        "f_tol": a.ftol,
+        "lammps_version": lm["version"],
+        "summary": summary,
+        "preparation": prep,
+        "force_profile": prof,
         "per_iteration": per_it,
-        "jamjax": jj, "lammps": lm, "comparison": comparison,
+        "jamjax": jj,
+        "lammps": lm,
+        "comparison": comparison,
     }
     print(json.dumps(summary, indent=2))
     if not a.quick:

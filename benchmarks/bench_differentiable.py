@@ -10,6 +10,7 @@
 Usage: PYTHONPATH=. python benchmarks/bench_differentiable.py [--part moduli|rank|scaling|all] [--quick]
 Times are best-of-3 wall-clock seconds on this machine (2 shared cores: noisy).
 """
+
 import argparse
 import json
 import platform
@@ -56,11 +57,19 @@ def bench_moduli(ns):
         out = elasticity.moduli(x, radii, sides, np.zeros(1), pairs=idx)
         t_first = time.perf_counter() - t0
         t, out = timed(lambda: elasticity.moduli(x, radii, sides, np.zeros(1), pairs=idx))
-        rows.append(dict(n=n, seconds=t, first_call_seconds=t_first, minimise_seconds=t_min,
-                         shear_modulus=float(out["shear_modulus"][0]),
-                         bulk_modulus=float(out["bulk_modulus"][0]),
-                         converged=bool(out["converged"][0]), cg_residual=float(out["cg_residual"][0]),
-                         fire_converged=bool(conv[0])))
+        rows.append(
+            dict(
+                n=n,
+                seconds=t,
+                first_call_seconds=t_first,
+                minimise_seconds=t_min,
+                shear_modulus=float(out["shear_modulus"][0]),
+                bulk_modulus=float(out["bulk_modulus"][0]),
+                converged=bool(out["converged"][0]),
+                cg_residual=float(out["cg_residual"][0]),
+                fire_converged=bool(conv[0]),
+            )
+        )
         print("moduli", rows[-1], flush=True)
     return rows
 
@@ -69,8 +78,11 @@ def lattice(n_side, z, rng):
     n = n_side * n_side
     i, j = np.meshgrid(np.arange(n_side), np.arange(n_side), indexing="ij")
     v = (i * n_side + j).ravel()
-    nb = [(((i + 1) % n_side) * n_side + j, (1.0, 0.0)), ((i * n_side + (j + 1) % n_side), (0.5, 0.866)),
-          ((((i + 1) % n_side) * n_side + (j - 1) % n_side), (0.5, -0.866))]
+    nb = [
+        (((i + 1) % n_side) * n_side + j, (1.0, 0.0)),
+        ((i * n_side + (j + 1) % n_side), (0.5, 0.866)),
+        ((((i + 1) % n_side) * n_side + (j - 1) % n_side), (0.5, -0.866)),
+    ]
     e = np.concatenate([np.stack([v, w.ravel()], 1) for w, _ in nb])
     b = np.concatenate([np.tile(d, (n, 1)) for _, d in nb])
     b = b + rng.normal(scale=0.05, size=b.shape)  # generic directions
@@ -90,10 +102,21 @@ def bench_rank(sides_k2, sides_k3):
             pe, mult = pebble_edges(e, k, None if stick is None else ~stick)
             g = PebbleGame(k, 2)
             tp, _ = timed(lambda: g.compute(pe, n, mult))
-            rows.append(dict(k=k, n=n, columns=k * n, rows=rm.n_rows, seconds=t, pebble_seconds=tp,
-                             matrix_independent=rm.n_independent, pebble_independent=g.n_independent,
-                             n_floppy=rm.n_floppy, sigma_min_kept=rm.sigma_min_kept,
-                             sigma_max_dropped=rm.sigma_max_dropped))
+            rows.append(
+                dict(
+                    k=k,
+                    n=n,
+                    columns=k * n,
+                    rows=rm.n_rows,
+                    seconds=t,
+                    pebble_seconds=tp,
+                    matrix_independent=rm.n_independent,
+                    pebble_independent=g.n_independent,
+                    n_floppy=rm.n_floppy,
+                    sigma_min_kept=rm.sigma_min_kept,
+                    sigma_max_dropped=rm.sigma_max_dropped,
+                )
+            )
             print("rank", rows[-1], flush=True)
     return rows
 
@@ -103,10 +126,18 @@ def bench_scaling(quick):
     seeds = [1, 2, 3, 4]
     x, radii, sides, idx, conv = packings(128, phis, seeds)
     out = elasticity.moduli(x, radii, sides, np.zeros(len(sides)), pairs=idx)
-    rows = [dict(phi=float(np.sum(np.pi * radii**2) / sides[b] ** 2), seed=seeds[b % len(seeds)],
-                 pressure=float(out["pressure"][b]), shear_modulus=float(out["shear_modulus"][b]),
-                 bulk_modulus=float(out["bulk_modulus"][b]), n_rattlers=int(out["n_rattlers"][b]),
-                 converged=bool(out["converged"][b] and conv[b])) for b in range(len(sides))]
+    rows = [
+        dict(
+            phi=float(np.sum(np.pi * radii**2) / sides[b] ** 2),
+            seed=seeds[b % len(seeds)],
+            pressure=float(out["pressure"][b]),
+            shear_modulus=float(out["shear_modulus"][b]),
+            bulk_modulus=float(out["bulk_modulus"][b]),
+            n_rattlers=int(out["n_rattlers"][b]),
+            converged=bool(out["converged"][b] and conv[b]),
+        )
+        for b in range(len(sides))
+    ]
     ok = [r for r in rows if r["converged"] and r["pressure"] > 0]
     pos = [r for r in ok if r["shear_modulus"] > 0]
     p = np.array([r["pressure"] for r in pos])
@@ -114,8 +145,14 @@ def bench_scaling(quick):
     if len(pos) >= 3:
         a, c = np.polyfit(np.log(p), np.log([r["shear_modulus"] for r in pos]), 1)
         ak, ck = np.polyfit(np.log(p), np.log([r["bulk_modulus"] for r in pos]), 1)
-        fit = dict(g_exponent=float(a), g_prefactor=float(np.exp(c)), k_exponent=float(ak),
-                   n_fit=len(pos), n_negative_g=len(ok) - len(pos), n_samples=len(rows))
+        fit = dict(
+            g_exponent=float(a),
+            g_prefactor=float(np.exp(c)),
+            k_exponent=float(ak),
+            n_fit=len(pos),
+            n_negative_g=len(ok) - len(pos),
+            n_samples=len(rows),
+        )
     for r in rows:
         print("scaling", r, flush=True)
     print("fit", fit, flush=True)
@@ -132,8 +169,9 @@ def main():
     if args.part in ("moduli", "all"):
         res["moduli"] = bench_moduli([64, 128, 256] if args.quick else [64, 128, 256, 512, 1024, 2048])
     if args.part in ("rank", "all"):
-        res["rank"] = bench_rank([8, 16] if args.quick else [8, 16, 24, 32, 40],
-                                 [8, 16] if args.quick else [8, 16, 24, 32])
+        res["rank"] = bench_rank(
+            [8, 16] if args.quick else [8, 16, 24, 32, 40], [8, 16] if args.quick else [8, 16, 24, 32]
+        )
     if args.part in ("scaling", "all"):
         res["scaling"] = bench_scaling(args.quick)
     OUT.parent.mkdir(exist_ok=True)

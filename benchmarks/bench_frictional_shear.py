@@ -9,6 +9,7 @@ one saved step of the whole batch is timed apart. Time per unit strain = (1/dg) 
 Writes ``benchmarks/results/frictional_shear.json``.
 Usage: ``python benchmarks/bench_frictional_shear.py [--quick]``.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,8 +28,10 @@ DG = 1e-4
 
 
 def measure(n: int, b: int, rate: float, cycles: int) -> dict:
-    sc = scene.load("frictional-rate-small", [f"system.n={n}", f"system.samples={b}", f"protocol.shear_rate={rate}",
-                                              "outputs.plot=false"])
+    sc = scene.load(
+        "frictional-rate-small",
+        [f"system.n={n}", f"system.samples={b}", f"protocol.shear_rate={rate}", "outputs.plot=false"],
+    )
     p = fs.FrictionalShear(sc, log=lambda *a: None)
     p.start(None)
     st = p.sim.shear(p.states, int(0.05 / DG), DG, 10)  # contacts exist: sheared to 0.05 at a high rate
@@ -44,10 +47,19 @@ def measure(n: int, b: int, rate: float, cycles: int) -> dict:
     t0 = time.perf_counter()
     p._analyse()
     analysis = time.perf_counter() - t0
-    return dict(n=n, samples=b, shear_rate=rate, effective_rate=p.effective_rate, steps_per_cycle=k, dt=p.sim.dt,
-                seconds_per_cycle=per_cycle, seconds_per_unit_strain=per_cycle / DG,
-                particle_steps_per_second=k * n * b / per_cycle, analysis_seconds_per_saved_step=analysis,
-                analysis_share_saving_every_50_cycles=analysis / (analysis + 50 * per_cycle))
+    return dict(
+        n=n,
+        samples=b,
+        shear_rate=rate,
+        effective_rate=p.effective_rate,
+        steps_per_cycle=k,
+        dt=p.sim.dt,
+        seconds_per_cycle=per_cycle,
+        seconds_per_unit_strain=per_cycle / DG,
+        particle_steps_per_second=k * n * b / per_cycle,
+        analysis_seconds_per_saved_step=analysis,
+        analysis_share_saving_every_50_cycles=analysis / (analysis + 50 * per_cycle),
+    )
 
 
 def main():
@@ -59,10 +71,13 @@ def main():
                 cycles = 20 if rate == 1e-4 else 100
                 r = measure(n, b, rate, cycles if n <= 512 else cycles // 4)
                 rows.append(r)
-                print(f"N={n:5d} B={b} gdot={rate:g} ({r['steps_per_cycle']} steps/cycle): "
-                      f"{r['seconds_per_unit_strain'] / 60:8.2f} min per unit strain, "
-                      f"{r['particle_steps_per_second']:.3g} particle-steps/s, analysis share at 50 cycles "
-                      f"{100 * r['analysis_share_saving_every_50_cycles']:.1f} %", flush=True)
+                print(
+                    f"N={n:5d} B={b} gdot={rate:g} ({r['steps_per_cycle']} steps/cycle): "
+                    f"{r['seconds_per_unit_strain'] / 60:8.2f} min per unit strain, "
+                    f"{r['particle_steps_per_second']:.3g} particle-steps/s, analysis share at 50 cycles "
+                    f"{100 * r['analysis_share_saving_every_50_cycles']:.1f} %",
+                    flush=True,
+                )
     # the paper's scenes from the best measured throughput at the largest N (steps dominate there)
     big = [r for r in rows if r["n"] == ns[-1] and r["shear_rate"] == 1e-4]
     best = max(r["particle_steps_per_second"] for r in big)
@@ -72,11 +87,23 @@ def main():
         steps = round(DG / (rate * dt)) / DG  # DEM steps per unit strain
         sec = steps * 16384 / best
         paper.append(dict(shear_rate=rate, steps_per_unit_strain=steps, hours_per_unit_strain=sec / 3600))
-        print(f"paper scene N=16384, gdot={rate:g}: {steps:.3g} steps per unit strain, {sec / 3600:.3g} h "
-              f"({sec / 86400 / 365:.3g} years) per unit strain at {best:.3g} particle-steps/s")
+        print(
+            f"paper scene N=16384, gdot={rate:g}: {steps:.3g} steps per unit strain, {sec / 3600:.3g} h "
+            f"({sec / 86400 / 365:.3g} years) per unit strain at {best:.3g} particle-steps/s"
+        )
     out = ROOT / "benchmarks" / "results" / "frictional_shear.json"
-    out.write_text(json.dumps(dict(machine=platform.node(), processor=platform.processor(), rows=rows,
-                                   paper=paper, note="2-core shared machine; other jobs may have run"), indent=2))
+    out.write_text(
+        json.dumps(
+            dict(
+                machine=platform.node(),
+                processor=platform.processor(),
+                rows=rows,
+                paper=paper,
+                note="2-core shared machine; other jobs may have run",
+            ),
+            indent=2,
+        )
+    )
     print(f"wrote {out}")
 
 

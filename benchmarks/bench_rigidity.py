@@ -11,6 +11,7 @@ Timed: the full decomposition (``PebbleGame.compute``: counts, free pebbles, clu
 plus the wrapping test (``Percolation``), best of ``--repeat`` runs, one core, JIT excluded.
 Usage: python benchmarks/bench_rigidity.py [--quick] [--no-pyrigi] [--reference]
 """
+
 import argparse
 import json
 import platform
@@ -90,27 +91,31 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="tilings up to N = 16384")
     ap.add_argument("--no-pyrigi", action="store_true")
-    ap.add_argument("--reference", action="store_true",
-                    help="also time method='reference' (the node-level game) up to N = 16384")
+    ap.add_argument(
+        "--reference", action="store_true", help="also time method='reference' (the node-level game) up to N = 16384"
+    )
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--order", default="random", choices=("random", "local", "given"))
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     tilings = TILINGS[:5] if args.quick else TILINGS
-    res = {"machine": platform.processor() or platform.machine(), "network":
-           "jammed jamjax packings (N = 1024, phi = 0.845, 0.86, tilt 0.1), rattlers removed, "
-           "tiled", "tilings": tilings, "order": args.order, "games": {}}
+    res = {
+        "machine": platform.processor() or platform.machine(),
+        "network": "jammed jamjax packings (N = 1024, phi = 0.845, 0.86, tilt 0.1), rattlers removed, tiled",
+        "tilings": tilings,
+        "order": args.order,
+        "games": {},
+    }
     bases = [base_network(*p) for p in packings().values()]
     e0, b0, _ = bases[0]
     decomposition(3, 2, e0, np.ones(len(e0), int), b0, box_matrix(1.0), 1024)  # JIT warm-up
     decomposition(2, 2, e0, None, b0, box_matrix(1.0), 1024, method="reference")
     # sweeps: (2,2) by the fraction of contacts kept, (3,2) by the fraction mobilized
-    sweeps = {"k2_l2": [("keep", q) for q in (1.0, 0.97, 0.95)],
-              "k3_l2": [("mob", f) for f in (0.45, 0.5, 0.55, 0.6)]}
+    sweeps = {"k2_l2": [("keep", q) for q in (1.0, 0.97, 0.95)], "k3_l2": [("mob", f) for f in (0.45, 0.5, 0.55, 0.6)]}
     for game, sweep in sweeps.items():
         k = int(game[1])
         rows = []
-        for (kind, val) in sweep:
+        for kind, val in sweep:
             for bi, ((pairs, branch, sh), (x, radii, box)) in enumerate(zip(bases, packings().values())):
                 for kx, ky in tilings:
                     n = 1024 * kx * ky
@@ -125,34 +130,53 @@ def main():
                     else:
                         mob = rng.random(len(e)) < val
                     pe, mult = pebble_edges(e, k, mob)
-                    t, (g, pc) = timed(
-                        lambda: decomposition(k, 2, pe, mult, br, bt, n, order=args.order),
-                        args.repeat)
+                    t, (g, pc) = timed(lambda: decomposition(k, 2, pe, mult, br, bt, n, order=args.order), args.repeat)
                     z = 2 * len(e) / n
-                    row = {"packing": bi, kind: val, "n": n, "seconds": t, "z": z,
-                           "z_mu": z - mob.sum() / n, "n_redundant": g.n_redundant,
-                           "n_free": g.n_free, "n_clusters": g.n_clusters,
-                           "largest_cluster": g.largest_cluster,
-                           "n_wrapping": int(pc.wraps.sum())}
+                    row = {
+                        "packing": bi,
+                        kind: val,
+                        "n": n,
+                        "seconds": t,
+                        "z": z,
+                        "z_mu": z - mob.sum() / n,
+                        "n_redundant": g.n_redundant,
+                        "n_free": g.n_free,
+                        "n_clusters": g.n_clusters,
+                        "largest_cluster": g.largest_cluster,
+                        "n_wrapping": int(pc.wraps.sum()),
+                    }
                     if args.reference and n <= 16384:
                         row["reference_seconds"], (g0, _) = timed(
-                            lambda: decomposition(k, 2, pe, mult, br, bt, n, "reference"), 1)
+                            lambda: decomposition(k, 2, pe, mult, br, bt, n, "reference"), 1
+                        )
                         assert g0.summary() == g.summary()
                     rows.append(row)
-                    print(f"({k},2) {kind}={val} packing {bi} N={n:6d} z={z:.2f} "
-                          f"z_mu={row['z_mu']:.2f}: {t:.4f} s, largest {g.largest_cluster}, "
-                          f"wrapping {row['n_wrapping']}"
-                          + (f", reference {row['reference_seconds']:.3f} s"
-                             if "reference_seconds" in row else ""), flush=True)
+                    print(
+                        f"({k},2) {kind}={val} packing {bi} N={n:6d} z={z:.2f} "
+                        f"z_mu={row['z_mu']:.2f}: {t:.4f} s, largest {g.largest_cluster}, "
+                        f"wrapping {row['n_wrapping']}"
+                        + (f", reference {row['reference_seconds']:.3f} s" if "reference_seconds" in row else ""),
+                        flush=True,
+                    )
         ns = np.array(sorted({r["n"] for r in rows}), float)
         worst = np.array([max(r["seconds"] for r in rows if r["n"] == m) for m in ns])
-        per = {f"{kind}={val}": fit(ns, [np.mean([r["seconds"] for r in rows
-                                                  if r["n"] == m and r[kind] == val]) for m in ns])
-               for kind, val in sweep}
-        res["games"][game] = {"points": rows, "n": ns.tolist(), "worst_seconds": worst.tolist(),
-                              "exponent_worst": fit(ns, worst), "exponent_per_sweep_point": per}
-        print(f"({k},2): worst case over the sweep ~ N^{fit(ns, worst):.2f}; per point "
-              + ", ".join(f"{a}: {b:.2f}" for a, b in per.items()))
+        per = {
+            f"{kind}={val}": fit(
+                ns, [np.mean([r["seconds"] for r in rows if r["n"] == m and r[kind] == val]) for m in ns]
+            )
+            for kind, val in sweep
+        }
+        res["games"][game] = {
+            "points": rows,
+            "n": ns.tolist(),
+            "worst_seconds": worst.tolist(),
+            "exponent_worst": fit(ns, worst),
+            "exponent_per_sweep_point": per,
+        }
+        print(
+            f"({k},2): worst case over the sweep ~ N^{fit(ns, worst):.2f}; per point "
+            + ", ".join(f"{a}: {b:.2f}" for a, b in per.items())
+        )
     if not args.no_pyrigi:
         import pyrigi
 
@@ -164,12 +188,9 @@ def main():
         t = time.perf_counter()
         comps = G.rigid_components()
         t_py = time.perf_counter() - t
-        same = {frozenset(c) for c in comps if len(c) >= 2} == {frozenset(c.tolist())
-                                                              for c in g.clusters}
-        res["pyrigi_n1024_k2_l3"] = {"ours_s": t_ours, "pyrigi_s": t_py, "ratio": t_py / t_ours,
-                                     "same_clusters": same}
-        print(f"PyRigi rigid_components N=1024 (2,3): {t_py:.2f} s, ours {t_ours * 1e3:.2f} ms, "
-              f"same clusters: {same}")
+        same = {frozenset(c) for c in comps if len(c) >= 2} == {frozenset(c.tolist()) for c in g.clusters}
+        res["pyrigi_n1024_k2_l3"] = {"ours_s": t_ours, "pyrigi_s": t_py, "ratio": t_py / t_ours, "same_clusters": same}
+        print(f"PyRigi rigid_components N=1024 (2,3): {t_py:.2f} s, ours {t_ours * 1e3:.2f} ms, same clusters: {same}")
     RESULTS.mkdir(exist_ok=True)
     tag = "" if args.order == "random" else f"_{args.order}"
     (RESULTS / f"rigidity{tag}.json").write_text(json.dumps(res, indent=2) + "\n")
@@ -182,14 +203,22 @@ def main():
         fig, ax = plt.subplots(figsize=(5, 3.6))
         for game, mark in (("k2_l2", "o"), ("k3_l2", "s")):
             r = res["games"][game]
-            ax.loglog(r["n"], r["worst_seconds"], mark + "-",
-                      label=f"({game[1]},2) worst of sweep, N^{r['exponent_worst']:.2f}")
+            ax.loglog(
+                r["n"],
+                r["worst_seconds"],
+                mark + "-",
+                label=f"({game[1]},2) worst of sweep, N^{r['exponent_worst']:.2f}",
+            )
             if args.reference:
                 pts = [p for p in r["points"] if "reference_seconds" in p]
                 ns = sorted({p["n"] for p in pts})
-                ax.loglog(ns, [max(p["reference_seconds"] for p in pts if p["n"] == m)
-                               for m in ns], mark + ":", color="gray",
-                          label=f"({game[1]},2) node-level game (reference)")
+                ax.loglog(
+                    ns,
+                    [max(p["reference_seconds"] for p in pts if p["n"] == m) for m in ns],
+                    mark + ":",
+                    color="gray",
+                    label=f"({game[1]},2) node-level game (reference)",
+                )
         ax.set_xlabel("N (tiled jammed packings)")
         ax.set_ylabel("full decomposition (s)")
         ax.legend(fontsize=7)

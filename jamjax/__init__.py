@@ -4,6 +4,7 @@ Importing jamjax turns on 64-bit floats in JAX (``jax_enable_x64``): every physi
 project (forces to 1e-12, contacts at 1e-11 overlap, energies at 1e-16 per particle) is far below
 float32 resolution. The switch is logged on the ``jamjax`` logger and exposed as ``jamjax.X64``.
 """
+
 import logging as _logging
 
 import jax as _jax
@@ -26,8 +27,21 @@ from jamjax.packing import (  # noqa: E402
 
 __version__ = "0.1.0"
 __all__ = [
-    "X64", "JamjaxError", "InputError", "check_tolerance",
-    "Cell", "box_matrix", "shear_cell", "remap_fractional", "to_cartesian", "to_fractional",
-    "Packing", "bidisperse_radii", "box_side", "masses", "moments_of_inertia", "random_packing",
+    "X64",
+    "JamjaxError",
+    "InputError",
+    "check_tolerance",
+    "Cell",
+    "box_matrix",
+    "shear_cell",
+    "remap_fractional",
+    "to_cartesian",
+    "to_fractional",
+    "Packing",
+    "bidisperse_radii",
+    "box_side",
+    "masses",
+    "moments_of_inertia",
+    "random_packing",
     "packing_fraction",
 ]

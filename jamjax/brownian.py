@@ -4,6 +4,7 @@ x += dt F + sqrt(2 T dt) xi, unit mobility, xi ~ N(0, 1). The noise of step k of
 drawn from ``fold_in(key_b, k)``, so a step redone after a neighbour rebuild draws the same
 numbers and the trajectory does not depend on when lists were rebuilt.
 """
+
 from __future__ import annotations
 
 import jax
@@ -16,8 +17,18 @@ from jamjax.errors import InputError
 from jamjax.neighbors import NeighborManager
 
 
-def anneal(x, sides, tilts, radii, keys, temperature: float, n_steps: int, dt: float = 0.05,
-           neighbors: NeighborManager | None = None, max_step: float = 0.1):
+def anneal(
+    x,
+    sides,
+    tilts,
+    radii,
+    keys,
+    temperature: float,
+    n_steps: int,
+    dt: float = 0.05,
+    neighbors: NeighborManager | None = None,
+    max_step: float = 0.1,
+):
     """Run ``n_steps`` Brownian steps on a batch. x: (B, N, 2); keys: (B, 2) uint32 PRNG keys.
 
     Returns the final positions (B, N, 2).

@@ -7,6 +7,7 @@ on a truncated list. The DEM contact list (``K``, ``cell``, ``P``) and the frict
 (``P``) share this object; a checkpoint stores :meth:`Capacities.as_dict` so that a resumed run
 gets the same shapes (and the same compiled code) back.
 """
+
 from __future__ import annotations
 
 import math

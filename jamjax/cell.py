@@ -6,6 +6,7 @@ tilt ``g``; the accumulated ``strain`` is kept apart from the tilt. Past ``g > 1
 remapped to the same lattice with ``g - 1`` and ``s_x -> (s_x + s_y) mod 1`` (no particle moves),
 so minimum image stays valid (``|g| <= 1/2``).
 """
+
 from __future__ import annotations
 
 import dataclasses

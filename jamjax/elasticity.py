@@ -24,6 +24,7 @@ full normal stiffness eps/s^2 however small its overlap, so the ~f_tol residual 
 rattlers must not stiffen the Hessian. An unjammed sample (E/N <= e_tol, or ``jammed`` False)
 gets exactly 0 for both moduli.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -79,8 +80,7 @@ def _project(v, active):
     return (v - mean) * w
 
 
-def moduli_one(x, radii, box, contact_pairs, active, jammed, epsilon=1.0, cg_tol=1e-10,
-               max_iterations=None):
+def moduli_one(x, radii, box, contact_pairs, active, jammed, epsilon=1.0, cg_tol=1e-10, max_iterations=None):
     """Moduli of one configuration (jit- and vmap-able); returns a :class:`ModuliResult`.
 
     Args:
@@ -125,17 +125,21 @@ def moduli_one(x, radii, box, contact_pairs, active, jammed, epsilon=1.0, cg_tol
     g = jnp.where(jammed, relaxed[0] / vol, zero)
     k = jnp.where(jammed, (relaxed[1] - u_e[1]) / (4.0 * vol), zero)
     return ModuliResult(
-        shear_modulus=g, bulk_modulus=k, pressure=-u_e[1] / (2.0 * vol), shear_stress=u_e[0] / vol,
+        shear_modulus=g,
+        bulk_modulus=k,
+        pressure=-u_e[1] / (2.0 * vol),
+        shear_stress=u_e[0] / vol,
         born_shear=jnp.where(jammed, u_ee[0] / vol, zero),
         born_bulk=jnp.where(jammed, (u_ee[1] - u_e[1]) / (4.0 * vol), zero),
-        converged=jnp.all(rel <= 10.0 * cg_tol), cg_residual=jnp.max(rel),
-        n_rattlers=jnp.sum(~active))
+        converged=jnp.all(rel <= 10.0 * cg_tol),
+        cg_residual=jnp.max(rel),
+        n_rattlers=jnp.sum(~active),
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("max_iterations",))
 def _moduli_batch(x, radii, boxes, cpairs, active, jammed, epsilon, cg_tol, max_iterations):
-    fn = lambda xx, bb, cp, aa, jj: moduli_one(xx, radii, bb, cp, aa, jj, epsilon, cg_tol,
-                                               max_iterations)
+    fn = lambda xx, bb, cp, aa, jj: moduli_one(xx, radii, bb, cp, aa, jj, epsilon, cg_tol, max_iterations)
     return jax.vmap(fn)(x, boxes, cpairs, active, jammed)
 
 
@@ -145,6 +149,7 @@ def _contacts_batch(x, radii, boxes, pairs, contact_tol):
         c = soft_disks.contacts(xx, radii, bb, pp, contact_tol)
         active, _ = soft_disks.remove_rattlers(c, pp, xx.shape[0])
         return c, active, soft_disks.energy(xx, radii, bb, pp) / xx.shape[0]
+
     if pairs is None:
         return jax.vmap(lambda xx, bb: one(xx, bb, None))(x, boxes)
     return jax.vmap(one)(x, boxes, pairs)
@@ -175,9 +180,19 @@ def contact_list(contact, active, pairs, n: int, capacity: int | None = None) ->
     return out
 
 
-def moduli(x, radii, sides, tilts, jammed=None, pairs=None, epsilon: float = 1.0,
-           contact_tol: float = 1e-11, e_tol: float = 1e-16, cg_tol: float = 1e-10,
-           max_iterations: int | None = None) -> dict:
+def moduli(
+    x,
+    radii,
+    sides,
+    tilts,
+    jammed=None,
+    pairs=None,
+    epsilon: float = 1.0,
+    contact_tol: float = 1e-11,
+    e_tol: float = 1e-16,
+    cg_tol: float = 1e-10,
+    max_iterations: int | None = None,
+) -> dict:
     """Shear and bulk moduli of B minimised configurations (NumPy in, NumPy out).
 
     Args:
@@ -210,7 +225,16 @@ def moduli(x, radii, sides, tilts, jammed=None, pairs=None, epsilon: float = 1.0
     if jammed is not None:
         jam = np.broadcast_to(np.asarray(jammed, bool), (bsz,))
     cp = contact_list(c, active, pj, n)
-    r = _moduli_batch(jnp.asarray(x), jnp.asarray(radii), boxes, jnp.asarray(cp), active,
-                      jnp.asarray(jam), float(epsilon), float(cg_tol), max_iterations)
+    r = _moduli_batch(
+        jnp.asarray(x),
+        jnp.asarray(radii),
+        boxes,
+        jnp.asarray(cp),
+        active,
+        jnp.asarray(jam),
+        float(epsilon),
+        float(cg_tol),
+        max_iterations,
+    )
     out = {f.name: np.asarray(getattr(r, f.name)) for f in dataclasses.fields(r)}
     return {k: v[0] for k, v in out.items()} if single else out

@@ -1,4 +1,5 @@
 """Errors with messages that name the offending value and what to do about it."""
+
 import numpy as np
 
 FLOAT64_EPS = float(np.finfo(np.float64).eps)

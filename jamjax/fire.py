@@ -7,6 +7,7 @@ neighbour list was built at (``state.stale``). A stale trial step is not taken: 
 the list at ``state.x`` and calls ``apply_fn`` again, so no step ever uses a truncated list.
 ``kwargs`` (neighbour index, box, radii) are passed through to ``force_fn``. vmap-safe.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -41,9 +42,19 @@ class FireState:
         return jnp.sqrt(jnp.max(jnp.sum(self.f * self.f, -1)))
 
 
-def fire(force_fn, f_tol: float = 1e-12, skin: float = jnp.inf, dt_start: float = 0.1, dt_max: float = 0.4,
-         n_min: int = 5, f_inc: float = 1.1, f_dec: float = 0.5, alpha_start: float = 0.1, f_alpha: float = 0.99,
-         max_step: float = 0.1):
+def fire(
+    force_fn,
+    f_tol: float = 1e-12,
+    skin: float = jnp.inf,
+    dt_start: float = 0.1,
+    dt_max: float = 0.4,
+    n_min: int = 5,
+    f_inc: float = 1.1,
+    f_dec: float = 0.5,
+    alpha_start: float = 0.1,
+    f_alpha: float = 0.99,
+    max_step: float = 0.1,
+):
     """Build ``(init_fn, apply_fn, converged_fn)``. Unit masses; time in the minimiser's own units.
 
     ``max_step`` caps the largest displacement of one step (as LAMMPS' ``dmax``), so that a step
@@ -57,8 +68,17 @@ def fire(force_fn, f_tol: float = 1e-12, skin: float = jnp.inf, dt_start: float 
         x = jnp.asarray(x, jnp.float64)
         f = force_fn(x, **kwargs)
         z = jnp.zeros((), jnp.int32)
-        return FireState(x, jnp.zeros_like(x), f, jnp.asarray(dt_start, jnp.float64),
-                         jnp.asarray(alpha_start, jnp.float64), z, z, x, jnp.array(False))
+        return FireState(
+            x,
+            jnp.zeros_like(x),
+            f,
+            jnp.asarray(dt_start, jnp.float64),
+            jnp.asarray(alpha_start, jnp.float64),
+            z,
+            z,
+            x,
+            jnp.array(False),
+        )
 
     def step(st: FireState, **kwargs) -> FireState:
         dx = st.dt * st.v + 0.5 * st.dt**2 * st.f
@@ -79,8 +99,17 @@ def fire(force_fn, f_tol: float = 1e-12, skin: float = jnp.inf, dt_start: float 
         n_pos = jnp.where(power > 0, st.n_pos + 1, 0)
         v = jnp.where(power > 0, v_mix, jnp.zeros_like(v))
         keep = lambda a, b: jnp.where(stale, a, b)  # noqa: E731  (a stale trial step is not taken)
-        return FireState(keep(st.x, x_new), keep(st.v, v), keep(st.f, f_new), keep(st.dt, dt),
-                         keep(st.alpha, alpha), keep(st.n_pos, n_pos), keep(st.it, st.it + 1), st.x_ref, stale)
+        return FireState(
+            keep(st.x, x_new),
+            keep(st.v, v),
+            keep(st.f, f_new),
+            keep(st.dt, dt),
+            keep(st.alpha, alpha),
+            keep(st.n_pos, n_pos),
+            keep(st.it, st.it + 1),
+            st.x_ref,
+            stale,
+        )
 
     def converged(st: FireState):
         return jnp.max(jnp.sum(st.f * st.f, -1)) < f_tol * f_tol

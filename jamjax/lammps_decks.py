@@ -7,6 +7,7 @@ Used by the tests and the benchmarks; the frictionless deck is :func:`jamjax.lam
 (``units lj``, 2D, ``atom_style sphere``, triclinic periodic box, ``gran/hooke/history``,
 ``fix nve/sphere disc``, ``fix viscous``) from a jamjax data file.
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -27,6 +28,7 @@ def load_lammps():
     if lib.exists():
         ctypes.CDLL(str(lib), mode=ctypes.RTLD_GLOBAL)
     from lammps import lammps  # noqa: E402
+
     _LOADED = lammps
     return lammps
 

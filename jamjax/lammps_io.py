@@ -6,6 +6,7 @@ turns the ``density`` column into a sphere mass 4/3 pi r^3 rho even in 2D, so th
 jamjax has it. (``set type * density/disc 1.0`` in the input deck gives the same masses.)
 The reader ignores the density column and recomputes disc masses from the diameters.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -69,7 +70,12 @@ def write_data(path, packing: Packing, velocities=None, omega=None, title="LAMMP
 
 
 _HEADER_KEYS = {
-    "atoms": 1, "atom types": 2, "xlo xhi": 2, "ylo yhi": 2, "zlo zhi": 2, "xy xz yz": 3,
+    "atoms": 1,
+    "atom types": 2,
+    "xlo xhi": 2,
+    "ylo yhi": 2,
+    "zlo zhi": 2,
+    "xy xz yz": 3,
 }
 
 
@@ -126,8 +132,10 @@ def read_data(path) -> LammpsData:
         raise InputError(f"{path}: box is {lx} x {ly}; jamjax needs a square box")
     xy, xz, yz = header.get("xy xz yz", [0.0, 0.0, 0.0])
     if xz != 0.0 or yz != 0.0:
-        raise InputError(f"{path}: tilt factors xz = {xz:g}, yz = {yz:g}: a 2D sheared box has only xy; "
-                         "write the file from a 2D simulation")
+        raise InputError(
+            f"{path}: tilt factors xz = {xz:g}, yz = {yz:g}: a 2D sheared box has only xy; "
+            "write the file from a 2D simulation"
+        )
     bad = [k for k, v in header.items() if not np.all(np.isfinite(v))]
     if bad:
         raise InputError(f"{path}: header {bad[0]!r} holds a non-finite number")
@@ -141,19 +149,22 @@ def read_data(path) -> LammpsData:
     for k, (lineno, line) in enumerate(rows):
         w = line.split()
         if len(w) < 7:
-            raise InputError(f"{path}:{lineno}: an atom_style sphere row needs 'id type diameter density x y z', got {line!r}")
+            raise InputError(
+                f"{path}:{lineno}: an atom_style sphere row needs 'id type diameter density x y z', got {line!r}"
+            )
         try:
             ids[k], types[k] = int(w[0]), int(w[1])
             diam[k], x[k, 0], x[k, 1] = float(w[2]), float(w[4]), float(w[5])
         except ValueError:
             raise InputError(f"{path}:{lineno}: cannot parse atom row {line!r}") from None
         if w[6] != "0" and float(w[6]) != 0.0:
-            raise InputError(f"{path}:{lineno}: z = {w[6]} in a 2D data file (atom {w[0]}); jamjax is 2D: "
-                             "write z = 0")
+            raise InputError(f"{path}:{lineno}: z = {w[6]} in a 2D data file (atom {w[0]}); jamjax is 2D: write z = 0")
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(diam)) and np.all(diam > 0)):
         k = int(np.flatnonzero(~(np.isfinite(x).all(1) & np.isfinite(diam) & (diam > 0)))[0])
-        raise InputError(f"{path}: atom {ids[k]} has a non-finite position or a non-positive or non-finite "
-                         f"diameter ({diam[k]}, {x[k, 0]}, {x[k, 1]})")
+        raise InputError(
+            f"{path}: atom {ids[k]} has a non-finite position or a non-positive or non-finite "
+            f"diameter ({diam[k]}, {x[k, 0]}, {x[k, 1]})"
+        )
     order = np.argsort(ids)
     ids, types, diam, x = ids[order], types[order], diam[order], x[order]
     tilt = xy / lx
@@ -213,8 +224,9 @@ def write_dump(f, timestep: int, packing: Packing, velocities=None, omega=None, 
         )
 
 
-def harmonic_deck(data_file, radii, timestep: float = 0.1, tmax: float = 4.0, dmax: float = 0.1,
-                  skin: float = 0.4) -> list[str]:
+def harmonic_deck(
+    data_file, radii, timestep: float = 0.1, tmax: float = 4.0, dmax: float = 0.1, skin: float = 0.4
+) -> list[str]:
     """LAMMPS commands for jamjax's frictionless model on a data file written by :func:`write_data`.
 
     ``pair_style harmonic/cut`` is E = k (r_c - r)^2 for r < r_c; with k_ij = eps / (2 s_ij^2) and
@@ -226,16 +238,32 @@ def harmonic_deck(data_file, radii, timestep: float = 0.1, tmax: float = 4.0, dm
     radii = np.asarray(radii)
     types = radius_types(radii)
     rad = {int(t): float(radii[types == t][0]) for t in np.unique(types)}
-    lines = ["units lj", "dimension 2", "atom_style sphere", "boundary p p p", "atom_modify map array",
-             f"read_data {data_file}", "set type * mass 1.0", "pair_style harmonic/cut"]
+    lines = [
+        "units lj",
+        "dimension 2",
+        "atom_style sphere",
+        "boundary p p p",
+        "atom_modify map array",
+        f"read_data {data_file}",
+        "set type * mass 1.0",
+        "pair_style harmonic/cut",
+    ]
     for i in rad:
         for j in rad:
             if i <= j:
                 s = rad[i] + rad[j]
                 lines.append(f"pair_coeff {i} {j} {1.0 / (2.0 * s * s)!r} {s!r}")
-    lines += [f"neighbor {skin!r} bin", "neigh_modify delay 0 every 1 check yes", "fix twod all enforce2d",
-              "compute epot all pe", "compute press all pressure NULL virial",
-              "thermo_style custom step c_epot c_press[1] c_press[2] c_press[4] fmax fnorm",
-              "thermo 0", "thermo_modify norm no",
-              "min_style fire", f"min_modify norm max dmax {dmax!r} tmax {tmax!r}", f"timestep {timestep!r}"]
+    lines += [
+        f"neighbor {skin!r} bin",
+        "neigh_modify delay 0 every 1 check yes",
+        "fix twod all enforce2d",
+        "compute epot all pe",
+        "compute press all pressure NULL virial",
+        "thermo_style custom step c_epot c_press[1] c_press[2] c_press[4] fmax fnorm",
+        "thermo 0",
+        "thermo_modify norm no",
+        "min_style fire",
+        f"min_modify norm max dmax {dmax!r} tmax {tmax!r}",
+        f"timestep {timestep!r}",
+    ]
     return lines

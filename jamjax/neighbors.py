@@ -14,6 +14,7 @@ the pair count against the half-list capacity P; on any of them it reallocates w
 capacity (and cells sized for the current, possibly more tilted box) and rebuilds again. A list
 is never handed out truncated.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -60,7 +61,9 @@ class NeighborManager:
         if mode == "auto":
             mode = "all-pairs" if self.n < ALL_PAIRS_BELOW else "cell-list"
         if not capacity_multiplier > 0:
-            raise InputError(f"capacity_multiplier = {capacity_multiplier}: must be positive (1.25 is jax-md's default)")
+            raise InputError(
+                f"capacity_multiplier = {capacity_multiplier}: must be positive (1.25 is jax-md's default)"
+            )
         if skin <= 0:
             raise InputError(f"skin = {skin}: the neighbour skin must be positive")
         self.mode = mode
@@ -98,8 +101,13 @@ class NeighborManager:
                 "use neighbor = 'all-pairs' for this scene"
             )
         self._fns = partition.neighbor_list(
-            disp, box_alloc, self.r_cut, dr_threshold=0.0, capacity_multiplier=self.capacity_multiplier,
-            fractional_coordinates=True, format=partition.Dense,
+            disp,
+            box_alloc,
+            self.r_cut,
+            dr_threshold=0.0,
+            capacity_multiplier=self.capacity_multiplier,
+            fractional_coordinates=True,
+            format=partition.Dense,
         )
         self._template = self._fns.allocate(jnp.asarray(s_b), box=box_alloc)
         fns, template = self._fns, self._template
@@ -176,5 +184,7 @@ class NeighborManager:
             if overflow:
                 self.capacity_multiplier *= 2.0
             self._allocate(np.asarray(s), sides_np)
-        raise CapacityError(f"neighbour list still overflowing after 20 reallocations ({self.capacities}, "
-                            f"capacity multiplier {self.capacity_multiplier:g}): the configuration is probably not physical")
+        raise CapacityError(
+            f"neighbour list still overflowing after 20 reallocations ({self.capacities}, "
+            f"capacity multiplier {self.capacity_multiplier:g}): the configuration is probably not physical"
+        )

@@ -1,4 +1,5 @@
 """Per-configuration observables of frictionless packings (jitted, vmapped over samples)."""
+
 from __future__ import annotations
 
 import jax

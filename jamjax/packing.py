@@ -1,4 +1,5 @@
 """Bidisperse disk packings: radii, masses, box side from phi, random configurations."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -83,7 +84,9 @@ class Packing:
         r = np.asarray(self.radii, dtype=np.float64)
         s = np.asarray(self.positions, dtype=np.float64)
         if r.ndim != 1 or s.shape != (r.shape[0], 2):
-            raise InputError(f"positions shape {s.shape} does not match radii shape {r.shape}: expected (N, 2) and (N,)")
+            raise InputError(
+                f"positions shape {s.shape} does not match radii shape {r.shape}: expected (N, 2) and (N,)"
+            )
         if np.any(r <= 0):
             raise InputError(f"radii must be positive; min radius is {r.min()}")
         if not self.side > 0:

@@ -23,6 +23,7 @@ Counts (R the matrix, m rows, k N columns, rank r from the singular values above
 For generic geometry these equal the (k, l) pebble game's counts where the matroid of the
 constraints is the (k, l) count matroid; docs/differentiable.md says where that holds.
 """
+
 from __future__ import annotations
 
 import jax
@@ -55,16 +56,14 @@ def _constraints(q_i, q_j, b, a_i, a_j):
 @jax.jit
 def _blocks2(b, a):
     z = jnp.zeros(2, b.dtype)
-    jac = jax.vmap(lambda bb, aa: jnp.concatenate(jax.jacfwd(_constraints, (0, 1))(
-        z, z, bb, aa[0], aa[1]), axis=1))
+    jac = jax.vmap(lambda bb, aa: jnp.concatenate(jax.jacfwd(_constraints, (0, 1))(z, z, bb, aa[0], aa[1]), axis=1))
     return jac(b, a)
 
 
 @jax.jit
 def _blocks3(b, a):
     z = jnp.zeros(3, b.dtype)
-    jac = jax.vmap(lambda bb, aa: jnp.concatenate(jax.jacfwd(_constraints, (0, 1))(
-        z, z, bb, aa[0], aa[1]), axis=1))
+    jac = jax.vmap(lambda bb, aa: jnp.concatenate(jax.jacfwd(_constraints, (0, 1))(z, z, bb, aa[0], aa[1]), axis=1))
     return jac(b, a)
 
 
@@ -73,11 +72,9 @@ def _check(pairs, branch, n, radii, levers, sticking):
     m = len(pairs)
     branch = np.asarray(branch, np.float64)
     if branch.shape != (m, 2):
-        raise InputError(f"branch has shape {branch.shape}; expected ({m}, 2), one vector "
-                         "x_j - x_i per contact")
+        raise InputError(f"branch has shape {branch.shape}; expected ({m}, 2), one vector x_j - x_i per contact")
     if m and (pairs.min() < 0 or pairs.max() >= n):
-        raise InputError(f"particle indices span [{pairs.min()}, {pairs.max()}]; expected "
-                         f"[0, {n - 1}] for n = {n}")
+        raise InputError(f"particle indices span [{pairs.min()}, {pairs.max()}]; expected [0, {n - 1}] for n = {n}")
     if m and np.any(pairs[:, 0] == pairs[:, 1]):
         raise InputError("a contact joins a particle to itself; remove self-contacts")
     r = np.linalg.norm(branch, axis=1)
@@ -114,8 +111,7 @@ def rigidity_matrix(pairs, branch, n: int, k: int = 2, sticking=None, radii=None
     Rows: contact order, the tangential row right after its contact's normal row.
     """
     if k not in (2, 3):
-        raise InputError(f"k = {k}: the rigidity matrix has 2 (frictionless) or 3 (frictional) "
-                         "dofs per particle")
+        raise InputError(f"k = {k}: the rigidity matrix has 2 (frictionless) or 3 (frictional) dofs per particle")
     n = int(n)
     pairs, branch, levers, sticking = _check(pairs, branch, n, radii, levers, sticking)
     m = len(pairs)
@@ -133,8 +129,7 @@ def rigidity_matrix(pairs, branch, n: int, k: int = 2, sticking=None, radii=None
     c_idx = np.broadcast_to(cols[:, None, :], blocks.shape)[sel]
     vals = blocks[sel]
     nz = vals != 0
-    return scipy.sparse.csr_matrix((vals[nz], (r_idx[nz], c_idx[nz])),
-                                   shape=(int(n_rows.sum()), k * n))
+    return scipy.sparse.csr_matrix((vals[nz], (r_idx[nz], c_idx[nz])), shape=(int(n_rows.sum()), k * n))
 
 
 def singular_values(matrix, k: int) -> list[tuple[np.ndarray, int]]:
@@ -146,8 +141,7 @@ def singular_values(matrix, k: int) -> list[tuple[np.ndarray, int]]:
     mat = scipy.sparse.csr_matrix(matrix)
     n = mat.shape[1] // k
     # particle adjacency through shared rows; every row has a stored entry (|n| = 1)
-    part = scipy.sparse.csr_matrix((np.ones(mat.nnz), mat.indices // k, mat.indptr),
-                                   shape=(mat.shape[0], n))
+    part = scipy.sparse.csr_matrix((np.ones(mat.nnz), mat.indices // k, mat.indptr), shape=(mat.shape[0], n))
     n_comp, label = scipy.sparse.csgraph.connected_components(part.T @ part, directed=False)
     row_label = label[mat.indices[mat.indptr[:-1]] // k]
     out = []
@@ -157,8 +151,7 @@ def singular_values(matrix, k: int) -> list[tuple[np.ndarray, int]]:
             continue
         cols = (k * np.flatnonzero(label == c)[:, None] + np.arange(k)).ravel()
         block = mat[rows][:, cols].toarray()
-        out.append((scipy.linalg.svdvals(block, check_finite=False),
-                    max(block.shape)))
+        out.append((scipy.linalg.svdvals(block, check_finite=False), max(block.shape)))
     return out
 
 
@@ -213,7 +206,17 @@ class RigidityMatrix:
         """JSON-ready counts (the pebble game's keys where they mean the same)."""
         if not self._done:
             raise InputError("RigidityMatrix: call compute first")
-        return dict(method="matrix", n_nodes=self.n_nodes, n_edges=self.n_rows, k=self.k, l=self.l,
-                    n_independent=self.n_independent, n_redundant=self.n_redundant,
-                    n_free=self.n_free, n_floppy=self.n_floppy, rank=self.rank,
-                    sigma_min_kept=self.sigma_min_kept, sigma_max_dropped=self.sigma_max_dropped)
+        return dict(
+            method="matrix",
+            n_nodes=self.n_nodes,
+            n_edges=self.n_rows,
+            k=self.k,
+            l=self.l,
+            n_independent=self.n_independent,
+            n_redundant=self.n_redundant,
+            n_free=self.n_free,
+            n_floppy=self.n_floppy,
+            rank=self.rank,
+            sigma_min_kept=self.sigma_min_kept,
+            sigma_max_dropped=self.sigma_max_dropped,
+        )

@@ -10,6 +10,7 @@ Candidate pairs come in one of two forms, ``pairs``:
   * an int array (2, P): a half list of pairs (i, j), each pair once, padded with N (from
     :class:`jamjax.neighbors.NeighborManager`); per-particle sums are scatter-adds.
 """
+
 from __future__ import annotations
 
 import jax

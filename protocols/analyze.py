@@ -6,6 +6,7 @@ directory holds ``index.json`` = {"protocol": "finite-rate", "runs": [{"shear_ra
 "effective_rate", "dir"}, ...]}. Writes ``analysis.json`` and PNG figures next to the input (one
 set per run, and a combined set at the top of a multi-rate directory).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -22,7 +23,7 @@ X_COLUMN = {"aqs": "z_nr", "finite-rate": "z_mu", "quasi-static": "z_mu"}
 X_LABEL = {"z_nr": "$Z_{NR}$", "z_mu": "$Z_\\mu$"}
 Y_COLUMN = "largest_cluster_fraction"
 JUMP_PROTOCOLS = ("aqs", "quasi-static")
-MIN_BOOT_SAMPLES = 5      # bootstrap over samples from this many samples on
+MIN_BOOT_SAMPLES = 5  # bootstrap over samples from this many samples on
 DEFAULT_JUMP_HALF_WIDTH = 0.05  # window half-width around a jump when no W is measured
 
 
@@ -32,17 +33,29 @@ class AnalyzeError(ValueError):
 
 def add_parser(subparsers):
     """Add the ``analyze`` subcommand to an argparse ``subparsers`` object."""
-    p = subparsers.add_parser("analyze", help="fit the rigidity transition of a run directory and draw "
-                              "the paper's figures",
-                              description="Fit N_largest/N against Z_mu (Z_NR for AQS), W(rate), the "
-                              "cluster-size distributions and jumps; write DIR/analysis.json and PNG figures.")
-    p.add_argument("dir", metavar="DIR", help="run directory (steps.csv, summary.json) or multi-rate "
-                   "directory (index.json)")
+    p = subparsers.add_parser(
+        "analyze",
+        help="fit the rigidity transition of a run directory and draw the paper's figures",
+        description="Fit N_largest/N against Z_mu (Z_NR for AQS), W(rate), the "
+        "cluster-size distributions and jumps; write DIR/analysis.json and PNG figures.",
+    )
+    p.add_argument(
+        "dir", metavar="DIR", help="run directory (steps.csv, summary.json) or multi-rate directory (index.json)"
+    )
     p.add_argument("--s-min", type=int, default=2, help="smallest cluster size in the power-law fit")
-    p.add_argument("--n-boot", type=int, default=200, help="bootstrap resamplings over samples "
-                   f"(used from {MIN_BOOT_SAMPLES} samples on; 0: sandwich errors, independent points)")
-    p.add_argument("--half-width", type=float, default=None, help="half-width of the 'across' window "
-                   "in units of x (default 2 W, or 0.05 around a jump)")
+    p.add_argument(
+        "--n-boot",
+        type=int,
+        default=200,
+        help="bootstrap resamplings over samples "
+        f"(used from {MIN_BOOT_SAMPLES} samples on; 0: sandwich errors, independent points)",
+    )
+    p.add_argument(
+        "--half-width",
+        type=float,
+        default=None,
+        help="half-width of the 'across' window in units of x (default 2 W, or 0.05 around a jump)",
+    )
     p.add_argument("--no-figures", action="store_true", help="write analysis.json only")
     return p
 
@@ -50,8 +63,9 @@ def add_parser(subparsers):
 def main(args) -> int:
     """Run the subcommand; print where the results are. Returns 0, or 2 on bad input."""
     try:
-        out = analyze(args.dir, s_min=args.s_min, n_boot=args.n_boot, half_width=args.half_width,
-                      figures=not args.no_figures)
+        out = analyze(
+            args.dir, s_min=args.s_min, n_boot=args.n_boot, half_width=args.half_width, figures=not args.no_figures
+        )
     except (ValueError, OSError) as e:
         print(f"jamjax analyze: error: {e}", file=sys.stderr)
         return 2
@@ -64,6 +78,7 @@ def main(args) -> int:
 @dataclasses.dataclass
 class Run:
     """One run directory, read: rows with finite x and y, and its fits once done."""
+
     dir: pathlib.Path
     protocol: str
     x_name: str
@@ -99,8 +114,7 @@ def load_run(d, rate=None, label=None) -> Run:
     """Read ``d/summary.json`` and ``d/steps.csv``; drop rows with NaN in x or y."""
     d = pathlib.Path(d)
     if not (d / "steps.csv").exists():
-        raise AnalyzeError(f"{d}: no steps.csv (nor index.json); expected a run directory written by "
-                           "`jamjax run`")
+        raise AnalyzeError(f"{d}: no steps.csv (nor index.json); expected a run directory written by `jamjax run`")
     if not (d / "summary.json").exists():
         raise AnalyzeError(f"{d}: no summary.json; the protocol of the run is unknown")
     summary = _read_json(d / "summary.json")
@@ -114,17 +128,29 @@ def load_run(d, rate=None, label=None) -> Run:
     x_name = X_COLUMN[protocol]
     missing = [c for c in ("sample", "step", "strain", x_name, Y_COLUMN) if c not in cols]
     if missing:
-        raise AnalyzeError(f"{d / 'steps.csv'}: no column {', '.join(missing)} (a {protocol} run needs "
-                           f"sample, step, strain, {x_name}, {Y_COLUMN})")
+        raise AnalyzeError(
+            f"{d / 'steps.csv'}: no column {', '.join(missing)} (a {protocol} run needs "
+            f"sample, step, strain, {x_name}, {Y_COLUMN})"
+        )
     ok = np.isfinite(cols[x_name]) & np.isfinite(cols[Y_COLUMN])
     if rate is None:
         rate = summary.get("shear_rate")
     pressure = cols.get("pressure", np.full(len(ok), np.nan))
-    return Run(d, protocol, x_name, None if rate is None else float(rate),
-               label or (f"$\\dot\\gamma$ = {rate:.3g}" if rate is not None else protocol),
-               cols["sample"][ok].astype(np.int64), cols["step"][ok].astype(np.int64), cols[x_name][ok],
-               cols[Y_COLUMN][ok], cols["p_inf"][ok] if "p_inf" in cols else None, cols["strain"],
-               pressure, len(ok))
+    return Run(
+        d,
+        protocol,
+        x_name,
+        None if rate is None else float(rate),
+        label or (f"$\\dot\\gamma$ = {rate:.3g}" if rate is not None else protocol),
+        cols["sample"][ok].astype(np.int64),
+        cols["step"][ok].astype(np.int64),
+        cols[x_name][ok],
+        cols[Y_COLUMN][ok],
+        cols["p_inf"][ok] if "p_inf" in cols else None,
+        cols["strain"],
+        pressure,
+        len(ok),
+    )
 
 
 def _read_json(path) -> dict:
@@ -138,9 +164,17 @@ def _read_json(path) -> dict:
 
 
 def _analyze_run(run: Run, s_min, n_boot, half_width) -> dict:
-    out = {"dir": str(run.dir), "protocol": run.protocol, "x": run.x_name, "y": Y_COLUMN,
-           "shear_rate": run.rate, "n_rows": run.n_rows, "n_points": int(run.x.size),
-           "n_dropped": run.n_rows - int(run.x.size), "n_samples": int(np.unique(run.sample).size)}
+    out = {
+        "dir": str(run.dir),
+        "protocol": run.protocol,
+        "x": run.x_name,
+        "y": Y_COLUMN,
+        "shear_rate": run.rate,
+        "n_rows": run.n_rows,
+        "n_points": int(run.x.size),
+        "n_dropped": run.n_rows - int(run.x.size),
+        "n_samples": int(np.unique(run.sample).size),
+    }
     out["logistic"] = _logistic(run, n_boot)
     jumps = None
     if run.protocol in JUMP_PROTOCOLS:
@@ -174,8 +208,10 @@ def _logistic(run: Run, n_boot) -> dict:
         except fits.FitError as e:
             boot_note = f"bootstrap failed ({e}); sandwich errors (independent points), a lower bound"
     else:
-        boot_note = (f"{n_samples} samples (< {MIN_BOOT_SAMPLES}) or n_boot = 0: sandwich errors, which treat "
-                     "the correlated steps of one sample as independent and are a lower bound")
+        boot_note = (
+            f"{n_samples} samples (< {MIN_BOOT_SAMPLES}) or n_boot = 0: sandwich errors, which treat "
+            "the correlated steps of one sample as independent and are a lower bound"
+        )
     run.fit = res
     d = res.to_dict()
     d.pop("cov")
@@ -194,12 +230,16 @@ def _jumps(run: Run) -> dict:
         return {"error": str(e)}
     disc = [j for j in js if j.discontinuous]
     xa = np.array([j.x_after for j in disc])
-    return {"threshold": 0.5, "per_sample": [j.to_dict() for j in js], "n_discontinuous": len(disc),
-            "x_after_mean": float(xa.mean()) if disc else None,
-            "x_after_sem": float(xa.std(ddof=1) / math.sqrt(len(xa))) if len(disc) > 1 else None,
-            "x_after_median": float(np.median(xa)) if disc else None,
-            "x_before_mean": float(np.mean([j.x_before for j in disc])) if disc else None,
-            "jump_mean": float(np.mean([j.jump for j in disc])) if disc else None}
+    return {
+        "threshold": 0.5,
+        "per_sample": [j.to_dict() for j in js],
+        "n_discontinuous": len(disc),
+        "x_after_mean": float(xa.mean()) if disc else None,
+        "x_after_sem": float(xa.std(ddof=1) / math.sqrt(len(xa))) if len(disc) > 1 else None,
+        "x_after_median": float(np.median(xa)) if disc else None,
+        "x_before_mean": float(np.mean([j.x_before for j in disc])) if disc else None,
+        "jump_mean": float(np.mean([j.jump for j in disc])) if disc else None,
+    }
 
 
 def _cluster_windows(run: Run, z_c, h, how, s_min) -> dict:
@@ -211,6 +251,7 @@ def _cluster_windows(run: Run, z_c, h, how, s_min) -> dict:
     if not path.exists():
         return {"skipped": f"no {path.name}: cluster-size distributions not computed"}
     import h5py
+
     with h5py.File(path) as f:
         if "cluster_label" not in f:
             return {"skipped": f"{path.name} has no cluster_label: cluster-size distributions not computed"}
@@ -246,12 +287,18 @@ def _pressure(run: Run, n_bins=20) -> dict:
     k = np.clip(np.searchsorted(edges, g, side="right") - 1, 0, len(edges) - 2)
     n = np.bincount(k, minlength=len(edges) - 1)
     mean = np.bincount(k, p, len(edges) - 1) / np.maximum(n, 1)
-    var = np.bincount(k, p * p, len(edges) - 1) / np.maximum(n, 1) - mean ** 2
+    var = np.bincount(k, p * p, len(edges) - 1) / np.maximum(n, 1) - mean**2
     keep = n > 0
-    return {"n_rows": int(ok.sum()), "strain_range": [float(g.min()), float(g.max())],
-            "pressure_min": float(p.min()), "pressure_max": float(p.max()),
-            "strain": (0.5 * (edges[:-1] + edges[1:]))[keep].tolist(), "mean": mean[keep].tolist(),
-            "std": np.sqrt(np.clip(var, 0, None))[keep].tolist(), "n": n[keep].tolist()}
+    return {
+        "n_rows": int(ok.sum()),
+        "strain_range": [float(g.min()), float(g.max())],
+        "pressure_min": float(p.min()),
+        "pressure_max": float(p.max()),
+        "strain": (0.5 * (edges[:-1] + edges[1:]))[keep].tolist(),
+        "mean": mean[keep].tolist(),
+        "std": np.sqrt(np.clip(var, 0, None))[keep].tolist(),
+        "n": n[keep].tolist(),
+    }
 
 
 def _analyze_rates(d, s_min, n_boot, half_width, figures) -> dict:
@@ -260,8 +307,10 @@ def _analyze_rates(d, s_min, n_boot, half_width, figures) -> dict:
     index = _read_json(d / "index.json")
     entries = index.get("runs")
     if not entries:
-        raise AnalyzeError(f"{d / 'index.json'}: no 'runs' list; expected "
-                           '{"protocol": ..., "runs": [{"shear_rate", "effective_rate", "dir"}, ...]}')
+        raise AnalyzeError(
+            f"{d / 'index.json'}: no 'runs' list; expected "
+            '{"protocol": ..., "runs": [{"shear_rate", "effective_rate", "dir"}, ...]}'
+        )
     runs, results = [], []
     for e in entries:
         if "dir" not in e:
@@ -280,15 +329,19 @@ def _analyze_rates(d, s_min, n_boot, half_width, figures) -> dict:
     if len(fitted) >= 2:
         rate = np.array([f[0] for f in fitted])
         try:
-            out["w_vs_rate"] = fits.fit_power_law(rate, [f[1].w for f in fitted],
-                                                  [f[1].w_err for f in fitted]).to_dict()
+            out["w_vs_rate"] = fits.fit_power_law(
+                rate, [f[1].w for f in fitted], [f[1].w_err for f in fitted]
+            ).to_dict()
         except fits.FitError as e:
             out["w_vs_rate"] = {"error": str(e)}
         z = np.array([f[1].z_c for f in fitted])
         wt = 1 / np.array([f[1].z_c_err for f in fitted]) ** 2
         zm = float(np.sum(wt * z) / wt.sum())
-        out["z_c_weighted_mean"] = {"z_c": zm, "z_c_err": float(1 / math.sqrt(wt.sum())),
-                                    "chi2_dof": float(np.sum(wt * (z - zm) ** 2) / (len(z) - 1))}
+        out["z_c_weighted_mean"] = {
+            "z_c": zm,
+            "z_c_err": float(1 / math.sqrt(wt.sum())),
+            "chi2_dof": float(np.sum(wt * (z - zm) ** 2) / (len(z) - 1)),
+        }
     else:
         out["w_vs_rate"] = {"error": f"{len(fitted)} rate(s) with a logistic fit; W(rate) needs at least 2"}
     if figures:
@@ -317,6 +370,7 @@ def _clean(v):
 
 # ---------------------------------------------------------------- figures
 
+
 def _legend(ax, **kw):
     if ax.get_legend_handles_labels()[0]:
         ax.legend(**kw)
@@ -327,6 +381,7 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
     import matplotlib
 
     from rigidity import fits
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from scipy.special import zeta
@@ -349,8 +404,9 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False, sharey=True)
     for ax, run in zip(axes.flat, runs):
         if run.p_inf is not None:
-            ax.plot(run.x, run.p_inf, "o", ms=5, mfc="none", mec="C1", mew=0.7, alpha=0.6, zorder=1,
-                    label="$P_\\infty$")
+            ax.plot(
+                run.x, run.p_inf, "o", ms=5, mfc="none", mec="C1", mew=0.7, alpha=0.6, zorder=1, label="$P_\\infty$"
+            )
         ax.plot(run.x, run.y, "o", ms=2.2, color="C0", alpha=0.7, mew=0, zorder=2, label="$N_{largest}/N$")
         title = run.label
         if run.fit is not None:
@@ -360,8 +416,13 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
             title += f"\n$Z_c$ = {run.fit.z_c:.4f} $\\pm$ {run.fit.z_c_err:.4f}, W = {run.fit.w:.4f} $\\pm$ {run.fit.w_err:.4f}"
         jumps = next((r.get("jumps") for r in results if r.get("dir") == str(run.dir)), None)
         if jumps and jumps.get("x_after_mean") is not None:
-            ax.axvline(jumps["x_after_mean"], color="C3", lw=0.8, ls="--",
-                       label=f"after the jumps, mean {jumps['x_after_mean']:.3f}")
+            ax.axvline(
+                jumps["x_after_mean"],
+                color="C3",
+                lw=0.8,
+                ls="--",
+                label=f"after the jumps, mean {jumps['x_after_mean']:.3f}",
+            )
         ax.set_title(title, fontsize=9)
         ax.set_xlabel(xl)
     for ax in axes.flat[n:]:
@@ -374,8 +435,16 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
     if fitted:  # the collapse against (x - Z_c) / W
         fig, ax = plt.subplots(figsize=(4.8, 3.6))
         for i, r in fitted:
-            ax.plot(fits.collapse(r.x, r.fit.z_c, r.fit.w), r.y, "o", ms=2.2, mew=0, alpha=0.6,
-                    color=colors[i % len(colors)], label=r.label)
+            ax.plot(
+                fits.collapse(r.x, r.fit.z_c, r.fit.w),
+                r.y,
+                "o",
+                ms=2.2,
+                mew=0,
+                alpha=0.6,
+                color=colors[i % len(colors)],
+                label=r.label,
+            )
         u = np.linspace(-8, 8, 300)
         ax.plot(u, fits.logistic(u, 0, 1), "k-", lw=1.2, label="$1/(1+e^{-u})$")
         ax.set(xlim=(-8, 8), xlabel=f"$({xl.strip('$')} - Z_c)/W$", ylabel="$N_{largest}/N$", title="scaling collapse")
@@ -385,13 +454,20 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
     if w_fit is not None and len(fitted) >= 2:  # W against the rate, log-log
         rate = np.array([r.rate for _, r in fitted])
         fig, ax = plt.subplots(figsize=(4.4, 3.4))
-        ax.errorbar(rate, [r.fit.w for _, r in fitted], yerr=[r.fit.w_err for _, r in fitted], fmt="o",
-                    capsize=3, label="logistic W")
+        ax.errorbar(
+            rate,
+            [r.fit.w for _, r in fitted],
+            yerr=[r.fit.w_err for _, r in fitted],
+            fmt="o",
+            capsize=3,
+            label="logistic W",
+        )
         if "beta" in w_fit:
             g = np.geomspace(rate.min() / 1.5, rate.max() * 1.5, 50)
             be = w_fit["beta_err"]
-            lab = f"$W = A\\dot\\gamma^{{\\beta}}$, $\\beta$ = {w_fit['beta']:.3f}" + \
-                (f" $\\pm$ {be:.3f}" if be is not None else " (2 rates, no error)")
+            lab = f"$W = A\\dot\\gamma^{{\\beta}}$, $\\beta$ = {w_fit['beta']:.3f}" + (
+                f" $\\pm$ {be:.3f}" if be is not None else " (2 rates, no error)"
+            )
             ax.plot(g, w_fit["a"] * g ** w_fit["beta"], "k-", lw=1, label=lab)
         ax.set(xscale="log", yscale="log", xlabel="$\\dot\\gamma$", ylabel="W", title="width of the transition")
         _legend(ax, fontsize=8)
@@ -409,21 +485,33 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
                 c = colors[i % len(colors)]
                 dens = np.array(h["density"], dtype=float)
                 dens[dens == 0] = np.nan  # empty bins break the line
-                ax.plot(h["centers"], dens, "o-", ms=3, lw=0.8, color=c,
-                        label=f"{r.label} ({w['n_frames']} frames)")
+                ax.plot(h["centers"], dens, "o-", ms=3, lw=0.8, color=c, label=f"{r.label} ({w['n_frames']} frames)")
                 m = w["exact"]
                 if "alpha" in m:
                     top = min(h["edges"][-1], r.windows["giant"] or np.inf)
                     s = np.geomspace(m["s_min"], max(top, m["s_min"] + 1), 50)
                     frac = m["n"] / h["n"]  # fitted clusters: s >= s_min, not giant
-                    ax.plot(s, frac * s ** -m["alpha"] / zeta(m["alpha"], m["s_min"]), "--", color=c, lw=1,
-                            label=f"$\\alpha$ = {m['alpha']:.2f} $\\pm$ {m['alpha_err']:.2f}")
+                    ax.plot(
+                        s,
+                        frac * s ** -m["alpha"] / zeta(m["alpha"], m["s_min"]),
+                        "--",
+                        color=c,
+                        lw=1,
+                        label=f"$\\alpha$ = {m['alpha']:.2f} $\\pm$ {m['alpha_err']:.2f}",
+                    )
             ww = with_windows[0][1].windows
             lo, hi = ww["z_c"] - ww["half_width"], ww["z_c"] + ww["half_width"]
-            rng = {"before": f"{xl} < {lo:.3f}", "across": f"{lo:.3f} $\\leq$ {xl} $\\leq$ {hi:.3f}",
-                   "after": f"{xl} > {hi:.3f}"}[name]
-            ax.set(xscale="log", yscale="log", xlabel="cluster size s", title=f"{name}: {rng}"
-                   if len(with_windows) == 1 else name)
+            rng = {
+                "before": f"{xl} < {lo:.3f}",
+                "across": f"{lo:.3f} $\\leq$ {xl} $\\leq$ {hi:.3f}",
+                "after": f"{xl} > {hi:.3f}",
+            }[name]
+            ax.set(
+                xscale="log",
+                yscale="log",
+                xlabel="cluster size s",
+                title=f"{name}: {rng}" if len(with_windows) == 1 else name,
+            )
             _legend(ax, fontsize=7)
         axes[0].set_ylabel("P(s)")
         save(fig, "cluster_sizes.png")
@@ -450,7 +538,10 @@ def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
         for j in res["jumps"]["per_sample"]:
             if j["discontinuous"]:
                 ax.plot(j["step"], j["y_after"], "kv", ms=4)
-        ax.set(xlabel="strain step", ylabel="$N_{largest}/N$",
-               title=f"{res['jumps']['n_discontinuous']} of {len(res['jumps']['per_sample'])} samples jump")
+        ax.set(
+            xlabel="strain step",
+            ylabel="$N_{largest}/N$",
+            title=f"{res['jumps']['n_discontinuous']} of {len(res['jumps']['per_sample'])} samples jump",
+        )
         save(fig, "largest_cluster_steps.png")
     return out

@@ -1,4 +1,5 @@
 """``jamjax rigidity FILE``: pebble-game summary of one snapshot as JSON."""
+
 import json
 import sys
 from pathlib import Path
@@ -9,10 +10,13 @@ FORMATS = ("auto", "jamjax", "lammps", "edgelist", "rigidlibrary")
 def add_parser(subparsers):
     """Add the ``rigidity`` subcommand to an argparse ``subparsers`` object."""
     p = subparsers.add_parser(
-        "rigidity", help="(k,l) pebble game and rigid clusters of one snapshot",
-        description="Play the (k,l) pebble game on a contact network and print one JSON object.")
-    p.add_argument("file", metavar="FILE", help="trajectory.h5, LAMMPS dump, edge list or "
-                   "RigidLibrary Contact<snap>.dat")
+        "rigidity",
+        help="(k,l) pebble game and rigid clusters of one snapshot",
+        description="Play the (k,l) pebble game on a contact network and print one JSON object.",
+    )
+    p.add_argument(
+        "file", metavar="FILE", help="trajectory.h5, LAMMPS dump, edge list or RigidLibrary Contact<snap>.dat"
+    )
     p.add_argument("--k", type=int, default=2, help="pebbles per node (2 frictionless, 3 frictional)")
     p.add_argument("--l", type=int, default=2, help="trivial motions (2 in the paper, 0 <= l < 2k)")
     p.add_argument("--n", type=int, default=None, help="number of nodes (edge lists, pair dumps)")
@@ -22,13 +26,25 @@ def add_parser(subparsers):
     p.add_argument("--frame", type=int, default=-1, help="frame of a jamjax or LAMMPS file")
     p.add_argument("--contacts", default=None, help="LAMMPS pair/local dump of the contacts")
     p.add_argument("--mu", type=float, default=None, help="friction coefficient (mobilization)")
-    p.add_argument("--rattlers", choices=("none", "frictionless", "frictional", "force_balanced"),
-                   default="none", help="recursive rattler removal before the game")
+    p.add_argument(
+        "--rattlers",
+        choices=("none", "frictionless", "frictional", "force_balanced"),
+        default="none",
+        help="recursive rattler removal before the game",
+    )
     p.add_argument("--contact-tol", type=float, default=1e-11)
-    p.add_argument("--method", choices=("pebble", "matrix"), default="pebble",
-                   help="pebble game, or the rank of the rigidity matrix (SVD, needs branch vectors)")
-    p.add_argument("--tol", type=float, default=None,
-                   help="--method matrix: singular values <= tol are zero (default: NumPy's rule)")
+    p.add_argument(
+        "--method",
+        choices=("pebble", "matrix"),
+        default="pebble",
+        help="pebble game, or the rank of the rigidity matrix (SVD, needs branch vectors)",
+    )
+    p.add_argument(
+        "--tol",
+        type=float,
+        default=None,
+        help="--method matrix: singular values <= tol are zero (default: NumPy's rule)",
+    )
     return p
 
 
@@ -49,17 +65,21 @@ def _matrix_summary(snap, args, rule):
         pairs, branch, mob = snap.pairs, snap.branch, snap.mobilized
         if mob is None and args.mu is not None and snap.f_n is not None and snap.f_t is not None:
             with np.errstate(divide="ignore", invalid="ignore"):
-                mob = np.where(np.abs(snap.f_n) > 0, np.abs(snap.f_t) / np.abs(snap.f_n),
-                               np.inf) > args.mu - 1e-12
+                mob = np.where(np.abs(snap.f_n) > 0, np.abs(snap.f_t) / np.abs(snap.f_n), np.inf) > args.mu - 1e-12
     if branch is None:
-        raise ValueError("--method matrix needs branch vectors (positions and the cell); this "
-                         "file has contacts only: use --method pebble")
+        raise ValueError(
+            "--method matrix needs branch vectors (positions and the cell); this "
+            "file has contacts only: use --method pebble"
+        )
     keep = np.ones(len(pairs), bool)
     if rule is not None:
         keep = rigidity.Rattlers(rule, mu=args.mu).compute(pairs, n, branch=branch, mobilized=mob).active
     sticking = None if (args.k == 2 or mob is None) else ~np.asarray(mob, bool)[keep]
-    out = RigidityMatrix(args.k, args.l, tol=args.tol).compute(
-        pairs[keep], np.asarray(branch)[keep], n, sticking=sticking, radii=snap.radii).summary()
+    out = (
+        RigidityMatrix(args.k, args.l, tol=args.tol)
+        .compute(pairs[keep], np.asarray(branch)[keep], n, sticking=sticking, radii=snap.radii)
+        .summary()
+    )
     out.update(n_contacts=int(len(pairs)), z=2 * len(pairs) / n if n else float("nan"))
     return out
 
@@ -115,8 +135,7 @@ def run(args):
         if args.method == "matrix":
             out = _matrix_summary(snap, args, rule)
         else:
-            out = rigidity.analyse(snap, k=args.k, l=args.l, mu=args.mu, rattlers=rule,
-                                   contact_tol=args.contact_tol)
+            out = rigidity.analyse(snap, k=args.k, l=args.l, mu=args.mu, rattlers=rule, contact_tol=args.contact_tol)
     except UnicodeDecodeError:
         return fail(f"{path} is not a text file (not UTF-8); for a jamjax run give its trajectory.h5")
     except (ValueError, OSError) as exc:
@@ -128,10 +147,14 @@ def run(args):
     out["format"] = fmt
     if fmt == "jamjax":  # which configuration was analysed
         import h5py
+
         with h5py.File(path, "r", locking=False) as h:
             f = args.frame % h["saved_steps"].shape[0]
-            out.update(sample=args.sample, frame=int(f), step=int(h["saved_steps"][f]),
-                       strain=float(h["strain"][args.sample, f]))
-    print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                      for k, v in out.items()}))
+            out.update(
+                sample=args.sample,
+                frame=int(f),
+                step=int(h["saved_steps"][f]),
+                strain=float(h["strain"][args.sample, f]),
+            )
+    print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}))
     return 0

@@ -8,6 +8,7 @@ set at rest. Writes ``steps.csv``, ``trajectory.h5`` (with velocities and omega)
 steps.csv holds the status bits of :mod:`jamjax.dem` (0 = ok, 1 overflow, 2 lost contact, 4 non-finite), ``summary.json`` and a
 checkpoint every ``checkpoint_every`` steps from which ``resume=True`` continues bit for bit.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -54,14 +55,22 @@ SCHEMA = {
     },
 }
 
-COLUMNS = ["sample", "step", "time", "kinetic_energy", "rotational_energy", "n_contacts", "z",
-           "max_force", "status"]
+COLUMNS = ["sample", "step", "time", "kinetic_energy", "rotational_energy", "n_contacts", "z", "max_force", "status"]
 
 
 def _params(cfg) -> dem.DEMParams:
     d = cfg["mechanics"]
-    return dem.DEMParams(kn=d["kn"], kt=d["kt"], gn=d["gn"], gt=d["gt"], mu=d["mu"], eta=d["eta"],
-                         dt=d["dt"], frictional=d["frictional"], skin=d["skin"])
+    return dem.DEMParams(
+        kn=d["kn"],
+        kt=d["kt"],
+        gn=d["gn"],
+        gt=d["gt"],
+        mu=d["mu"],
+        eta=d["eta"],
+        dt=d["dt"],
+        frictional=d["frictional"],
+        skin=d["skin"],
+    )
 
 
 def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=None, pair_capacity=None):
@@ -76,16 +85,23 @@ def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=No
             raise InputError(f"initial.lammps_data = {path!r}: file {str(f)!r} does not exist")
         d = lammps_io.read_data(f)
         pk = d.packing
-        sim = dem.simulator(pk.radii, pk.side, params, capacity=capacity, cell_capacity=cell_capacity,
-                            pair_capacity=pair_capacity)
-        st = sim.init(pk.positions, tilt=pk.tilt, velocity=d.velocities, strain=pk.strain,
-                      omega=d.omega if params.frictional else None)
+        sim = dem.simulator(
+            pk.radii, pk.side, params, capacity=capacity, cell_capacity=cell_capacity, pair_capacity=pair_capacity
+        )
+        st = sim.init(
+            pk.positions,
+            tilt=pk.tilt,
+            velocity=d.velocities,
+            strain=pk.strain,
+            omega=d.omega if params.frictional else None,
+        )
         return sim, dem.stack([st] * samples)
     n, phi, seed = cfg["system"]["n"], cfg["system"]["phi"], cfg["system"]["seed"]
     packs = [packing.random_packing(n, phi, seed=seed + s) for s in range(samples)]
     radii, side = packs[0].radii, packs[0].side
-    sim = dem.simulator(radii, side, params, capacity=capacity, cell_capacity=cell_capacity,
-                        pair_capacity=pair_capacity)
+    sim = dem.simulator(
+        radii, side, params, capacity=capacity, cell_capacity=cell_capacity, pair_capacity=pair_capacity
+    )
     relax_steps = cfg["system"]["relax_steps"]
     positions = np.stack([p.positions for p in packs])
     if relax_steps:
@@ -98,9 +114,20 @@ def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=No
 def _rows(sim, states, step):
     diag = [sim.diagnostics(s) for s in dem.unstack(states)]
     st = np.asarray(states.status)
-    return [{"sample": b, "step": step, "time": step * sim.dt, "kinetic_energy": float(d.kinetic_energy),
-             "rotational_energy": float(d.rotational_energy), "n_contacts": int(d.n_contacts), "z": float(d.z),
-             "max_force": float(d.max_force), "status": int(st[b])} for b, d in enumerate(diag)]
+    return [
+        {
+            "sample": b,
+            "step": step,
+            "time": step * sim.dt,
+            "kinetic_energy": float(d.kinetic_energy),
+            "rotational_energy": float(d.rotational_energy),
+            "n_contacts": int(d.n_contacts),
+            "z": float(d.z),
+            "max_force": float(d.max_force),
+            "status": int(st[b]),
+        }
+        for b, d in enumerate(diag)
+    ]
 
 
 def checkpoint_states(states) -> dict:
@@ -121,8 +148,9 @@ def write_final_data(out_dir, radii, states) -> list[str]:
     v = np.asarray(states.velocity)
     w = np.zeros(v.shape[:2]) if states.omega is None else np.asarray(states.omega)
     for b in range(v.shape[0]):
-        pk = packing.Packing(radii, float(states.side[b]), np.asarray(states.position[b]), float(states.tilt[b]),
-                             float(states.strain[b]))
+        pk = packing.Packing(
+            radii, float(states.side[b]), np.asarray(states.position[b]), float(states.tilt[b]), float(states.strain[b])
+        )
         path = pathlib.Path(out_dir) / f"final_sample{b}.data"
         lammps_io.write_data(path, pk, v[b], w[b])
         paths.append(str(path))
@@ -142,7 +170,8 @@ class DEMRun(Protocol):
         if oc["checkpoint_every"] % oc["save_every"]:
             raise InputError(
                 f"{scene.name('outputs', 'checkpoint_every')} = {oc['checkpoint_every']} is not a multiple of "
-                f"{scene.name('outputs', 'save_every')} = {oc['save_every']}; choose checkpoint_every = k * save_every")
+                f"{scene.name('outputs', 'save_every')} = {oc['save_every']}; choose checkpoint_every = k * save_every"
+            )
         self.params = _params(self.cfg)
         self.steps = self.cfg["protocol"]["steps"]
         self.dumps = oc["dumps"]
@@ -175,7 +204,9 @@ class DEMRun(Protocol):
 
     def trajectory(self):
         n = self.sim.radii.shape[0]
-        return dict(radii=self.sim.radii, sides=np.asarray(self.states.side), extra={"velocities": (n, 2), "omega": (n,)})
+        return dict(
+            radii=self.sim.radii, sides=np.asarray(self.states.side), extra={"velocities": (n, 2), "omega": (n,)}
+        )
 
     def frame(self):
         states, sim = self.states, self.sim
@@ -185,10 +216,17 @@ class DEMRun(Protocol):
         if self.dumps:
             f = np.asarray(states.force)
             for b in range(pos.shape[0]):
-                pk = packing.Packing(sim.radii, float(states.side[b]), np.asarray(states.position[b]),
-                                     float(states.tilt[b]), float(states.strain[b]))
+                pk = packing.Packing(
+                    sim.radii,
+                    float(states.side[b]),
+                    np.asarray(states.position[b]),
+                    float(states.tilt[b]),
+                    float(states.strain[b]),
+                )
                 lammps_io.write_dump(self._dump(b), self.step, pk, v[b], w[b], f[b])
-        return dict(strain=np.asarray(states.strain), tilt=np.asarray(states.tilt), positions=pos, velocities=v, omega=w)
+        return dict(
+            strain=np.asarray(states.strain), tilt=np.asarray(states.tilt), positions=pos, velocities=v, omega=w
+        )
 
     def checkpoint(self):
         sizes = [self._dump(b).stat().st_size for b in range(self.states.step.shape[0])] if self.dumps else []
@@ -197,8 +235,13 @@ class DEMRun(Protocol):
     def restore(self, meta, arrays, out_dir):
         self.out_dir = out_dir
         caps = meta["capacities"]
-        self.sim, template = initial_states(self.scene, self.params, capacity=caps["K"],
-                                            cell_capacity=caps["cell"] or None, pair_capacity=caps["P"] or None)
+        self.sim, template = initial_states(
+            self.scene,
+            self.params,
+            capacity=caps["K"],
+            cell_capacity=caps["cell"] or None,
+            pair_capacity=caps["P"] or None,
+        )
         self.states = restore_states(template, arrays)
         for b, size in enumerate(meta["dump_sizes"]):
             with open(self._dump(b), "r+") as fh:
@@ -206,23 +249,34 @@ class DEMRun(Protocol):
 
     def summary(self):
         status = [dem.status_text(s) for s in np.asarray(self.states.status)]
-        return {"steps": self.step, "samples": int(self.states.step.shape[0]), "n": int(self.sim.radii.shape[0]),
-                "dt": self.sim.dt, "time": self.step * self.sim.dt, "status": status,
-                "all_ok": all(s == "ok" for s in status), "contact_capacity": int(self.states.contacts.capacity),
-                "params": dataclasses.asdict(self.params)}
+        return {
+            "steps": self.step,
+            "samples": int(self.states.step.shape[0]),
+            "n": int(self.sim.radii.shape[0]),
+            "dt": self.sim.dt,
+            "time": self.step * self.sim.dt,
+            "status": status,
+            "all_ok": all(s == "ok" for s in status),
+            "contact_capacity": int(self.states.contacts.capacity),
+            "params": dataclasses.asdict(self.params),
+        }
 
     def finish(self, out_dir):
         return {"final_data": write_final_data(out_dir, self.sim.radii, self.states)}
 
     def problems(self):
-        return [(b, f"state {dem.status_text(s)} (positions, velocities or forces not finite) at step <= {self.step}", True)
-                for b, s in enumerate(np.asarray(self.states.status)) if s]
+        return [
+            (b, f"state {dem.status_text(s)} (positions, velocities or forces not finite) at step <= {self.step}", True)
+            for b, s in enumerate(np.asarray(self.states.status))
+            if s
+        ]
 
 
 PROTOCOL = DEMRun
 
 
-def run(scene, out_dir: pathlib.Path, *, resume: bool = False, overwrite: bool = False, progress: bool = True,
-        log=print) -> dict:
+def run(
+    scene, out_dir: pathlib.Path, *, resume: bool = False, overwrite: bool = False, progress: bool = True, log=print
+) -> dict:
     """Run a ``dem-run`` scene into ``out_dir``; returns the summary dict."""
     return runner.run(DEMRun(scene, log), out_dir, resume=resume, overwrite=overwrite, progress=progress)

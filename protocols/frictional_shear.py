@@ -19,6 +19,7 @@ after which every sample is analysed (contacts, rattlers, the (3,2) pebble game,
 
 A sample whose state turns non-finite is reported with its cycle and frozen; the others go on.
 """
+
 from __future__ import annotations
 
 import copy
@@ -44,16 +45,24 @@ COMMON_SCHEMA = {
     "initial": dem_run.SCHEMA["initial"],
     "mechanics": dem_run.SCHEMA["mechanics"],
     "prepare": {
-        "minimize": Field(bool, True, doc="FIRE-minimise the frictionless energy of the random start (an "
-                                          "unjammed, force-free state below phi_J; replaces system.relax_steps)"),
+        "minimize": Field(
+            bool,
+            True,
+            doc="FIRE-minimise the frictionless energy of the random start (an "
+            "unjammed, force-free state below phi_J; replaces system.relax_steps)",
+        ),
         "f_tol": Field(float, 1e-12, tolerance=True, doc="FIRE stops at max_i |F_i| < f_tol"),
         "max_iterations": Field(int, 200_000, lo=1, doc="FIRE iteration cap"),
     },
     "analysis": {
         "delta_m": Field(float, 1e-12, lo=0.0, doc="mobilized if |f_t|/|f_n| > mu - delta_m"),
         "l": Field(int, 2, lo=0, hi=5, doc="trivial motions of the (3, l) pebble game (2: the paper)"),
-        "rattlers": Field(str, "auto", choices=("auto", "frictional", "force_balanced", "frictionless", "none"),
-                          doc="rattler rule (auto: frictional at finite rate, force_balanced quasi-statically)"),
+        "rattlers": Field(
+            str,
+            "auto",
+            choices=("auto", "frictional", "force_balanced", "frictionless", "none"),
+            doc="rattler rule (auto: frictional at finite rate, force_balanced quasi-statically)",
+        ),
     },
     "outputs": {
         "save_every": Field(int, 10, lo=1, doc="shear cycles between analysed and saved steps"),
@@ -65,34 +74,66 @@ COMMON_SCHEMA = {
 
 def _rates(value, name):
     vals = value if isinstance(value, list) else [value]
-    if not vals or any(isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0
-                       for v in vals):
+    if not vals or any(
+        isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0 for v in vals
+    ):
         raise InputError(f"{name} = {value!r}: give a positive number or a non-empty list of positive numbers")
 
 
 SCHEMAS = {
-    "finite-rate": merge_schema(COMMON_SCHEMA, {"protocol": {
-        "dg": Field(float, 1e-4, **_pos, hi=0.05, doc="strain of one affine step"),
-        "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
-        "shear_rate": Field(object, 1e-4, check=_rates, doc="gdot, a number or a list (one run per rate)"),
-    }}),
-    "quasi-static": merge_schema(COMMON_SCHEMA, {"protocol": {
-        "dg": Field(float, 1e-3, **_pos, hi=0.05, doc="strain of one affine step"),
-        "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
-        "force_tol": Field(float, 1e-11, **_pos, doc="relaxed when sum_i |F_i| < force_tol"),
-        "ke_tol": Field(float, 1e-19, **_pos, doc="relaxed when the kinetic energy < ke_tol"),
-        "max_relax_steps": Field(int, 200_000, lo=1, doc="DEM steps cap per relaxation"),
-        "check_every": Field(int, 100, lo=1, doc="DEM steps between checks of the criteria"),
-    }}),
+    "finite-rate": merge_schema(
+        COMMON_SCHEMA,
+        {
+            "protocol": {
+                "dg": Field(float, 1e-4, **_pos, hi=0.05, doc="strain of one affine step"),
+                "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
+                "shear_rate": Field(object, 1e-4, check=_rates, doc="gdot, a number or a list (one run per rate)"),
+            }
+        },
+    ),
+    "quasi-static": merge_schema(
+        COMMON_SCHEMA,
+        {
+            "protocol": {
+                "dg": Field(float, 1e-3, **_pos, hi=0.05, doc="strain of one affine step"),
+                "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
+                "force_tol": Field(float, 1e-11, **_pos, doc="relaxed when sum_i |F_i| < force_tol"),
+                "ke_tol": Field(float, 1e-19, **_pos, doc="relaxed when the kinetic energy < ke_tol"),
+                "max_relax_steps": Field(int, 200_000, lo=1, doc="DEM steps cap per relaxation"),
+                "check_every": Field(int, 100, lo=1, doc="DEM steps between checks of the criteria"),
+            }
+        },
+    ),
 }
 
 # steps.csv relax_criterion: which criterion ended the last relaxation of the saved step
 CRITERIA = ("start", "force", "kinetic", "cap", "nonfinite")
 
-BASE_COLUMNS = ["sample", "step", "strain", "tilt", "time", "kinetic_energy", "pressure", "shear_stress",
-                "n_contacts", "z", "z_nr", "n_mobilized", "z_mu", "n_rattlers", "largest_cluster",
-                "largest_cluster_fraction", "largest_cluster_fraction_nr", "n_clusters", "p_inf",
-                "mean_contact_force", "mean_net_force", "max_net_force", "status"]
+BASE_COLUMNS = [
+    "sample",
+    "step",
+    "strain",
+    "tilt",
+    "time",
+    "kinetic_energy",
+    "pressure",
+    "shear_stress",
+    "n_contacts",
+    "z",
+    "z_nr",
+    "n_mobilized",
+    "z_mu",
+    "n_rattlers",
+    "largest_cluster",
+    "largest_cluster_fraction",
+    "largest_cluster_fraction_nr",
+    "n_clusters",
+    "p_inf",
+    "mean_contact_force",
+    "mean_net_force",
+    "max_net_force",
+    "status",
+]
 
 
 def schema_for(kind: str) -> dict:
@@ -131,15 +172,19 @@ class FrictionalShear(Protocol):
         self.kind = scene.kind
         pc, oc = self.cfg["protocol"], self.cfg["outputs"]
         if oc["checkpoint_every"] % oc["save_every"]:
-            raise InputError(f"outputs.checkpoint_every = {oc['checkpoint_every']} is not a multiple of "
-                             f"outputs.save_every = {oc['save_every']}; choose checkpoint_every = k * save_every")
+            raise InputError(
+                f"outputs.checkpoint_every = {oc['checkpoint_every']} is not a multiple of "
+                f"outputs.save_every = {oc['save_every']}; choose checkpoint_every = k * save_every"
+            )
         if isinstance(pc.get("shear_rate"), list):
             raise InputError("protocol.shear_rate is a list: run it through `jamjax run` (one run per rate)")
         self.params = dem_run._params(self.cfg)
         self.dg = pc["dg"]
         rule = self.cfg["analysis"]["rattlers"]
         self.rule = {"auto": "frictional" if self.kind == "finite-rate" else "force_balanced"}.get(rule, rule)
-        self.columns = BASE_COLUMNS + (["shear_rate"] if self.kind == "finite-rate" else ["relax_steps", "relax_criterion"])
+        self.columns = BASE_COLUMNS + (
+            ["shear_rate"] if self.kind == "finite-rate" else ["relax_steps", "relax_criterion"]
+        )
         self.timing = {"dynamics_s": 0.0, "analysis_s": 0.0}
 
     # -- state ---------------------------------------------------------------------------------
@@ -159,11 +204,19 @@ class FrictionalShear(Protocol):
         b = len(packs)
         s, e, res = relax(minimizer, jnp.stack([p.positions for p in packs]), np.full(b, side), np.zeros(b))
         if not np.all(res.converged):
-            raise InputError(f"the FIRE preparation did not converge for samples {np.flatnonzero(~res.converged).tolist()} "
-                             f"within prepare.max_iterations = {pr['max_iterations']}; raise it")
+            raise InputError(
+                f"the FIRE preparation did not converge for samples {np.flatnonzero(~res.converged).tolist()} "
+                f"within prepare.max_iterations = {pr['max_iterations']}; raise it"
+            )
         self.prepared_energy = e.tolist()
-        sim = dem.simulator(radii, side, self.params, capacity=capacities.get("capacity"),
-                            cell_capacity=capacities.get("cell_capacity"), pair_capacity=capacities.get("pair_capacity"))
+        sim = dem.simulator(
+            radii,
+            side,
+            self.params,
+            capacity=capacities.get("capacity"),
+            cell_capacity=capacities.get("cell_capacity"),
+            pair_capacity=capacities.get("pair_capacity"),
+        )
         return sim, dem.stack([sim.init(x) for x in np.asarray(s)])
 
     def start(self, out_dir):
@@ -186,7 +239,8 @@ class FrictionalShear(Protocol):
                 raise InputError(
                     f"protocol.shear_rate = {gdot:g}: dg / (gdot dt) = {self.dg / (gdot * self.sim.dt):.3g} DEM steps "
                     f"per cycle (dt = {self.sim.dt:.4g}); need >= 1: lower the rate below {self.dg / self.sim.dt:.3g} "
-                    "or raise protocol.dg")
+                    "or raise protocol.dg"
+                )
             self.effective_rate = self.dg / (self.steps_per_cycle * self.sim.dt)
 
     @property
@@ -209,16 +263,21 @@ class FrictionalShear(Protocol):
         call().step.block_until_ready()
         rate = per_call * n * b / (time.perf_counter() - t0)  # particle-steps per second
         if steps is None:
-            text = (f"{self.n_cycles} strain steps, each relaxed for an unknown number of DEM steps; "
-                    f"{rate:.3g} particle-steps/s here, i.e. {1e4 * n * b / rate / 3600:.3g} h per 1e4 DEM steps "
-                    f"of the batch (max {self.cfg['protocol']['max_relax_steps']} per strain step)")
+            text = (
+                f"{self.n_cycles} strain steps, each relaxed for an unknown number of DEM steps; "
+                f"{rate:.3g} particle-steps/s here, i.e. {1e4 * n * b / rate / 3600:.3g} h per 1e4 DEM steps "
+                f"of the batch (max {self.cfg['protocol']['max_relax_steps']} per strain step)"
+            )
             return dict(steps=None, particle_steps=None, seconds=None, particle_steps_per_second=rate, text=text)
         seconds = steps * n * b / rate
-        text = (f"{self.n_cycles} cycles x {self.steps_per_cycle} DEM steps = {steps:.3g} steps, "
-                f"{steps * n * b:.3g} particle-steps at {rate:.3g}/s here: {seconds / 3600:.3g} h "
-                f"(analysis not included)")
-        return dict(steps=steps, particle_steps=steps * n * b, seconds=seconds, particle_steps_per_second=rate,
-                    text=text)
+        text = (
+            f"{self.n_cycles} cycles x {self.steps_per_cycle} DEM steps = {steps:.3g} steps, "
+            f"{steps * n * b:.3g} particle-steps at {rate:.3g}/s here: {seconds / 3600:.3g} h "
+            f"(analysis not included)"
+        )
+        return dict(
+            steps=steps, particle_steps=steps * n * b, seconds=seconds, particle_steps_per_second=rate, text=text
+        )
 
     @property
     def done(self):
@@ -299,11 +358,30 @@ class FrictionalShear(Protocol):
             pairs = np.stack([ct["i"], ct["j"]], -1)
             L, g = float(side[b]), float(tilt[b])
             box = np.array([[L, g * L], [0.0, L]])
-            cols, labels = contact_rigidity(n, box, pairs, ct["branch"], ct["force"], ct["fn"], ct["ft"], mu=mu,
-                                            rule=self.rule, k=3 if self.params.frictional else 2,
-                                            l=self.cfg["analysis"]["l"], delta_m=self.cfg["analysis"]["delta_m"])
-            row = dict(sample=b, step=self.step, strain=float(strain[b]), tilt=g, time=int(steps[b]) * self.sim.dt,
-                       kinetic_energy=float(ke[b]), status=int(status[b]), **cols)
+            cols, labels = contact_rigidity(
+                n,
+                box,
+                pairs,
+                ct["branch"],
+                ct["force"],
+                ct["fn"],
+                ct["ft"],
+                mu=mu,
+                rule=self.rule,
+                k=3 if self.params.frictional else 2,
+                l=self.cfg["analysis"]["l"],
+                delta_m=self.cfg["analysis"]["delta_m"],
+            )
+            row = dict(
+                sample=b,
+                step=self.step,
+                strain=float(strain[b]),
+                tilt=g,
+                time=int(steps[b]) * self.sim.dt,
+                kinetic_energy=float(ke[b]),
+                status=int(status[b]),
+                **cols,
+            )
             if self.kind == "finite-rate":
                 row["shear_rate"] = self.effective_rate
             else:
@@ -320,26 +398,41 @@ class FrictionalShear(Protocol):
 
     def trajectory(self):
         n = self.sim.radii.shape[0]
-        return dict(radii=self.sim.radii, sides=np.asarray(self.states.side),
-                    extra={"velocities": (n, 2), "omega": (n,), "cluster_label": ((n,), "i4")})
+        return dict(
+            radii=self.sim.radii,
+            sides=np.asarray(self.states.side),
+            extra={"velocities": (n, 2), "omega": (n,), "cluster_label": ((n,), "i4")},
+        )
 
     def frame(self):
         st = self.states
         v = np.asarray(st.velocity)
         w = np.zeros(v.shape[:2]) if st.omega is None else np.asarray(st.omega)
-        return dict(strain=np.asarray(st.strain), tilt=np.asarray(st.tilt), positions=np.asarray(st.cartesian()),
-                    velocities=v, omega=w, cluster_label=np.stack(self._labels), contacts=self._contacts)
+        return dict(
+            strain=np.asarray(st.strain),
+            tilt=np.asarray(st.tilt),
+            positions=np.asarray(st.cartesian()),
+            velocities=v,
+            omega=w,
+            cluster_label=np.stack(self._labels),
+            contacts=self._contacts,
+        )
 
     def checkpoint(self):
-        meta = dict(capacities=self.sim.capacities.as_dict(), failed_at=self.failed_at.tolist(),
-                    start_strain=self.start_strain,
-                    relax_steps=self.relax[0].tolist(), relax_reason=list(self.relax[1]))
+        meta = dict(
+            capacities=self.sim.capacities.as_dict(),
+            failed_at=self.failed_at.tolist(),
+            start_strain=self.start_strain,
+            relax_steps=self.relax[0].tolist(),
+            relax_reason=list(self.relax[1]),
+        )
         return meta, dem_run.checkpoint_states(self.states)
 
     def restore(self, meta, arrays, out_dir):
         caps = meta["capacities"]
-        self.sim, template = self._initial(capacity=caps["K"], cell_capacity=caps["cell"] or None,
-                                           pair_capacity=caps["P"] or None)
+        self.sim, template = self._initial(
+            capacity=caps["K"], cell_capacity=caps["cell"] or None, pair_capacity=caps["P"] or None
+        )
         self.states = dem_run.restore_states(template, arrays)
         self._setup(float(meta["start_strain"]))
         self.failed_at = np.asarray(meta["failed_at"])
@@ -348,21 +441,47 @@ class FrictionalShear(Protocol):
 
     def summary(self):
         status = [dem.status_text(s) for s in np.asarray(self.states.status)]
-        out = dict(samples=self.B, n=int(self.sim.radii.shape[0]), dt=self.sim.dt, mu=self.params.mu,
-                   cycles=self.step, final_strain=np.asarray(self.states.strain).tolist(), status=status,
-                   rattler_rule=self.rule, timing=self.timing,
-                   analysis_share=self.timing["analysis_s"] / max(1e-12, sum(self.timing.values())))
+        out = dict(
+            samples=self.B,
+            n=int(self.sim.radii.shape[0]),
+            dt=self.sim.dt,
+            mu=self.params.mu,
+            cycles=self.step,
+            final_strain=np.asarray(self.states.strain).tolist(),
+            status=status,
+            rattler_rule=self.rule,
+            timing=self.timing,
+            analysis_share=self.timing["analysis_s"] / max(1e-12, sum(self.timing.values())),
+        )
         if self.kind == "finite-rate":
-            out.update(shear_rate=self.effective_rate, nominal_shear_rate=float(self.cfg["protocol"]["shear_rate"]),
-                       steps_per_cycle=self.steps_per_cycle)
+            out.update(
+                shear_rate=self.effective_rate,
+                nominal_shear_rate=float(self.cfg["protocol"]["shear_rate"]),
+                steps_per_cycle=self.steps_per_cycle,
+            )
         return out
 
     def problems(self):
-        out = [(b, f"state became non-finite by cycle {c} (strain {self.start_strain + c * self.dg:.4g}); the sample "
-                   "was stopped (lower mechanics.dt)", True) for b, c in enumerate(self.failed_at) if c >= 0]
+        out = [
+            (
+                b,
+                f"state became non-finite by cycle {c} (strain {self.start_strain + c * self.dg:.4g}); the sample "
+                "was stopped (lower mechanics.dt)",
+                True,
+            )
+            for b, c in enumerate(self.failed_at)
+            if c >= 0
+        ]
         if self.kind == "quasi-static":
-            out += [(b, f"the last relaxation hit protocol.max_relax_steps = {self.cfg['protocol']['max_relax_steps']}",
-                     False) for b, r in enumerate(self.relax[1]) if r == "cap"]
+            out += [
+                (
+                    b,
+                    f"the last relaxation hit protocol.max_relax_steps = {self.cfg['protocol']['max_relax_steps']}",
+                    False,
+                )
+                for b, r in enumerate(self.relax[1])
+                if r == "cap"
+            ]
         return out
 
     def finish(self, out_dir):
@@ -370,6 +489,7 @@ class FrictionalShear(Protocol):
         if not self.cfg["outputs"]["plot"]:
             return out
         from protocols import analyze
+
         try:
             res = analyze.analyze(out_dir, n_boot=50)
         except Exception as e:  # the run's data are written; a failed fit must not fail the run

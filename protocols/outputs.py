@@ -12,6 +12,7 @@ and atomic checkpoints that make killed runs resumable with identical results.
 
 The file is opened per frame without HDF5 file locking, so readers can open a running run's file.
 """
+
 from __future__ import annotations
 
 import csv
@@ -27,6 +28,7 @@ TRAJECTORY_FORMAT = "jamjax-trajectory-1"
 
 def versions() -> dict:
     import importlib.metadata as md
+
     out = {}
     for pkg in ("jamjax", "jax", "jaxlib", "jax-md", "numpy", "h5py"):
         try:
@@ -89,16 +91,19 @@ def read_steps(path) -> dict[str, np.ndarray]:
 class TrajectoryFile:
     """Frames of S samples appended to an HDF5 file (see the module docstring for the layout)."""
 
-    def __init__(self, path, radii, sides, scene_text: str, extra: dict[str, tuple] | None = None,
-                 keep_frames: int | None = None):
+    def __init__(
+        self, path, radii, sides, scene_text: str, extra: dict[str, tuple] | None = None, keep_frames: int | None = None
+    ):
         import h5py
+
         self.path = pathlib.Path(path)
         radii = np.asarray(radii, np.float64)
         sides = np.asarray(sides, np.float64)
         S, N = sides.shape[0], radii.shape[0]
         # extra: name -> per-frame shape, or (shape, dtype)
-        self.extra = {k: (v if len(v) == 2 and isinstance(v[1], str) else (tuple(v), "f8"))
-                      for k, v in (extra or {}).items()}
+        self.extra = {
+            k: (v if len(v) == 2 and isinstance(v[1], str) else (tuple(v), "f8")) for k, v in (extra or {}).items()
+        }
         if keep_frames is None or not self.path.exists():
             with h5py.File(self.path, "w", locking=False) as h:
                 h.attrs["format"] = TRAJECTORY_FORMAT
@@ -109,11 +114,11 @@ class TrajectoryFile:
                 h.create_dataset("saved_steps", (0,), maxshape=(None,), dtype="i8")
                 h.create_dataset("strain", (S, 0), maxshape=(S, None), dtype="f8")
                 h.create_dataset("tilt", (S, 0), maxshape=(S, None), dtype="f8")
-                h.create_dataset("positions", (S, 0, N, 2), maxshape=(S, None, N, 2), dtype="f8",
-                                 chunks=(1, 1, N, 2))
+                h.create_dataset("positions", (S, 0, N, 2), maxshape=(S, None, N, 2), dtype="f8", chunks=(1, 1, N, 2))
                 for name, (shape, dtype) in self.extra.items():
-                    h.create_dataset(name, (S, 0) + shape, maxshape=(S, None) + shape, dtype=dtype,
-                                     chunks=(1, 1) + shape)
+                    h.create_dataset(
+                        name, (S, 0) + shape, maxshape=(S, None) + shape, dtype=dtype, chunks=(1, 1) + shape
+                    )
             self.n_frames = 0
         else:
             with h5py.File(self.path, "a", locking=False) as h:
@@ -125,7 +130,9 @@ class TrajectoryFile:
                     d = h[name]
                     axis = 0 if name == "saved_steps" else 1
                     if d.shape[axis] < keep_frames:
-                        raise ValueError(f"{self.path}: {name} has {d.shape[axis]} frames, checkpoint expects {keep_frames}")
+                        raise ValueError(
+                            f"{self.path}: {name} has {d.shape[axis]} frames, checkpoint expects {keep_frames}"
+                        )
                     shape = list(d.shape)
                     shape[axis] = keep_frames
                     d.resize(tuple(shape))
@@ -134,6 +141,7 @@ class TrajectoryFile:
     def append(self, step: int, strain, tilt, positions, contacts=None, **extra):
         """One frame; ``contacts`` (optional): per sample a dict of pairs, f_n, f_t, branch."""
         import h5py
+
         with h5py.File(self.path, "a", locking=False) as h:
             f = self.n_frames
             h["saved_steps"].resize((f + 1,))

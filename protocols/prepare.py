@@ -4,6 +4,7 @@ All functions act on batches: B samples of the same N disks, each with its own b
 Positions are fractional (B, N, 2); changing the box side at fixed fractional coordinates is an
 affine compression (phi ~ 1 / L^2).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -42,8 +43,16 @@ class JammingResult:
     n_minimisations: np.ndarray
 
 
-def jamming_search(minimizer: Minimizer, s, radii, phi_start: float, dphi: float = 1e-2,
-                   dphi_min: float = 1e-6, e_tol: float = 1e-16, max_rounds: int = 500) -> JammingResult:
+def jamming_search(
+    minimizer: Minimizer,
+    s,
+    radii,
+    phi_start: float,
+    dphi: float = 1e-2,
+    dphi_min: float = 1e-6,
+    e_tol: float = 1e-16,
+    max_rounds: int = 500,
+) -> JammingResult:
     """O'Hern et al. (2003) search for the jamming density of each sample.
 
     From ``phi_start``: minimise; compress by dphi while unjammed (E/N <= e_tol), decompress while
@@ -89,8 +98,7 @@ def jamming_search(minimizer: Minimizer, s, radii, phi_start: float, dphi: float
     return JammingResult(best_phi, best_s, conv_all, n_min)
 
 
-def anneal_at(s, radii, phi: float, temperature: float, n_steps: int, seed: int, dt: float = 0.05,
-              neighbors=None):
+def anneal_at(s, radii, phi: float, temperature: float, n_steps: int, seed: int, dt: float = 0.05, neighbors=None):
     """Brownian annealing of fractional configurations at packing fraction ``phi``."""
     s = jnp.asarray(s, jnp.float64)
     B = s.shape[0]

@@ -4,6 +4,7 @@ Each protocol module holds ``SCHEMA`` (its scene keys) and ``PROTOCOL`` (a
 :class:`protocols.runner.Protocol` subclass); some serve several kinds and give
 ``schema_for(kind)``. Adding a protocol is one line here.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -11,7 +12,10 @@ import importlib
 KINDS = {
     "aqs": ("protocols.aqs", "frictionless disks, athermal quasistatic shear (FIRE after each strain step)"),
     "dem-run": ("protocols.dem_run", "plain DEM for a number of time steps (frictional or not)"),
-    "finite-rate": ("protocols.frictional_shear", "frictional disks sheared at a finite rate (affine dg + DEM for dg/gdot)"),
+    "finite-rate": (
+        "protocols.frictional_shear",
+        "frictional disks sheared at a finite rate (affine dg + DEM for dg/gdot)",
+    ),
     "quasi-static": ("protocols.frictional_shear", "frictional disks, affine dg + DEM relaxation to force balance"),
 }
 

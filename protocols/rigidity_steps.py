@@ -5,6 +5,7 @@ Uses the NumPy ``rigidity`` package: contacts from positions, recursive rattler 
 ``rigidity.csv`` with columns :data:`COLUMNS` (``z_nr`` is 0 when every particle is a rattler,
 as in ``steps.csv``), and draws the paper's figures at laptop scale.
 """
+
 from __future__ import annotations
 
 import pathlib
@@ -15,12 +16,27 @@ import numpy as np
 import rigidity
 from protocols.outputs import StepsTable
 
-COLUMNS = ["sample", "step", "strain", "n_contacts", "z", "z_nr", "n_rattlers", "n_independent",
-           "n_redundant", "n_free", "n_clusters", "largest_cluster", "largest_fraction", "p_inf"]
+COLUMNS = [
+    "sample",
+    "step",
+    "strain",
+    "n_contacts",
+    "z",
+    "z_nr",
+    "n_rattlers",
+    "n_independent",
+    "n_redundant",
+    "n_free",
+    "n_clusters",
+    "largest_cluster",
+    "largest_fraction",
+    "p_inf",
+]
 
 
-def analyse_trajectory(path, out_csv=None, k: int = 2, l: int = 2, rattlers: str = "frictionless",
-                       contact_tol: float = 1e-11) -> list[dict]:
+def analyse_trajectory(
+    path, out_csv=None, k: int = 2, l: int = 2, rattlers: str = "frictionless", contact_tol: float = 1e-11
+) -> list[dict]:
     """Analyse every (sample, frame) of ``trajectory.h5``; optionally write the rows to ``out_csv``."""
     path = pathlib.Path(path)
     with h5py.File(path) as h:
@@ -33,12 +49,24 @@ def analyse_trajectory(path, out_csv=None, k: int = 2, l: int = 2, rattlers: str
             snap = rigidity.read_jamjax(path, sample=b, frame=f)
             d = rigidity.analyse(snap, k, l, rattlers=rattlers, contact_tol=contact_tol, wrapping=True)
             n = snap.n_particles
-            rows.append(dict(sample=b, step=int(steps[f]), strain=float(strain[b, f]),
-                             n_contacts=d["n_contacts"], z=d["z"],
-                             z_nr=0.0 if d["n_rattlers"] == n else d["z_nr"], n_rattlers=d["n_rattlers"],
-                             n_independent=d["n_independent"], n_redundant=d["n_redundant"], n_free=d["n_free"],
-                             n_clusters=d["n_clusters"], largest_cluster=d["largest_cluster"],
-                             largest_fraction=d["largest_cluster"] / n, p_inf=d["p_inf"]))
+            rows.append(
+                dict(
+                    sample=b,
+                    step=int(steps[f]),
+                    strain=float(strain[b, f]),
+                    n_contacts=d["n_contacts"],
+                    z=d["z"],
+                    z_nr=0.0 if d["n_rattlers"] == n else d["z_nr"],
+                    n_rattlers=d["n_rattlers"],
+                    n_independent=d["n_independent"],
+                    n_redundant=d["n_redundant"],
+                    n_free=d["n_free"],
+                    n_clusters=d["n_clusters"],
+                    largest_cluster=d["largest_cluster"],
+                    largest_fraction=d["largest_cluster"] / n,
+                    p_inf=d["p_inf"],
+                )
+            )
     if out_csv is not None:
         StepsTable(out_csv, COLUMNS).append(rows)
     return rows
@@ -47,6 +75,7 @@ def analyse_trajectory(path, out_csv=None, k: int = 2, l: int = 2, rattlers: str
 def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
     """N_largest/N and P_inf against Z_NR (all frames), and a cluster picture of one jammed frame."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -75,8 +104,16 @@ def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
         objs = d["_objects"]
         c = rigidity.Contacts().compute(snap.positions, snap.radii, snap.box)
         fig, ax = plt.subplots(figsize=(5, 5))
-        rigidity.draw_clusters(ax, snap.positions, snap.radii, c.pairs, objs["pebble"].node_cluster,
-                               rattler=objs["rattlers"].rattler, box=snap.box, branch=c.branch)
+        rigidity.draw_clusters(
+            ax,
+            snap.positions,
+            snap.radii,
+            c.pairs,
+            objs["pebble"].node_cluster,
+            rattler=objs["rattlers"].rattler,
+            box=snap.box,
+            branch=c.branch,
+        )
         ax.set_title(f"sample {r['sample']}, strain {r['strain']:.3f}, $Z_{{NR}}$ = {r['z_nr']:.3f}")
         fig.tight_layout()
         p2 = out_dir / "rigid_clusters.png"
@@ -86,8 +123,21 @@ def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
     return paths
 
 
-def contact_rigidity(n: int, box, pairs, branch, force=None, f_n=None, f_t=None, *, mu=None, rule="frictionless",
-                     k: int = 2, l: int = 2, delta_m: float = 1e-12) -> tuple[dict, np.ndarray]:
+def contact_rigidity(
+    n: int,
+    box,
+    pairs,
+    branch,
+    force=None,
+    f_n=None,
+    f_t=None,
+    *,
+    mu=None,
+    rule="frictionless",
+    k: int = 2,
+    l: int = 2,
+    delta_m: float = 1e-12,
+) -> tuple[dict, np.ndarray]:
     """Rigidity columns of one frame from its contact list, and the cluster label of every particle.
 
     Args:
@@ -113,16 +163,24 @@ def contact_rigidity(n: int, box, pairs, branch, force=None, f_n=None, f_t=None,
     e, mult = rigidity.pebble_edges(pairs[act], k, None if mob is None else mob[act])
     # edges in breadth-first order: the same counts and clusters as any order, faster on large networks
     g = rigidity.PebbleGame(k, l, order="local").compute(e, n, mult)
-    pc = rigidity.Percolation().compute(e, branch[act], box, g.clusters, n,
-                                        edge_cluster=None if l <= k else g.edge_cluster[:len(e)])
+    pc = rigidity.Percolation().compute(
+        e, branch[act], box, g.clusters, n, edge_cluster=None if l <= k else g.edge_cluster[: len(e)]
+    )
     n_nr = n - int(r.rattler.sum())
     nan0 = lambda v: 0.0 if n_nr == 0 else float(v)  # noqa: E731  (as steps.csv: 0 when all are rattlers)
-    cols = dict(n_contacts=int(len(pairs)), z=2.0 * len(pairs) / n, z_nr=nan0(r.z_nr),
-                n_mobilized=int(mob[act].sum()) if mob is not None else 0, z_mu=nan0(r.z_mu),
-                n_rattlers=int(r.rattler.sum()), largest_cluster=int(g.largest_cluster),
-                largest_cluster_fraction=g.largest_cluster / n,
-                largest_cluster_fraction_nr=g.largest_cluster / n_nr if n_nr else 0.0,
-                n_clusters=int(g.n_clusters), p_inf=float(pc.p_inf))
+    cols = dict(
+        n_contacts=int(len(pairs)),
+        z=2.0 * len(pairs) / n,
+        z_nr=nan0(r.z_nr),
+        n_mobilized=int(mob[act].sum()) if mob is not None else 0,
+        z_mu=nan0(r.z_mu),
+        n_rattlers=int(r.rattler.sum()),
+        largest_cluster=int(g.largest_cluster),
+        largest_cluster_fraction=g.largest_cluster / n,
+        largest_cluster_fraction_nr=g.largest_cluster / n_nr if n_nr else 0.0,
+        n_clusters=int(g.n_clusters),
+        p_inf=float(pc.p_inf),
+    )
     if force is not None:
         f = np.asarray(force, np.float64).reshape(-1, 2)
         area = abs(float(np.linalg.det(box)))

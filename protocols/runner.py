@@ -17,6 +17,7 @@ step 0, ``advance`` does one unit of work, ``rows``/``frame`` say what to write,
 - per-sample problems (``protocol.problems()``) end up as one line each in the log and in
   ``summary.json`` (``problems``, ``failed_samples``).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -120,8 +121,9 @@ def run_lock(out_dir: pathlib.Path):
         fh.seek(0)
         who = fh.read().strip() or "another process"
         fh.close()
-        raise InputError(f"{out_dir} is being written by another jamjax run ({who}); wait for it to end "
-                         "or choose another --out") from None
+        raise InputError(
+            f"{out_dir} is being written by another jamjax run ({who}); wait for it to end or choose another --out"
+        ) from None
     fh.seek(0)
     fh.truncate()
     fh.write(f"pid {os.getpid()}")
@@ -158,10 +160,12 @@ class _Interrupt:
 
 def _tee(log, path: pathlib.Path):
     """``log`` that also appends each message, time-stamped, to ``path`` (the run's log file)."""
+
     def both(msg):
         log(msg)
         with open(path, "a") as fh:
             fh.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {msg}\n")
+
     return both
 
 
@@ -181,11 +185,15 @@ def read_checkpoint(path: pathlib.Path) -> tuple[dict, dict]:
     try:
         meta, arrays = load_checkpoint(path)
     except (zipfile.BadZipFile, OSError, ValueError, KeyError, EOFError, json.JSONDecodeError) as e:
-        raise InputError(f"{path} is damaged or not a jamjax checkpoint ({type(e).__name__}: {e}); "
-                         "it cannot be resumed: start again with --overwrite") from None
+        raise InputError(
+            f"{path} is damaged or not a jamjax checkpoint ({type(e).__name__}: {e}); "
+            "it cannot be resumed: start again with --overwrite"
+        ) from None
     if meta.get("format") != CHECKPOINT_FORMAT:
-        raise InputError(f"{path}: checkpoint format {meta.get('format')!r}, this version reads "
-                         f"{CHECKPOINT_FORMAT!r}; start again with --overwrite")
+        raise InputError(
+            f"{path}: checkpoint format {meta.get('format')!r}, this version reads "
+            f"{CHECKPOINT_FORMAT!r}; start again with --overwrite"
+        )
     return meta, arrays
 
 
@@ -200,8 +208,7 @@ def _prepare_folder(out_dir: pathlib.Path, resume: bool, overwrite: bool) -> Non
         raise InputError(f"--out {out_dir} is not writable; choose another directory")
 
 
-def run(protocol: Protocol, out_dir, *, resume: bool = False, overwrite: bool = False,
-        progress: bool = True) -> dict:
+def run(protocol: Protocol, out_dir, *, resume: bool = False, overwrite: bool = False, progress: bool = True) -> dict:
     """Run ``protocol`` into ``out_dir`` (see the module docstring); returns the summary."""
     out_dir = pathlib.Path(out_dir)
     _prepare_folder(out_dir, resume, overwrite)
@@ -217,33 +224,52 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
     t_start = time.time()
     existing = [f for f in RUN_FILES if (out_dir / f).exists()]
     if not resume and existing and not overwrite:
-        raise InputError(f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
-                         "--overwrite to replace it, or another --out")
+        raise InputError(
+            f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
+            "--overwrite to replace it, or another --out"
+        )
     if not resume:
-        for f in existing + ["run.log"] * (out_dir / "run.log").exists() + [p.name for p in out_dir.glob("final_sample*.data")]:
+        for f in (
+            existing
+            + ["run.log"] * (out_dir / "run.log").exists()
+            + [p.name for p in out_dir.glob("final_sample*.data")]
+        ):
             (out_dir / f).unlink()
     log = protocol.log = _tee(protocol.log, out_dir / "run.log")
-    log(f"jamjax {versions().get('jamjax', '?')}: {protocol.kind} scene {cfg['scene']['name']!r} into {out_dir}"
-        + (" (resumed)" if resume else ""))
+    log(
+        f"jamjax {versions().get('jamjax', '?')}: {protocol.kind} scene {cfg['scene']['name']!r} into {out_dir}"
+        + (" (resumed)" if resume else "")
+    )
     for note in scene.notes:
         log(f"note: {note}")
     if resume:
         if not ck_path.exists():
-            raise InputError(f"--resume: {out_dir} has no checkpoint.npz to resume from; run without --resume "
-                             "to start (add --overwrite to replace what is there)")
+            raise InputError(
+                f"--resume: {out_dir} has no checkpoint.npz to resume from; run without --resume "
+                "to start (add --overwrite to replace what is there)"
+            )
         meta, arrays = read_checkpoint(ck_path)
         if meta.get("kind") != protocol.kind:
             raise InputError(f"{ck_path}: written by protocol {meta.get('kind')!r}, the scene is {protocol.kind!r}")
         diff = _config_diff(meta["config"], cfg, protocol.extendable)
         if diff:
-            raise InputError(f"{ck_path}: written by a different scene: " + "; ".join(diff)
-                             + ". Resume with the scene (and --set values) of the checkpoint, or start again with --overwrite")
+            raise InputError(
+                f"{ck_path}: written by a different scene: "
+                + "; ".join(diff)
+                + ". Resume with the scene (and --set values) of the checkpoint, or start again with --overwrite"
+            )
         protocol.step = int(meta["step"])
         protocol.restore(meta["protocol"], arrays, out_dir)
         layout = protocol.trajectory()
         table = StepsTable(out_dir / "steps.csv", protocol.columns, keep_rows=meta["rows"])
-        traj = TrajectoryFile(out_dir / "trajectory.h5", layout["radii"], layout["sides"], scene.to_toml(),
-                              extra=layout.get("extra"), keep_frames=meta["frames"])
+        traj = TrajectoryFile(
+            out_dir / "trajectory.h5",
+            layout["radii"],
+            layout["sides"],
+            scene.to_toml(),
+            extra=layout.get("extra"),
+            keep_frames=meta["frames"],
+        )
         log(f"resuming at step {protocol.step} from {ck_path}")
     else:
         protocol.start(out_dir)
@@ -252,21 +278,34 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
             log(f"estimated cost: {est['text']}")
         layout = protocol.trajectory()
         table = StepsTable(out_dir / "steps.csv", protocol.columns)
-        traj = TrajectoryFile(out_dir / "trajectory.h5", layout["radii"], layout["sides"], scene.to_toml(),
-                              extra=layout.get("extra"))
+        traj = TrajectoryFile(
+            out_dir / "trajectory.h5", layout["radii"], layout["sides"], scene.to_toml(), extra=layout.get("extra")
+        )
         table.append(protocol.rows())
         traj.append(protocol.step, **protocol.frame())
 
     def write_checkpoint():
         meta, arrays = protocol.checkpoint()
-        save_checkpoint(ck_path, dict(format=CHECKPOINT_FORMAT, kind=protocol.kind, config=cfg, step=protocol.step,
-                                      rows=table.n_rows, frames=traj.n_frames, protocol=meta), **arrays)
+        save_checkpoint(
+            ck_path,
+            dict(
+                format=CHECKPOINT_FORMAT,
+                kind=protocol.kind,
+                config=cfg,
+                step=protocol.step,
+                rows=table.n_rows,
+                frames=traj.n_frames,
+                protocol=meta,
+            ),
+            **arrays,
+        )
 
     if not resume:
         write_checkpoint()  # the preparation (annealing, jamming search) survives a kill from here on
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=protocol.total, initial=protocol.step, desc=protocol.kind, unit="step")
     try:
         while not protocol.done:
@@ -283,8 +322,10 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
             if bar is not None:
                 bar.update(protocol.step - before)
             if interrupt.requested and not done:
-                log(f"interrupted at step {protocol.step}: checkpoint written; continue with the same command "
-                    f"and --resume")
+                log(
+                    f"interrupted at step {protocol.step}: checkpoint written; continue with the same command "
+                    f"and --resume"
+                )
                 raise KeyboardInterrupt
     finally:
         if bar is not None:
@@ -316,8 +357,7 @@ def dry_run(protocol: Protocol, log=print) -> dict:
     return est
 
 
-def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, progress=True,
-               log=print) -> dict:
+def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, progress=True, log=print) -> dict:
     """One complete run per ``(rate, scene)`` into ``out_dir/rate_<rate>/``, and ``out_dir/index.json``
     listing them (the input of ``jamjax analyze out_dir``). Returns the combined summary."""
     out_dir = pathlib.Path(out_dir)
@@ -332,10 +372,15 @@ def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, 
         failed += [f"{sub}: sample {b}" for b in s["failed_samples"]]
     index = dict(protocol=scenes[0][1].kind, runs=runs)
     write_summary(out_dir / "index.json", index)
-    summary = dict(protocol=index["protocol"], runs=runs, failed_samples=failed,
-                   problems=[f"{r['dir']}: {p}" for r, s in zip(runs, summaries) for p in s["problems"]])
+    summary = dict(
+        protocol=index["protocol"],
+        runs=runs,
+        failed_samples=failed,
+        problems=[f"{r['dir']}: {p}" for r, s in zip(runs, summaries) for p in s["problems"]],
+    )
     if scenes[0][1].config["outputs"].get("plot", False):
         from protocols import analyze
+
         try:
             res = analyze.analyze(out_dir, n_boot=50)
             summary["figures"] = res.get("figures", [])

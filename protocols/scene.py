@@ -7,6 +7,7 @@ refused with a message naming ``section.key``. ``jamjax run SCENE`` takes a path
 bundled scene in ``protocols/scenes/``; ``--set section.key=value`` overrides single values (the
 value is parsed as TOML).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -18,8 +19,22 @@ from jamjax.errors import InputError
 from protocols import registry
 from protocols.schema import COMMON, Config, Field, Schema, dump_toml, merge_schema, validate
 
-__all__ = ["COMMON", "Config", "Field", "SCENES_DIR", "Scene", "Schema", "bundled_scenes", "dump_toml", "load",
-           "loads", "merge_schema", "parse_override", "resolve", "validate"]
+__all__ = [
+    "COMMON",
+    "Config",
+    "Field",
+    "SCENES_DIR",
+    "Scene",
+    "Schema",
+    "bundled_scenes",
+    "dump_toml",
+    "load",
+    "loads",
+    "merge_schema",
+    "parse_override",
+    "resolve",
+    "validate",
+]
 
 SCENES_DIR = pathlib.Path(__file__).parent / "scenes"
 

@@ -5,6 +5,7 @@ the sections every scene shares (``[scene]``, ``protocol.kind`` and the runner's
 ``[outputs]``). Old spellings in :data:`RENAMED` are still read, with a note that names the new
 one. This module imports no protocol (the registry does), so there is no import circle.
 """
+
 from __future__ import annotations
 
 import copy
@@ -80,8 +81,10 @@ COMMON: Schema = {
 
 # Old spellings still read (one release): a whole section, or one key moved to another section.
 RENAMED_SECTIONS = {"dem": "mechanics"}
-RENAMED_KEYS = {("protocol", "save_every"): ("outputs", "save_every"),
-                ("protocol", "checkpoint_every"): ("outputs", "checkpoint_every")}
+RENAMED_KEYS = {
+    ("protocol", "save_every"): ("outputs", "save_every"),
+    ("protocol", "checkpoint_every"): ("outputs", "checkpoint_every"),
+}
 
 
 class Config(dict):
@@ -106,19 +109,27 @@ def translate(raw: dict) -> tuple[dict, dict, list[str]]:
             target = raw.setdefault(new, {})
             for key, value in body.items():
                 if key in target:
-                    raise InputError(f"{old}.{key} and {new}.{key} are both set; [{old}] is the old name of [{new}]: keep one")
+                    raise InputError(
+                        f"{old}.{key} and {new}.{key} are both set; [{old}] is the old name of [{new}]: keep one"
+                    )
                 target[key] = value
                 spelling[(new, key)] = f"{old}.{key}"
-            notes.append(f"section [{old}] is now [{new}]; read as [{new}] (rename it: the old name goes in the next release)")
+            notes.append(
+                f"section [{old}] is now [{new}]; read as [{new}] (rename it: the old name goes in the next release)"
+            )
     for (osec, okey), (nsec, nkey) in RENAMED_KEYS.items():
         body = raw.get(osec)
         if isinstance(body, dict) and okey in body:
             target = raw.setdefault(nsec, {})
             if nkey in target:
-                raise InputError(f"{osec}.{okey} and {nsec}.{nkey} are both set; {osec}.{okey} is the old name: keep one")
+                raise InputError(
+                    f"{osec}.{okey} and {nsec}.{nkey} are both set; {osec}.{okey} is the old name: keep one"
+                )
             target[nkey] = body.pop(okey)
             spelling[(nsec, nkey)] = f"{osec}.{okey}"
-            notes.append(f"{osec}.{okey} is now {nsec}.{nkey}; read as {nsec}.{nkey} (the old name goes in the next release)")
+            notes.append(
+                f"{osec}.{okey} is now {nsec}.{nkey}; read as {nsec}.{nkey} (the old name goes in the next release)"
+            )
     return raw, spelling, notes
 
 
@@ -160,6 +171,7 @@ def validate(raw: dict, schema: Schema) -> Config:
 
 def dump_toml(config: dict) -> str:
     """Minimal TOML writer for validated scenes (tables of scalars and lists)."""
+
     def fmt(v):
         if isinstance(v, bool):
             return "true" if v else "false"
@@ -172,6 +184,7 @@ def dump_toml(config: dict) -> str:
         if v is None:
             return '""'
         return str(v)
+
     lines = []
     for sec, body in config.items():
         lines.append(f"[{sec}]")

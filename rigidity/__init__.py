@@ -3,21 +3,22 @@ and fits of the transition (rigidity.fits).
 
 NumPy arrays in, NumPy arrays out; no JAX. See docs/rigidity.md.
 """
+
 from ._checks import NotComputedError, RigidityError, box_matrix
 from .analysis import analyse, pebble_edges
 from .contacts import Contacts, find_pairs, minimum_image
 from .draw import draw_clusters, to_networkx
 from .fits import (
-                   FitError,
-                   LogisticFit,
-                   PowerLawFit,
-                   PowerLawMLE,
-                   collapse,
-                   detect_jumps,
-                   fit_logistic,
-                   fit_power_law,
-                   log_binned_histogram,
-                   power_law_mle,
+    FitError,
+    LogisticFit,
+    PowerLawFit,
+    PowerLawMLE,
+    collapse,
+    detect_jumps,
+    fit_logistic,
+    fit_power_law,
+    log_binned_histogram,
+    power_law_mle,
 )
 from .pebble import PebbleGame
 from .percolation import Percolation
@@ -26,10 +27,34 @@ from .readers import ReadError, Snapshot, read_edgelist, read_jamjax, read_lammp
 from .rigidlibrary_walk import RigidLibraryWalk
 
 __all__ = [
-    "Contacts", "FitError", "LogisticFit", "NotComputedError", "PebbleGame", "Percolation",
-    "PowerLawFit", "PowerLawMLE", "Rattlers", "ReadError", "RigidLibraryWalk", "RigidityError",
-    "Snapshot", "analyse", "box_matrix", "collapse", "detect_jumps", "draw_clusters", "find_pairs",
-    "fit_logistic", "fit_power_law", "log_binned_histogram", "minimum_image", "pebble_edges",
-    "power_law_mle", "read_edgelist", "read_jamjax", "read_lammps", "read_rigidlibrary",
+    "Contacts",
+    "FitError",
+    "LogisticFit",
+    "NotComputedError",
+    "PebbleGame",
+    "Percolation",
+    "PowerLawFit",
+    "PowerLawMLE",
+    "Rattlers",
+    "ReadError",
+    "RigidLibraryWalk",
+    "RigidityError",
+    "Snapshot",
+    "analyse",
+    "box_matrix",
+    "collapse",
+    "detect_jumps",
+    "draw_clusters",
+    "find_pairs",
+    "fit_logistic",
+    "fit_power_law",
+    "log_binned_histogram",
+    "minimum_image",
+    "pebble_edges",
+    "power_law_mle",
+    "read_edgelist",
+    "read_jamjax",
+    "read_lammps",
+    "read_rigidlibrary",
     "to_networkx",
 ]

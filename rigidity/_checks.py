@@ -1,4 +1,5 @@
 """Input checks shared by the analysis objects; messages name the value received."""
+
 import numpy as np
 
 

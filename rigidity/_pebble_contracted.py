@@ -19,6 +19,7 @@ no free pebble, so it scans active lists only; a probe that fails to join leaves
 free pebble, hence passive. Every scanned entry therefore pays for a change of state, and the
 boundary of a large component is not re-scanned at each detection.
 """
+
 import numpy as np
 from numba import njit
 
@@ -90,8 +91,7 @@ def _restate(out, cap, uf, active, nxt, prv, k, n, x):
 
 
 @njit(cache=True)
-def _search(root, out, cap, uf, active, k, n, nxt, prv, visit, stamp, blocked, bval, par, pslot,
-            queue):
+def _search(root, out, cap, uf, active, k, n, nxt, prv, visit, stamp, blocked, bval, par, pslot, queue):
     """Breadth-first search over roots from ``root`` for a free pebble, never entering roots
     marked ``visit == stamp`` or ``blocked == bval``. On success the path is reversed (``root``
     gains a free pebble) and -1 is returned; on failure the number of roots visited (in
@@ -170,20 +170,17 @@ def _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l):
 
 
 @njit(cache=True)
-def _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, par, pslot,
-            queue):
+def _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, par, pslot, queue):
     """Bring up to ``need`` free pebbles onto roots u and v; returns (gathered, stamp)."""
     while _n_free(out, cap, u) < cap[u] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
         stamp += 1
         visit[v] = stamp
-        if _search(u, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
-                   queue) >= 0:
+        if _search(u, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot, queue) >= 0:
             break
     while _n_free(out, cap, v) < cap[v] and _n_free(out, cap, u) + _n_free(out, cap, v) < need:
         stamp += 1
         visit[u] = stamp
-        if _search(v, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot,
-                   queue) >= 0:
+        if _search(v, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, 1, par, pslot, queue) >= 0:
             break
     return _n_free(out, cap, u) + _n_free(out, cap, v), stamp
 
@@ -218,8 +215,7 @@ def _reach(u, v, rnd, out, cap, uf, inv, buf):
 
 
 @njit(cache=True)
-def _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad, par, pslot,
-          queue, buf, snap):
+def _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad, par, pslot, queue, buf, snap):
     """Lee & Streinu's reverse growth of the closed set ``buf[:nb]``: a root w pointing into it
     joins iff no free pebble is reachable from w outside it. Active in-lists only (an owner with
     a free pebble cannot join); each list is copied first, as a probe moves its owner to the
@@ -242,8 +238,7 @@ def _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad,
                 bad[w] = rnd
                 continue
             stamp += 1
-            nq = _search(w, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, rnd, par,
-                         pslot, queue)
+            nq = _search(w, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, rnd, par, pslot, queue)
             if nq < 0:
                 bad[w] = rnd
             else:
@@ -375,8 +370,7 @@ def pebble_game(n, k, l, eu, ev):
         v = _find(uf, ev[e])
         if u == v:
             continue  # both ends in one body: redundant
-        got, stamp = _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp,
-                             noblock, par, pslot, queue)
+        got, stamp = _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, par, pslot, queue)
         if got < need:  # redundant: Reach(u, v) holds only the l pebbles on u and v
             rnd += 1
             nb, found = _reach(u, v, rnd, out, cap, uf, inv, buf)
@@ -418,8 +412,9 @@ def pebble_game(n, k, l, eu, ev):
             v = _find(uf, y)
             if u == v:
                 continue
-            got, stamp = _gather(u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp,
-                                 noblock, par, pslot, queue)
+            got, stamp = _gather(
+                u, v, need, out, cap, uf, active, k, n, nxt, prv, visit, stamp, noblock, par, pslot, queue
+            )
             if got >= need:
                 continue
             rnd += 1
@@ -427,8 +422,9 @@ def pebble_game(n, k, l, eu, ev):
             if found:
                 anomalies += 1
                 continue
-            nb, stamp = _grow(nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad,
-                              par, pslot, queue, buf, snap)
+            nb, stamp = _grow(
+                nb, rnd, out, cap, uf, active, k, n, nxt, prv, visit, stamp, inv, bad, par, pslot, queue, buf, snap
+            )
             _merge(buf, nb, out, cap, uf, size, body, active, nxt, prv, k, n, l)
     root = np.empty(n, dtype=np.int64)
     for i in range(n):

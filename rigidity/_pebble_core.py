@@ -4,6 +4,7 @@ State: ``out[v, s]`` for the ``k`` pebbles of node ``v``: ``-1`` is a free pebbl
 pebble covers the edge directed ``v -> out[v, s]``. Components (maximal tight subgraphs) are kept
 as per-node lists of component ids (one id at most per node when ``l <= k``).
 """
+
 import numpy as np
 from numba import njit
 

@@ -1,4 +1,5 @@
 """One-call analysis of a snapshot: contacts, rattlers, pebble game, wrapping."""
+
 import numpy as np
 
 from ._checks import RigidityError
@@ -58,8 +59,14 @@ def analyse(snap, k=2, l=2, mu=None, rattlers=None, contact_tol=1e-11, wrapping=
     if wrapping:
         if snap.box is None or branch is None:
             raise RigidityError("the wrapping test needs the cell and branch vectors")
-        pc = Percolation().compute(e, np.asarray(branch)[keep], snap.box, g.clusters, n,
-                                   edge_cluster=None if l <= k else g.edge_cluster[:len(e)])
+        pc = Percolation().compute(
+            e,
+            np.asarray(branch)[keep],
+            snap.box,
+            g.clusters,
+            n,
+            edge_cluster=None if l <= k else g.edge_cluster[: len(e)],
+        )
         summary.update(n_wrapping=int(pc.wraps.sum()), p_inf=float(pc.p_inf))
         objects["percolation"] = pc
     summary["_objects"] = objects

@@ -1,4 +1,5 @@
 """Contact networks of disks in a (tilted) periodic cell."""
+
 import numpy as np
 from numba import njit
 

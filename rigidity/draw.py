@@ -1,12 +1,24 @@
 """Pictures of rigid clusters (the paper's Fig. 1 look) and a networkx export."""
+
 import numpy as np
 
 from ._checks import array
 from ._checks import edges as _edges
 
 
-def draw_clusters(ax, positions, radii, pairs, node_cluster, rattler=None, box=None,
-                  branch=None, cmap="tab20", line_color="k", line_width=0.6):
+def draw_clusters(
+    ax,
+    positions,
+    radii,
+    pairs,
+    node_cluster,
+    rattler=None,
+    box=None,
+    branch=None,
+    cmap="tab20",
+    line_color="k",
+    line_width=0.6,
+):
     """Draw disks coloured by rigid cluster (one colour per cluster, floppy white, rattlers
     grey) and contacts as lines from each centre along its branch vector.
 
@@ -29,8 +41,7 @@ def draw_clusters(ax, positions, radii, pairs, node_cluster, rattler=None, box=N
     has = lab >= 0
     face[has] = colours(lab[has] % colours.N)
     face[rat] = (0.6, 0.6, 0.6, 1.0)
-    disks = PatchCollection([Circle(xy, rr) for xy, rr in zip(x, r)], facecolors=face,
-                            edgecolors="0.3", linewidths=0.3)
+    disks = PatchCollection([Circle(xy, rr) for xy, rr in zip(x, r)], facecolors=face, edgecolors="0.3", linewidths=0.3)
     ax.add_collection(disks)
     b = x[p[:, 1]] - x[p[:, 0]] if branch is None else array("branch", branch, (len(p), 2))
     segs = np.stack([x[p[:, 0]], x[p[:, 0]] + b], axis=1)
@@ -38,12 +49,17 @@ def draw_clusters(ax, positions, radii, pairs, node_cluster, rattler=None, box=N
     from matplotlib.patches import Patch
 
     sizes = np.bincount(lab[has]) if has.any() else np.zeros(0, int)
-    handles = [Patch(facecolor=colours(c % colours.N), edgecolor="0.3",
-                     label=f"rigid cluster {c} ({sizes[c]} disks)") for c in np.argsort(-sizes)[:4] if sizes[c]]
+    handles = [
+        Patch(facecolor=colours(c % colours.N), edgecolor="0.3", label=f"rigid cluster {c} ({sizes[c]} disks)")
+        for c in np.argsort(-sizes)[:4]
+        if sizes[c]
+    ]
     if len(sizes) > 4:
         handles.append(Patch(facecolor="none", edgecolor="none", label=f"... {int((sizes > 0).sum())} clusters"))
-    handles += [Patch(facecolor="white", edgecolor="0.3", label="floppy"),
-                Patch(facecolor=(0.6, 0.6, 0.6), edgecolor="0.3", label="rattler")]
+    handles += [
+        Patch(facecolor="white", edgecolor="0.3", label="floppy"),
+        Patch(facecolor=(0.6, 0.6, 0.6), edgecolor="0.3", label="rattler"),
+    ]
     ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     if box is not None:
         bx = np.asarray(box, dtype=float)
@@ -54,8 +70,7 @@ def draw_clusters(ax, positions, radii, pairs, node_cluster, rattler=None, box=N
     return ax
 
 
-def to_networkx(n_nodes, pairs, multiplicity=None, node_cluster=None, edge_cluster=None,
-                redundant=None, rattler=None):
+def to_networkx(n_nodes, pairs, multiplicity=None, node_cluster=None, edge_cluster=None, redundant=None, rattler=None):
     """A ``networkx.MultiGraph`` with one edge per copy; node attributes ``cluster``, ``rattler``;
     edge attributes ``cluster`` and ``redundant`` (copies beyond the independent ones)."""
     import networkx as nx

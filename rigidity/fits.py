@@ -13,6 +13,7 @@ NumPy/SciPy only. Everything takes plain arrays and returns frozen records with 
 
 Data that cannot constrain a fit raise :class:`FitError` with the reason, never a silent value.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -45,6 +46,7 @@ def _vector(name, value, n=None):
 class _Record:
     def to_dict(self) -> dict:
         """JSON-ready dict (NaN becomes None, arrays become lists)."""
+
         def clean(v):
             if isinstance(v, np.ndarray):
                 return [clean(u) for u in v.tolist()]
@@ -57,10 +59,12 @@ class _Record:
             if isinstance(v, _Record):
                 return v.to_dict()
             return v
+
         return {f.name: clean(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
 # ---------------------------------------------------------------- logistic fit
+
 
 def logistic(x, z_c, w):
     """f(x) = 1 / (1 + exp(-(x - z_c) / w)), elementwise."""
@@ -78,6 +82,7 @@ class LogisticFit(_Record):
     variance) or "bootstrap" (standard deviation over resamplings of whole groups); rms: root mean square residual;
     n_groups, n_boot, n_boot_failed: bootstrap bookkeeping (0 without bootstrap).
     """
+
     z_c: float
     w: float
     z_c_err: float
@@ -140,29 +145,37 @@ def _fit_once(x, y, p0=None):
     if best is None:
         order = np.argsort(x, kind="stable")
         high = y[order] >= 0.5 * (y.min() + y.max())
-        if np.all(high[np.argmax(high):]):  # every low point at smaller x than every high one
+        if np.all(high[np.argmax(high) :]):  # every low point at smaller x than every high one
             k = np.argmax(high)
-            raise FitError(f"y steps from {y[order][k - 1]:.3g} to {y[order][k]:.3g} between x = "
-                           f"{x[order][k - 1]:.4g} and {x[order][k]:.4g} with no point in between: the "
-                           "transition is sharper than the x sampling and W is not constrained; "
-                           "treat it as a jump (detect_jumps)")
-        raise FitError(f"logistic fit did not converge on {len(x)} points (start Z_c = {z0:.4g}, "
-                       f"W = {w0:.4g}); check that y rises from ~0 to ~1 across the x range")
+            raise FitError(
+                f"y steps from {y[order][k - 1]:.3g} to {y[order][k]:.3g} between x = "
+                f"{x[order][k - 1]:.4g} and {x[order][k]:.4g} with no point in between: the "
+                "transition is sharper than the x sampling and W is not constrained; "
+                "treat it as a jump (detect_jumps)"
+            )
+        raise FitError(
+            f"logistic fit did not converge on {len(x)} points (start Z_c = {z0:.4g}, "
+            f"W = {w0:.4g}); check that y rises from ~0 to ~1 across the x range"
+        )
     (z_c, w), cov, sse = best
     if w <= 0:
-        raise FitError(f"logistic fit gave W = {w:.3g} <= 0: y decreases with x; "
-                       "the fit expects y rising from 0 to 1")
+        raise FitError(f"logistic fit gave W = {w:.3g} <= 0: y decreases with x; the fit expects y rising from 0 to 1")
     if not (x.min() <= z_c <= x.max()):
-        raise FitError(f"fitted Z_c = {z_c:.4g} lies outside the sampled x range "
-                       f"[{x.min():.4g}, {x.max():.4g}]; sample x across the transition")
+        raise FitError(
+            f"fitted Z_c = {z_c:.4g} lies outside the sampled x range "
+            f"[{x.min():.4g}, {x.max():.4g}]; sample x across the transition"
+        )
     inside = int(np.sum(np.abs(x - z_c) <= 3 * w))
     if inside < 3:
-        raise FitError(f"only {inside} points lie within 3 W of Z_c = {z_c:.4g} (W = {w:.3g}): the "
-                       "transition is sharper than the x sampling and W is not constrained; "
-                       "treat it as a jump (detect_jumps)")
+        raise FitError(
+            f"only {inside} points lie within 3 W of Z_c = {z_c:.4g} (W = {w:.3g}): the "
+            "transition is sharper than the x sampling and W is not constrained; "
+            "treat it as a jump (detect_jumps)"
+        )
     if not np.all(np.isfinite(cov)) or cov[0, 0] <= 0 or cov[1, 1] <= 0:
-        raise FitError(f"logistic fit on {len(x)} points has no finite covariance; "
-                       "W and Z_c are not constrained by these data")
+        raise FitError(
+            f"logistic fit on {len(x)} points has no finite covariance; W and Z_c are not constrained by these data"
+        )
     return float(z_c), float(w), np.asarray(cov), math.sqrt(sse / len(x))
 
 
@@ -200,12 +213,13 @@ def fit_logistic(x, y, groups=None, n_boot=0, seed=0, errors="sandwich") -> Logi
     if np.ptp(x) == 0:
         raise FitError(f"all {len(x)} x values equal {x[0]:.6g}; the fit needs x across the transition")
     if np.ptp(y) == 0:
-        raise FitError(f"all {len(y)} y values equal {y[0]:.6g}; no transition to fit "
-                       "(sample x on both sides of it)")
+        raise FitError(f"all {len(y)} y values equal {y[0]:.6g}; no transition to fit (sample x on both sides of it)")
     half = x <= np.median(x)
     if 0 < half.sum() < len(x) and y[half].mean() > y[~half].mean():
-        raise FitError(f"y decreases with x (mean {y[half].mean():.3g} below the median x, "
-                       f"{y[~half].mean():.3g} above): the fit expects y rising from 0 to 1")
+        raise FitError(
+            f"y decreases with x (mean {y[half].mean():.3g} below the median x, "
+            f"{y[~half].mean():.3g} above): the fit expects y rising from 0 to 1"
+        )
     z_c, w, cov, rms = _fit_once(x, y)
     if not n_boot:
         if errors == "sandwich":
@@ -234,12 +248,25 @@ def fit_logistic(x, y, groups=None, n_boot=0, seed=0, errors="sandwich") -> Logi
         except FitError:
             failed += 1
     if len(reps) < max(10, 0.9 * n_boot):
-        raise FitError(f"{failed} of {n_boot} bootstrap refits failed; the groups do not each "
-                       "constrain the transition: use n_boot=0 (sandwich uncertainties)")
+        raise FitError(
+            f"{failed} of {n_boot} bootstrap refits failed; the groups do not each "
+            "constrain the transition: use n_boot=0 (sandwich uncertainties)"
+        )
     reps = np.array(reps)
     bcov = np.cov(reps.T)
-    return LogisticFit(z_c, w, float(np.sqrt(bcov[0, 0])), float(np.sqrt(bcov[1, 1])), bcov, len(x),
-                       "bootstrap", rms, len(labels), int(n_boot), failed)
+    return LogisticFit(
+        z_c,
+        w,
+        float(np.sqrt(bcov[0, 0])),
+        float(np.sqrt(bcov[1, 1])),
+        bcov,
+        len(x),
+        "bootstrap",
+        rms,
+        len(labels),
+        int(n_boot),
+        failed,
+    )
 
 
 def collapse(x, z_c, w):
@@ -251,6 +278,7 @@ def collapse(x, z_c, w):
 
 # ---------------------------------------------------------------- W(gdot)
 
+
 @dataclasses.dataclass(frozen=True)
 class PowerLawFit(_Record):
     """W = a rate^beta fitted as log W = log a + beta log rate.
@@ -260,6 +288,7 @@ class PowerLawFit(_Record):
     uncertainties weighted the fit (then the errors are propagated from them, absolute);
     chi2_dof: reduced chi-square (NaN with two rates); note: a sentence on what the errors mean.
     """
+
     a: float
     beta: float
     a_err: float
@@ -304,8 +333,16 @@ def fit_power_law(rate, w, w_err=None) -> PowerLawFit:
     a = math.exp(log_a)
     m = len(r)
     if m == 2:
-        return PowerLawFit(a, float(beta), math.nan, math.nan, 2, w_err is not None, math.nan,
-                           "two rates: the exponent is the slope through both points; no uncertainty estimate")
+        return PowerLawFit(
+            a,
+            float(beta),
+            math.nan,
+            math.nan,
+            2,
+            w_err is not None,
+            math.nan,
+            "two rates: the exponent is the slope through both points; no uncertainty estimate",
+        )
     cov = np.linalg.inv(A.T @ A)
     chi2 = float(np.sum((A @ coef - b) ** 2))
     chi2_dof = chi2 / (m - 2)
@@ -314,11 +351,13 @@ def fit_power_law(rate, w, w_err=None) -> PowerLawFit:
         note = "errors from the scatter about the line (m - 2 degrees of freedom)"
     else:
         note = "errors propagated from the W uncertainties (absolute); compare chi2_dof with 1"
-    return PowerLawFit(a, float(beta), a * math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1]), m,
-                       w_err is not None, chi2_dof, note)
+    return PowerLawFit(
+        a, float(beta), a * math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1]), m, w_err is not None, chi2_dof, note
+    )
 
 
 # ---------------------------------------------------------------- cluster sizes
+
 
 def cluster_sizes(labels) -> np.ndarray:
     """Sizes (C,) of the clusters of one frame from per-particle labels (N,), -1 = in none."""
@@ -339,6 +378,7 @@ class Histogram(_Record):
     density: (B,) counts / (width * total), width = integers in the bin, so density estimates
     P(s) (sum over all s = 1); n: total clusters counted.
     """
+
     edges: np.ndarray
     centers: np.ndarray
     counts: np.ndarray
@@ -373,6 +413,7 @@ class PowerLawMLE(_Record):
     alpha, alpha_err (standard error), n (sizes >= s_min used), s_min, method ("approx":
     Clauset, Shalizi & Newman 2009 eq. 3.7; "exact": the zeta-normalised likelihood maximised).
     """
+
     alpha: float
     alpha_err: float
     n: int
@@ -419,7 +460,7 @@ def power_law_mle(sizes, s_min, method="approx") -> PowerLawMLE:
     if a > 19.9 or a < 1.0 + 1e-5:
         raise FitError(f"exact power-law MLE ran to the bound alpha = {a:.3g}; the sizes are not a power law")
     h = 1e-4 * a
-    curv = (nll(a + h) - 2 * nll(a) + nll(a - h)) / h ** 2
+    curv = (nll(a + h) - 2 * nll(a) + nll(a - h)) / h**2
     return PowerLawMLE(a, 1.0 / math.sqrt(curv), n, s_min, "exact")
 
 
@@ -429,12 +470,10 @@ def window_masks(x, z_c, half_width) -> dict[str, np.ndarray]:
     x = _vector("x", x)
     if not half_width > 0:
         raise FitError(f"half_width = {half_width!r}; need > 0")
-    return {"before": x < z_c - half_width, "across": np.abs(x - z_c) <= half_width,
-            "after": x > z_c + half_width}
+    return {"before": x < z_c - half_width, "across": np.abs(x - z_c) <= half_width, "after": x > z_c + half_width}
 
 
-def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_decade=5,
-                         giant=None) -> dict:
+def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_decade=5, giant=None) -> dict:
     """Cluster sizes pooled over frames in the three windows of x.
 
     frame_sizes: list of F arrays of cluster sizes (one per frame); x: (F,) control variable
@@ -446,12 +485,15 @@ def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_deca
     """
     x = _vector("x", x, len(frame_sizes))
     masks = window_masks(x, z_c, half_width)
-    out = {"z_c": float(z_c), "half_width": float(half_width), "s_min": int(s_min),
-           "giant": None if giant is None else float(giant)}
+    out = {
+        "z_c": float(z_c),
+        "half_width": float(half_width),
+        "s_min": int(s_min),
+        "giant": None if giant is None else float(giant),
+    }
     for name in WINDOWS:
         idx = np.flatnonzero(masks[name])
-        pooled = (np.concatenate([np.asarray(frame_sizes[i], np.float64) for i in idx])
-                  if idx.size else np.zeros(0))
+        pooled = np.concatenate([np.asarray(frame_sizes[i], np.float64) for i in idx]) if idx.size else np.zeros(0)
         big = pooled > giant if giant is not None else np.zeros(pooled.shape, bool)
         entry = {"n_frames": int(idx.size), "n_clusters": int(pooled.size), "n_giant": int(big.sum())}
         try:
@@ -470,6 +512,7 @@ def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_deca
 
 # ---------------------------------------------------------------- jumps
 
+
 @dataclasses.dataclass(frozen=True)
 class Jump(_Record):
     """The largest rise of y between consecutive saved steps of one sample.
@@ -478,6 +521,7 @@ class Jump(_Record):
     x_before, x_after: the control variable at both steps; y_before, y_after;
     discontinuous: jump >= the detector's threshold.
     """
+
     sample: int
     step: int
     jump: float
@@ -508,6 +552,16 @@ def detect_jumps(sample, step, x, y, threshold=0.5) -> list[Jump]:
         dy = np.diff(y[i])
         k = int(np.argmax(dy))
         a, c = i[k], i[k + 1]
-        out.append(Jump(int(b), int(stp[c]), float(dy[k]), float(x[a]), float(x[c]), float(y[a]),
-                        float(y[c]), bool(dy[k] >= threshold)))
+        out.append(
+            Jump(
+                int(b),
+                int(stp[c]),
+                float(dy[k]),
+                float(x[a]),
+                float(x[c]),
+                float(y[a]),
+                float(y[c]),
+                bool(dy[k] >= threshold),
+            )
+        )
     return out

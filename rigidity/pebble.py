@@ -1,4 +1,5 @@
 """The (k, l) pebble game with rigid-cluster (component) detection."""
+
 import numpy as np
 
 from . import _pebble_contracted as contracted
@@ -113,8 +114,7 @@ class PebbleGame(Computed):
         self.cluster_sizes = np.sort(sizes)[::-1].astype(np.int64) if nc else np.zeros(0, np.int64)
         inside = ecl >= 0
         self.cluster_bonds = np.bincount(ecl[inside], minlength=nc).astype(np.int64)
-        self.cluster_redundant = np.bincount(ecl[inside], weights=~ind[inside],
-                                             minlength=nc).astype(np.int64)
+        self.cluster_redundant = np.bincount(ecl[inside], weights=~ind[inside], minlength=nc).astype(np.int64)
         self.overconstrained = self.cluster_redundant > 0
         nodecl = np.full(n, nc, dtype=np.int64)
         np.minimum.at(nodecl, nodes, node_lab)  # smallest label = largest cluster
@@ -128,11 +128,18 @@ class PebbleGame(Computed):
     def summary(self):
         """Dict of the counts, JSON-ready (cluster sizes in nodes, descending)."""
         self._need()
-        return dict(n_nodes=self.n_nodes, n_edges=self.n_edges, k=self.k, l=self.l,
-                    n_independent=self.n_independent, n_redundant=self.n_redundant,
-                    n_free=self.n_free, n_clusters=self.n_clusters,
-                    largest_cluster=self.largest_cluster,
-                    cluster_sizes=[int(s) for s in self.cluster_sizes])
+        return dict(
+            n_nodes=self.n_nodes,
+            n_edges=self.n_edges,
+            k=self.k,
+            l=self.l,
+            n_independent=self.n_independent,
+            n_redundant=self.n_redundant,
+            n_free=self.n_free,
+            n_clusters=self.n_clusters,
+            largest_cluster=self.largest_cluster,
+            cluster_sizes=[int(s) for s in self.cluster_sizes],
+        )
 
     def __getattr__(self, name):
         if not name.startswith("_") and name in _RESULTS:
@@ -158,8 +165,7 @@ def _reference(n, k, l, eu, ev, perm):
     np.cumsum(deg, out=start[1:])
     order = np.argsort(np.concatenate([eu, ev]), kind="stable")
     adj = np.concatenate([ev, eu])[order].astype(np.int64)
-    ind_p, clist, cstart, ccount, _, anomalies = core.pebble_game(
-        n, k, l, eu[perm], ev[perm], start, adj)
+    ind_p, clist, cstart, ccount, _, anomalies = core.pebble_game(n, k, l, eu[perm], ev[perm], start, adj)
     ecomp = core.edge_components(eu, ev, clist, cstart, ccount)
     nodes = np.repeat(np.arange(n), ccount)
     offset = np.arange(len(nodes)) - np.repeat(np.cumsum(ccount) - ccount, ccount)
@@ -167,6 +173,21 @@ def _reference(n, k, l, eu, ev, perm):
     return ind_p, nodes, comps, ecomp, anomalies
 
 
-_RESULTS = {"n_nodes", "n_edges", "independent", "redundant", "n_independent", "n_redundant",
-            "n_free", "edge_cluster", "node_cluster", "clusters", "cluster_sizes", "cluster_bonds",
-            "cluster_redundant", "overconstrained", "n_clusters", "largest_cluster"}
+_RESULTS = {
+    "n_nodes",
+    "n_edges",
+    "independent",
+    "redundant",
+    "n_independent",
+    "n_redundant",
+    "n_free",
+    "edge_cluster",
+    "node_cluster",
+    "clusters",
+    "cluster_sizes",
+    "cluster_bonds",
+    "cluster_redundant",
+    "overconstrained",
+    "n_clusters",
+    "largest_cluster",
+}

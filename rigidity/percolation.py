@@ -1,4 +1,5 @@
 """Wrapping (percolation) test of rigid clusters in a periodic, possibly tilted cell."""
+
 import numpy as np
 from numba import njit
 
@@ -64,10 +65,11 @@ class Percolation(Computed):
             w = np.zeros((0, 2), np.int64)
             wc = np.zeros(0, np.int64)
         else:
-            ids, inv_ = np.unique(np.concatenate([e[sel, 0] * max(nc, 1) + ec[sel],
-                                                  e[sel, 1] * max(nc, 1) + ec[sel]]),
-                                  return_inverse=True)
-            va, vb = inv_[:len(sel)], inv_[len(sel):]
+            ids, inv_ = np.unique(
+                np.concatenate([e[sel, 0] * max(nc, 1) + ec[sel], e[sel, 1] * max(nc, 1) + ec[sel]]),
+                return_inverse=True,
+            )
+            va, vb = inv_[: len(sel)], inv_[len(sel) :]
             keep = np.isin(key, ids)
             roots = np.searchsorted(ids, key[keep])  # cluster by cluster, in node order
             pos = _unwrap(len(ids), va, vb, br[sel], roots)

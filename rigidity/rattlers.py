@@ -1,4 +1,5 @@
 """Recursive rattler removal and the contact numbers Z, Z_NR, n_m, Z_mu."""
+
 import numpy as np
 
 from ._checks import Computed, NotComputedError, RigidityError, array

@@ -3,6 +3,7 @@
 Every reader returns a :class:`Snapshot`. Malformed files raise :class:`ReadError`, whose message
 names the file and line.
 """
+
 import dataclasses
 import os
 from pathlib import Path
@@ -147,8 +148,7 @@ def _lammps_frames(path):
             except ValueError:
                 raise _err(path, i + 2 + k, f"row {row[:60]!r} is not all numbers") from None
             if len(vals) != len(cols) - 2:
-                raise _err(path, i + 2 + k, f"row has {len(vals)} values; the header names "
-                                            f"{len(cols) - 2} columns")
+                raise _err(path, i + 2 + k, f"row has {len(vals)} values; the header names {len(cols) - 2} columns")
             rows.append(vals)
         frame["data"] = np.array(rows, dtype=np.float64).reshape(count, len(cols) - 2)
         frame["data_line"] = i + 2
@@ -309,8 +309,13 @@ def read_rigidlibrary(path, snap=None):
         bad = int(np.flatnonzero((c[:, :2] < 0).any(1) | (c[:, :2] != pairs).any(1))[0])
         raise _err(p, bad + 1, f"particle indices {c[bad, :2].tolist()} are not non-negative integers")
     folder = p.parent
-    out = Snapshot(n_particles=int(pairs.max()) + 1 if len(pairs) else 0, pairs=pairs,
-                   mobilized=c[:, 4] > 0, f_n=c[:, 5], f_t=c[:, 6] + c[:, 7])
+    out = Snapshot(
+        n_particles=int(pairs.max()) + 1 if len(pairs) else 0,
+        pairs=pairs,
+        mobilized=c[:, 4] > 0,
+        f_n=c[:, 5],
+        f_t=c[:, 6] + c[:, 7],
+    )
     pv = folder / f"PosVel{snap}.dat"
     if snap is not None and pv.exists():
         d = _table(pv, 7)
@@ -327,7 +332,7 @@ def read_rigidlibrary(path, snap=None):
     side = _parameter(folder / "Parameters_final.dat", "boxVec1x")
     if side is not None and out.positions is not None:
         dr = out.positions[pairs[:, 1]] - out.positions[pairs[:, 0]]
-        reach = (out.radii[pairs].sum(1) if out.radii is not None else 2.0)
+        reach = out.radii[pairs].sum(1) if out.radii is not None else 2.0
         d = dr - c[:, 2:4] * np.reshape(reach, (-1, 1))  # lattice vectors (+ overlaps)
         ny = np.rint(d[:, 1] / side)
         cross = ny != 0

@@ -36,6 +36,7 @@ The rule, for a (k, l) game:
    instead (the duplicate). Either way the walk adds one entry (its rigid-node count); RigidLibrary
    counts entries.
 """
+
 import numpy as np
 
 from ._checks import Computed, NotComputedError, RigidityError
@@ -68,6 +69,7 @@ class RigidLibraryWalk(Computed):
     # --- pebble arrangement: P[v, s] = -1 (free) or the node the pebble's bond leads to ---
     def _search(self, P, root, seen, path, marked=None, rigid=None):
         """Depth-first pebble search from root (recursive order, explicit stack)."""
+
         def enter(v):
             seen[v] = True
             path[v] = -1
@@ -244,6 +246,17 @@ class RigidLibraryWalk(Computed):
         raise AttributeError(name)
 
 
-_RESULTS = {"n_edges", "n_independent", "n_redundant", "n_free", "n_entries", "entry_sizes",
-            "entry_labels", "entry_start", "duplicates", "n_distinct", "clusters",
-            "largest_entry"}
+_RESULTS = {
+    "n_edges",
+    "n_independent",
+    "n_redundant",
+    "n_free",
+    "n_entries",
+    "entry_sizes",
+    "entry_labels",
+    "entry_start",
+    "duplicates",
+    "n_distinct",
+    "clusters",
+    "largest_entry",
+}

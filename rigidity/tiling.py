@@ -7,6 +7,7 @@ The tiled cell is ``B diag(kx, ky)``: the base cell's lattice, coarsened, so the
 ``kx == ky``. Node ``i`` of tile ``t`` is ``t n + i``; edge ``e`` of tile ``t`` is row ``t M + e``,
 so any per-edge array (branch, mobilized) tiles with ``np.tile(a, (kx ky, ...))``.
 """
+
 import numpy as np
 
 from ._checks import RigidityError, array
@@ -26,8 +27,9 @@ def image_shifts(pairs, branch, positions, box):
     s = np.linalg.solve(b, d.T).T
     n = np.rint(s)
     if n.size and np.abs(s - n).max() > 1e-6:
-        raise RigidityError(f"branch vectors are not cell images of the separations "
-                            f"(off by {np.abs(s - n).max():.3g} cells)")
+        raise RigidityError(
+            f"branch vectors are not cell images of the separations (off by {np.abs(s - n).max():.3g} cells)"
+        )
     return n.astype(np.int64)
 
 

@@ -1,4 +1,5 @@
 """Test configuration: float64 on (importing jamjax does it), Agg backend for figures."""
+
 import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")

@@ -3,6 +3,7 @@
 ``python tests/fake_protocol.py OUT STEPS [--resume] [--sleep S]`` runs it the way the CLI runs a
 scene (exit 130 on an interrupt), for the signal tests.
 """
+
 from __future__ import annotations
 
 import sys
@@ -16,8 +17,12 @@ from protocols.schema import COMMON, Field, merge_schema, validate
 
 SCHEMA = {
     "system": {"samples": Field(int, 2, lo=1), "seed": Field(int, 0, lo=0)},
-    "protocol": {"kind": Field(str, "fake"), "steps": Field(int, 10, lo=0), "sleep": Field(float, 0.0, lo=0.0),
-                 "fail_sample": Field(int, -1, lo=-1)},
+    "protocol": {
+        "kind": Field(str, "fake"),
+        "steps": Field(int, 10, lo=0),
+        "sleep": Field(float, 0.0, lo=0.0),
+        "fail_sample": Field(int, -1, lo=-1),
+    },
 }
 
 
@@ -79,8 +84,11 @@ if __name__ == "__main__":
     out, steps = sys.argv[1], int(sys.argv[2])
     sleep = float(sys.argv[sys.argv.index("--sleep") + 1]) if "--sleep" in sys.argv else 0.0
     try:
-        runner.run(Fake(scene(protocol__steps=steps, protocol__sleep=sleep), log=print), out,
-                   resume="--resume" in sys.argv, progress=False)
+        runner.run(
+            Fake(scene(protocol__steps=steps, protocol__sleep=sleep), log=print),
+            out,
+            resume="--resume" in sys.argv,
+            progress=False,
+        )
     except KeyboardInterrupt:
         sys.exit(130)
-

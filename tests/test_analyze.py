@@ -1,4 +1,5 @@
 """``jamjax analyze DIR`` on synthetic run directories built from known Z_c, W(rate), alpha, jumps."""
+
 import json
 
 import h5py
@@ -10,13 +11,49 @@ from protocols import cli
 from protocols.outputs import StepsTable
 from rigidity import fits
 
-FRICTIONAL = ["sample", "step", "strain", "z_nr", "z_mu", "n_mobilized", "n_rattlers", "largest_cluster",
-              "largest_cluster_fraction", "largest_cluster_fraction_nr", "n_clusters", "p_inf", "pressure",
-              "shear_stress", "mean_contact_force", "mean_net_force", "max_net_force"]
-AQS = ["sample", "step", "strain", "z_nr", "pressure", "shear_stress", "jammed", "largest_cluster",
-       "largest_cluster_fraction", "n_clusters", "p_inf"]
-RIGIDITY = ["z_nr", "z_mu", "n_mobilized", "n_rattlers", "largest_cluster", "largest_cluster_fraction",
-            "largest_cluster_fraction_nr", "n_clusters", "p_inf"]
+FRICTIONAL = [
+    "sample",
+    "step",
+    "strain",
+    "z_nr",
+    "z_mu",
+    "n_mobilized",
+    "n_rattlers",
+    "largest_cluster",
+    "largest_cluster_fraction",
+    "largest_cluster_fraction_nr",
+    "n_clusters",
+    "p_inf",
+    "pressure",
+    "shear_stress",
+    "mean_contact_force",
+    "mean_net_force",
+    "max_net_force",
+]
+AQS = [
+    "sample",
+    "step",
+    "strain",
+    "z_nr",
+    "pressure",
+    "shear_stress",
+    "jammed",
+    "largest_cluster",
+    "largest_cluster_fraction",
+    "n_clusters",
+    "p_inf",
+]
+RIGIDITY = [
+    "z_nr",
+    "z_mu",
+    "n_mobilized",
+    "n_rattlers",
+    "largest_cluster",
+    "largest_cluster_fraction",
+    "largest_cluster_fraction_nr",
+    "n_clusters",
+    "p_inf",
+]
 N = 1000
 ALPHA, S_CAP = 2.5, 200
 
@@ -42,13 +79,12 @@ def frame_labels(rng, y):
     for s in power_law_sizes(rng, free):
         if start + s > N - free // 2:
             break
-        lab[start:start + s] = c
+        lab[start : start + s] = c
         start, c = start + s, c + 1
     return rng.permutation(lab)
 
 
-def finite_rate_run(d, rng, z_c=2.99, w=0.05, rate=1e-3, n_samples=12, n_steps=40, labels=True,
-                    x_centre=None):
+def finite_rate_run(d, rng, z_c=2.99, w=0.05, rate=1e-3, n_samples=12, n_steps=40, labels=True, x_centre=None):
     """A finite-rate run: Z_mu rising with strain, y = Binomial(N, logistic)/N (unbiased, in [0, 1]),
     every 5th step not analysed (NaN), trajectory.h5 with cluster_label on every 2nd step."""
     d.mkdir(parents=True, exist_ok=True)
@@ -61,12 +97,26 @@ def finite_rate_run(d, rng, z_c=2.99, w=0.05, rate=1e-3, n_samples=12, n_steps=4
         x = np.linspace(xc - 0.6, xc + 0.6, n_steps) + rng.normal(0, 0.02, n_steps)
         for t in range(n_steps):
             y = rng.binomial(N, fits.logistic(x[t], z_c, w)) / N
-            r = dict(sample=b, step=t, strain=1e-4 * t, z_nr=x[t] + 0.3, z_mu=x[t], n_mobilized=30,
-                     n_rattlers=50, largest_cluster=y * N, largest_cluster_fraction=y,
-                     largest_cluster_fraction_nr=y * N / (N - 50), n_clusters=10,
-                     p_inf=y if y > 0.5 else 0.0, pressure=1e-3 + 0.01 * t * 1e-4 + rng.normal(0, 1e-4),
-                     shear_stress=1e-4, mean_contact_force=1e-3, mean_net_force=1e-6,
-                     max_net_force=1e-5, shear_rate=rate)
+            r = dict(
+                sample=b,
+                step=t,
+                strain=1e-4 * t,
+                z_nr=x[t] + 0.3,
+                z_mu=x[t],
+                n_mobilized=30,
+                n_rattlers=50,
+                largest_cluster=y * N,
+                largest_cluster_fraction=y,
+                largest_cluster_fraction_nr=y * N / (N - 50),
+                n_clusters=10,
+                p_inf=y if y > 0.5 else 0.0,
+                pressure=1e-3 + 0.01 * t * 1e-4 + rng.normal(0, 1e-4),
+                shear_stress=1e-4,
+                mean_contact_force=1e-3,
+                mean_net_force=1e-6,
+                max_net_force=1e-5,
+                shear_rate=rate,
+            )
             if t % 5 == 4:
                 r.update({c: float("nan") for c in RIGIDITY})
             elif labels and t % 2 == 0:
@@ -95,8 +145,17 @@ def jump_run(d, rng, protocol="aqs", n_samples=4, n_steps=40, jump_at=(10, 17, 2
             x = x_jam + 0.002 * (t - jump_at[b]) if jammed else 0.0
             y = 0.97 + 0.01 * rng.random() if jammed else 0.0
             r = {c: 0.0 for c in cols}
-            r.update(sample=b, step=t, strain=5e-4 * t, largest_cluster_fraction=y, p_inf=y, jammed=jammed,
-                     pressure=1e-3 * (t - jump_at[b]) if jammed else 0.0, z_nr=x + 1.0, z_mu=x)
+            r.update(
+                sample=b,
+                step=t,
+                strain=5e-4 * t,
+                largest_cluster_fraction=y,
+                p_inf=y,
+                jammed=jammed,
+                pressure=1e-3 * (t - jump_at[b]) if jammed else 0.0,
+                z_nr=x + 1.0,
+                z_mu=x,
+            )
             r[x_name] = x
             rows.append(r)
         table.append(rows)
@@ -151,7 +210,7 @@ def test_multi_rate_directory_recovers_the_exponent_of_w(tmp_path, capsys):
     rates, beta, amp = [1e-4, 1e-3, 1e-2], 0.3, 0.5
     runs = []
     for r in rates:
-        finite_rate_run(tmp_path / f"rate_{r:g}", rng, w=amp * r ** beta, rate=r, labels=(r == 1e-3))
+        finite_rate_run(tmp_path / f"rate_{r:g}", rng, w=amp * r**beta, rate=r, labels=(r == 1e-3))
         runs.append({"shear_rate": r, "effective_rate": r, "dir": f"rate_{r:g}"})
     (tmp_path / "index.json").write_text(json.dumps({"protocol": "finite-rate", "runs": runs}))
     rc, out, err = run_cli(capsys, tmp_path)
@@ -160,7 +219,7 @@ def test_multi_rate_directory_recovers_the_exponent_of_w(tmp_path, capsys):
     for r, run in zip(rates, a["runs"]):
         lg = run["logistic"]
         assert abs(lg["z_c"] - 2.99) < 4 * lg["z_c_err"]
-        assert abs(lg["w"] - amp * r ** beta) < 4 * lg["w_err"]
+        assert abs(lg["w"] - amp * r**beta) < 4 * lg["w_err"]
         assert (tmp_path / f"rate_{r:g}" / "analysis.json").exists()
     wr = a["w_vs_rate"]
     assert wr["n_rates"] == 3 and abs(wr["beta"] - beta) < 3 * wr["beta_err"] and wr["beta_err"] < 0.1
@@ -194,11 +253,14 @@ def test_missing_steps_csv_is_a_one_line_error(tmp_path, capsys):
     assert err.startswith("jamjax analyze: error:") and "no steps.csv" in err and str(tmp_path) in err
 
 
-@pytest.mark.parametrize("summary, columns, match", [
-    ({"protocol": "shear"}, FRICTIONAL, "protocol = 'shear'"),
-    ({"protocol": "finite-rate"}, AQS, "no column z_mu"),
-    (None, FRICTIONAL, "no summary.json"),
-])
+@pytest.mark.parametrize(
+    "summary, columns, match",
+    [
+        ({"protocol": "shear"}, FRICTIONAL, "protocol = 'shear'"),
+        ({"protocol": "finite-rate"}, AQS, "no column z_mu"),
+        (None, FRICTIONAL, "no summary.json"),
+    ],
+)
 def test_bad_run_directories_are_refused_clearly(tmp_path, capsys, summary, columns, match):
     StepsTable(tmp_path / "steps.csv", columns).append([{c: 1.0 for c in columns}])
     if summary is not None:
@@ -238,7 +300,7 @@ def test_a_run_without_a_transition_says_so_in_analysis_json(tmp_path, capsys):
 
 def test_power_law_sizes_helper_is_the_truncated_law():
     s = power_law_sizes(np.random.default_rng(5), 200000)
-    p2 = 2 ** -ALPHA / np.sum(np.arange(2, S_CAP + 1) ** -ALPHA)
+    p2 = 2**-ALPHA / np.sum(np.arange(2, S_CAP + 1) ** -ALPHA)
     assert s.min() == 2 and s.max() <= S_CAP
     assert abs(np.mean(s == 2) - p2) < 4 * np.sqrt(p2 * (1 - p2) / s.size)
-    assert p2 == pytest.approx(2 ** -ALPHA / zeta(ALPHA, 2), rel=0.01)
+    assert p2 == pytest.approx(2**-ALPHA / zeta(ALPHA, 2), rel=0.01)

@@ -1,4 +1,5 @@
 """AQS protocol end to end: outputs, resume bit for bit, scene validation, CLI."""
+
 import json
 
 import h5py
@@ -10,9 +11,18 @@ from protocols import aqs, scene
 from protocols.cli import main
 from protocols.outputs import StepsTable, read_steps
 
-TINY = ["system.n=32", "system.samples=2", "system.phi=0.83", "prepare.anneal_steps=2000",
-        "prepare.search_dphi_min=1e-4", "protocol.dg=0.002", "protocol.gamma_max=0.02",
-        "outputs.save_every=2", "outputs.checkpoint_every=4", "outputs.plot=false"]
+TINY = [
+    "system.n=32",
+    "system.samples=2",
+    "system.phi=0.83",
+    "prepare.anneal_steps=2000",
+    "prepare.search_dphi_min=1e-4",
+    "protocol.dg=0.002",
+    "protocol.gamma_max=0.02",
+    "outputs.save_every=2",
+    "outputs.checkpoint_every=4",
+    "outputs.plot=false",
+]
 
 
 def _run(out, overrides=(), resume=False):
@@ -23,8 +33,21 @@ def _run(out, overrides=(), resume=False):
 def test_outputs_have_the_contract_columns_and_shapes(tmp_path):
     summary = _run(tmp_path)
     d = read_steps(tmp_path / "steps.csv")
-    for col in ["sample", "step", "strain", "energy_per_particle", "pressure", "shear_stress", "z", "z_nr",
-                "n_rattlers", "max_force", "iterations", "converged", "jammed"]:
+    for col in [
+        "sample",
+        "step",
+        "strain",
+        "energy_per_particle",
+        "pressure",
+        "shear_stress",
+        "z",
+        "z_nr",
+        "n_rattlers",
+        "max_force",
+        "iterations",
+        "converged",
+        "jammed",
+    ]:
         assert col in d
     assert len(d["step"]) == 2 * 11  # samples x (step 0 .. 10)
     np.testing.assert_allclose(d["strain"][d["sample"] == 0], np.arange(11) * 0.002, atol=1e-15)
@@ -65,8 +88,15 @@ def test_resume_after_a_kill_gives_bit_identical_results(tmp_path, monkeypatch):
 
 
 def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch):
-    opts = ["system.n=200", "system.samples=1", "mechanics.neighbor=\"cell-list\"", "system.phi=0.86",
-            "prepare.anneal=false", "prepare.search_dphi_min=1e-3", "protocol.gamma_max=0.012"]
+    opts = [
+        "system.n=200",
+        "system.samples=1",
+        'mechanics.neighbor="cell-list"',
+        "system.phi=0.86",
+        "prepare.anneal=false",
+        "prepare.search_dphi_min=1e-3",
+        "protocol.gamma_max=0.012",
+    ]
     full, killed = tmp_path / "full", tmp_path / "killed"
     _run(full, opts)
     orig = StepsTable.append
@@ -86,13 +116,22 @@ def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch):
     assert (killed / "steps.csv").read_bytes() == (full / "steps.csv").read_bytes()
 
 
-@pytest.mark.parametrize("override, key", [
-    ("system.phi=1.2", "system.phi"), ("system.phi=0", "system.phi"), ("system.n=1", "system.n"),
-    ("system.ratio=-1.4", "system.ratio"), ("mechanics.f_tol=1e-17", "mechanics.f_tol"),
-    ("protocol.dg=-0.001", "protocol.dg"), ("system.bogus=3", "system.bogus"),
-    ("system.n=\"many\"", "system.n"), ("system.n=true", "system.n"), ("outputs.plot=1", "outputs.plot"),
-    ("mechanics.neighbor=\"octree\"", "mechanics.neighbor"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("system.phi=1.2", "system.phi"),
+        ("system.phi=0", "system.phi"),
+        ("system.n=1", "system.n"),
+        ("system.ratio=-1.4", "system.ratio"),
+        ("mechanics.f_tol=1e-17", "mechanics.f_tol"),
+        ("protocol.dg=-0.001", "protocol.dg"),
+        ("system.bogus=3", "system.bogus"),
+        ('system.n="many"', "system.n"),
+        ("system.n=true", "system.n"),
+        ("outputs.plot=1", "outputs.plot"),
+        ('mechanics.neighbor="octree"', "mechanics.neighbor"),
+    ],
+)
 def test_impossible_scene_values_are_refused_naming_the_key(override, key):
     with pytest.raises(jamjax.InputError, match=key.replace(".", r"\.")):
         scene.load("frictionless-aqs-small", [override])
@@ -117,8 +156,12 @@ def test_bundled_scenes_load_and_paper_scene_matches_the_paper():
     small = scene.load("frictionless-aqs-small")
     assert small["system"]["n"] <= 256
     paper = scene.load("frictionless-aqs-paper")
-    assert (paper["system"]["n"], paper["system"]["samples"], paper["system"]["phi"], paper["protocol"]["dg"]) == \
-        (16384, 3, 0.8485, 5e-4)
+    assert (paper["system"]["n"], paper["system"]["samples"], paper["system"]["phi"], paper["protocol"]["dg"]) == (
+        16384,
+        3,
+        0.8485,
+        5e-4,
+    )
 
 
 def test_cli_reports_errors_without_traceback(tmp_path, capsys):
@@ -156,9 +199,11 @@ def test_aqs_starts_from_a_lammps_data_file(tmp_path):
     p = jamjax.Packing(p.radii, p.side, p.positions, tilt=0.2, strain=0.2)
     lammps_io.write_data(tmp_path / "start.data", p)
     scene_file = tmp_path / "scene.toml"
-    scene_file.write_text('[protocol]\nkind = "aqs"\ndg = 0.002\ngamma_max = 0.004\n'
-                          '[system]\nn = 32\nsamples = 2\n[initial]\nlammps_data = "start.data"\n'
-                          '[outputs]\nplot = false\n')
+    scene_file.write_text(
+        '[protocol]\nkind = "aqs"\ndg = 0.002\ngamma_max = 0.004\n'
+        '[system]\nn = 32\nsamples = 2\n[initial]\nlammps_data = "start.data"\n'
+        "[outputs]\nplot = false\n"
+    )
     sc = scene.load(scene_file)
     aqs.run(sc, tmp_path / "out", progress=False, log=lambda *a: None)
     d = read_steps(tmp_path / "out" / "steps.csv")
@@ -167,7 +212,9 @@ def test_aqs_starts_from_a_lammps_data_file(tmp_path):
     np.testing.assert_allclose(d["phi"], p.phi, rtol=1e-12)
     assert np.all(d["jammed"] == 1) and np.all(d["converged"] == 1)
     # identical starts relax identically
-    np.testing.assert_array_equal(d["energy_per_particle"][d["sample"] == 0], d["energy_per_particle"][d["sample"] == 1])
+    np.testing.assert_array_equal(
+        d["energy_per_particle"][d["sample"] == 0], d["energy_per_particle"][d["sample"] == 1]
+    )
     bad = tmp_path / "bad.toml"
     bad.write_text(scene_file.read_text().replace("n = 32", "n = 30"))
     with pytest.raises(jamjax.InputError, match="system.n"):

@@ -9,6 +9,7 @@ Then one AQS step on a relaxed, pre-sheared state: ``change_box all xy delta dg*
 LAMMPS, tilt += dg at fixed fractional coordinates in jamjax, FIRE to max_i |F_i| < 1e-10 in both
 (``min_modify norm max``), and the relaxed energies and stresses compared.
 """
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -47,7 +48,8 @@ class Lammps:
             "press": np.array([lmp.extract_compute("press", 0, 1)[i] for i in range(6)]),
             "f": np.array(lmp.numpy.extract_atom("f")[:N, :2])[order],
             "x": np.array(lmp.numpy.extract_atom("x")[:N, :2])[order] - np.array(lo[:2]),
-            "side": hi[0] - lo[0], "tilt": xy / (hi[0] - lo[0]),
+            "side": hi[0] - lo[0],
+            "tilt": xy / (hi[0] - lo[0]),
         }
 
 
@@ -56,8 +58,13 @@ def jamjax_terms(x, radii, side, tilt):
     x = jnp.asarray(x)
     r = jnp.asarray(radii)
     p, tau, w = soft_disks.stress_terms(x, r, box, None)
-    return {"energy": float(soft_disks.energy(x, r, box, None)), "f": np.asarray(soft_disks.forces(x, r, box, None)),
-            "pressure": float(p), "shear_stress": float(tau), "w_over_v": np.asarray(w) / side**2}
+    return {
+        "energy": float(soft_disks.energy(x, r, box, None)),
+        "f": np.asarray(soft_disks.forces(x, r, box, None)),
+        "pressure": float(p),
+        "shear_stress": float(tau),
+        "w_over_v": np.asarray(w) / side**2,
+    }
 
 
 def rel(a, b):

@@ -1,4 +1,5 @@
 """The calibration notebook: optax recovers kn from a pressure target, and its step compiles once."""
+
 import json
 import pathlib
 

@@ -1,5 +1,6 @@
 """The command line: one line per error, the exit statuses (2 bad input, 1 a failed sample), and
 the inputs that used to give tracebacks."""
+
 import pytest
 
 from protocols import registry
@@ -25,23 +26,32 @@ def test_a_failed_sample_exits_1_and_is_named(tmp_path, capsys, fake_kind):
     assert "Traceback" not in out.err
 
 
-@pytest.mark.parametrize("args, message", [
-    (["run", "{dir}", "--out", "{out}"], "is a directory"),
-    (["run", "{scene}", "--out", "{file}"], "is a file; give a directory"),
-    (["rigidity", "{dir}"], "is a directory"),
-    (["rigidity", "{empty}"], "is empty"),
-    (["rigidity", "{binary}", "--format", "edgelist"], "not a text file"),
-    (["rigidity", "{edges}", "--contact-tol", "-1"], "--contact-tol -1.0"),
-    (["run", "{scene}", "--out", "{out}", "--resume"], "no checkpoint.npz"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["run", "{dir}", "--out", "{out}"], "is a directory"),
+        (["run", "{scene}", "--out", "{file}"], "is a file; give a directory"),
+        (["rigidity", "{dir}"], "is a directory"),
+        (["rigidity", "{empty}"], "is empty"),
+        (["rigidity", "{binary}", "--format", "edgelist"], "not a text file"),
+        (["rigidity", "{edges}", "--contact-tol", "-1"], "--contact-tol -1.0"),
+        (["run", "{scene}", "--out", "{out}", "--resume"], "no checkpoint.npz"),
+    ],
+)
 def test_bad_inputs_get_one_line_and_status_2(tmp_path, capsys, fake_kind, args, message):
     (tmp_path / "a_file").write_text("x")
     (tmp_path / "empty.txt").write_text("")
     (tmp_path / "bin.dat").write_bytes(b"\xff\xfe\x00\x01")
     (tmp_path / "edges.txt").write_text("0 1\n1 2\n")
-    names = dict(dir=str(tmp_path), out=str(tmp_path / "out"), file=str(tmp_path / "a_file"),
-                 scene=_scene(tmp_path), empty=str(tmp_path / "empty.txt"), binary=str(tmp_path / "bin.dat"),
-                 edges=str(tmp_path / "edges.txt"))
+    names = dict(
+        dir=str(tmp_path),
+        out=str(tmp_path / "out"),
+        file=str(tmp_path / "a_file"),
+        scene=_scene(tmp_path),
+        empty=str(tmp_path / "empty.txt"),
+        binary=str(tmp_path / "bin.dat"),
+        edges=str(tmp_path / "edges.txt"),
+    )
     rc = main([a.format(**names) for a in args])
     err = capsys.readouterr().err
     assert rc == 2 and message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1

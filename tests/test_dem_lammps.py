@@ -5,6 +5,7 @@ disks overlap, random velocities and spins so that contacts both stick and slide
 setup forces and torques, forces after step 1, the state after 1000 steps, and after affine
 strain steps (change_box ... remap) that shift the images across the y boundary.
 """
+
 import numpy as np
 import pytest
 

@@ -1,4 +1,5 @@
 """Physics of the DEM engine against analytic results and conservation laws."""
+
 import math
 
 import jax
@@ -26,10 +27,11 @@ def restitution(dt_frac):
     radii = np.array([0.5, 0.7])
     m = packing.masses(radii)
     meff = m[0] * m[1] / (m[0] + m[1])
-    wd = math.sqrt(params0.kn / meff - 0.25 * params0.gn ** 2)
+    wd = math.sqrt(params0.kn / meff - 0.25 * params0.gn**2)
     tc = math.pi / wd
     e_exact = math.exp(-0.5 * params0.gn * tc)
     import dataclasses
+
     params = dataclasses.replace(params0, dt=tc * dt_frac)
     side = 12.0
     sim, b = two_disks(radii, side, (5.0, 6.0), (6.3, 6.0), (0.25, 0.0), (-0.25, 0.0), params)
@@ -59,9 +61,24 @@ def test_tangential_spring_sticks_below_and_slides_above_coulomb():
     xi = jnp.zeros(2)
     stuck = slid = 0
     for n in range(1, 200):
-        out = slot_forces(law, dx, dy, jnp.array(True), jnp.array(0.5), jnp.array(0.5), jnp.array(meff),
-                          jnp.array(0.0), jnp.array(u), jnp.array(0.0), jnp.array(0.0), jnp.array(0.0),
-                          jnp.array(0.0), xi, dt, True)
+        out = slot_forces(
+            law,
+            dx,
+            dy,
+            jnp.array(True),
+            jnp.array(0.5),
+            jnp.array(0.5),
+            jnp.array(meff),
+            jnp.array(0.0),
+            jnp.array(u),
+            jnp.array(0.0),
+            jnp.array(0.0),
+            jnp.array(0.0),
+            jnp.array(0.0),
+            xi,
+            dt,
+            True,
+        )
         xi = out.history
         ft = np.array([float(out.fx) - float(dx) * 0.0, float(out.fy)])
         ft[0] -= float(dx) * law.kn * delta / float(dx)  # remove the normal part
@@ -147,13 +164,29 @@ def _slot_outputs(sim, st):
     m = jnp.asarray(packing.masses(sim.radii))
     meff = m[:, None] * m[pj] / (m[:, None] + m[pj])
     v, w = st.velocity, st.omega
-    return slot_forces(sim.params, dx, dy, p < n, rad[:, None], rad[pj], meff, v[:, None, 0],
-                       v[:, None, 1], v[pj][..., 0], v[pj][..., 1], w[:, None], w[pj],
-                       st.contacts.history, sim.dt, False)
+    return slot_forces(
+        sim.params,
+        dx,
+        dy,
+        p < n,
+        rad[:, None],
+        rad[pj],
+        meff,
+        v[:, None, 0],
+        v[:, None, 1],
+        v[pj][..., 0],
+        v[pj][..., 1],
+        w[:, None],
+        w[pj],
+        st.contacts.history,
+        sim.dt,
+        False,
+    )
 
 
 def energy_error(dt_frac, frictional, phi=0.86, vscale=0.1):
     import dataclasses
+
     p = packing.random_packing(64, phi, seed=5)
     pre = dem.simulator(p.radii, p.side, dem.DEMParams(frictional=False))
     s0 = np.asarray(pre.run(dem.stack([pre.init(p.positions)]), 200).position[0])
@@ -190,6 +223,7 @@ def lattice_energy_error(dt_frac):
     """Compressed square lattice (every disk overlaps its 4 neighbours by 0.05, no contact opens)
     with small random velocities and spins: frictional, sticking, undamped."""
     import dataclasses
+
     k = 8
     radii = np.full(k * k, 0.5)
     side = k * 0.95
@@ -265,11 +299,13 @@ def test_history_survives_rebuild_and_remap_unchanged():
 
 def dataclasses_replace(obj, **kw):
     import dataclasses
+
     return dataclasses.replace(obj, **kw)
 
 
 def test_rebuild_frequency_does_not_change_the_trajectory():
     import dataclasses
+
     p, sim, b = dense_state(mu=0.5)
     st = dem.unstack(b)[0]
     sim2 = dem.simulator(p.radii, p.side, dataclasses.replace(sim.params, skin=0.05))
@@ -296,6 +332,7 @@ def test_mu_zero_matches_the_frictionless_model():
     p, sim0, b = dense_state(mu=0.0)
     st = dem.unstack(b)[0]
     import dataclasses
+
     fl = dem.simulator(p.radii, p.side, dataclasses.replace(sim0.params, frictional=False))
     bf = dem.stack([fl.init(st.position, velocity=st.velocity)])
     assert bf.omega is None and bf.contacts.history is None
@@ -323,7 +360,7 @@ def test_default_dt_and_refusal_message():
     radii = packing.bidisperse_radii(64)
     lim = dem.time_step_limits(radii, dem.DEMParams())
     m = packing.masses(0.5)
-    tc = math.pi / math.sqrt(2.0 / (m / 2) - 1.5 ** 2)
+    tc = math.pi / math.sqrt(2.0 / (m / 2) - 1.5**2)
     assert abs(lim["dt_default"] - tc / 50) < 1e-15
     assert abs(dem.choose_dt(radii, dem.DEMParams()) - tc / 50) < 1e-15
     bad = 1.01 * lim["dt_limit"]
@@ -361,6 +398,7 @@ def test_dense_limit_keeps_a_packing_at_rest_cold_where_the_pair_limit_heats_it(
         dem.choose_dt(p.radii, dataclasses.replace(base, dt=0.8 * lim["dt_limit_pair"]))
     # what the old (pair) limit allowed: the packing heats up
     import jamjax.dem.params as dp
+
     old = dp.Z_MAX
     try:
         dp.Z_MAX = 1
@@ -410,8 +448,10 @@ def test_a_new_parameter_value_does_not_recompile():
     from jamjax.dem.compiled import compiled
 
     p = packing.random_packing(64, 0.82, seed=3)
-    sims = [dem.simulator(p.radii, p.side, dem.DEMParams(kn=kn, mu=mu), capacity=12, pair_capacity=256)
-            for kn, mu in ((2.0, 1.0), (2.5, 0.3))]
+    sims = [
+        dem.simulator(p.radii, p.side, dem.DEMParams(kn=kn, mu=mu), capacity=12, pair_capacity=256)
+        for kn, mu in ((2.0, 1.0), (2.5, 0.3))
+    ]
     finals = []
     for sim in sims:
         st = dem.stack([sim.init(p.positions)])

@@ -1,4 +1,5 @@
 """The dem-run protocol: outputs, LAMMPS data in and dumps out, bitwise resume."""
+
 import json
 import pathlib
 
@@ -31,6 +32,7 @@ dumps = true
 
 def make_scene(text, path=None):
     import tomllib
+
     raw = tomllib.loads(text)
     schema = scene_mod.merge_schema(scene_mod.COMMON, dem_run.SCHEMA)
     return scene_mod.Scene(scene_mod.validate(raw, schema), text, path)
@@ -52,8 +54,9 @@ def test_run_writes_outputs_and_resume_is_bitwise(tmp_path):
         for name in ("positions", "velocities", "omega", "saved_steps"):
             np.testing.assert_array_equal(f[name][:], g[name][:])
     for s in range(2):
-        assert (tmp_path / "full" / f"dump_sample{s}.lammpstrj").read_text() == \
-            (tmp_path / "part" / f"dump_sample{s}.lammpstrj").read_text()
+        assert (tmp_path / "full" / f"dump_sample{s}.lammpstrj").read_text() == (
+            tmp_path / "part" / f"dump_sample{s}.lammpstrj"
+        ).read_text()
     assert json.loads((tmp_path / "full" / "summary.json").read_text())["status"] == ["ok", "ok"]
 
 
@@ -82,11 +85,17 @@ checkpoint_every = 100
 
 def test_bad_scene_values_are_refused(tmp_path):
     with pytest.raises(InputError, match="protocol.checkpoint_every = 75"):
-        dem_run.run(make_scene(SCENE.format(steps=100).replace("checkpoint_every = 100", "checkpoint_every = 75")),
-                    tmp_path, progress=False)
+        dem_run.run(
+            make_scene(SCENE.format(steps=100).replace("checkpoint_every = 100", "checkpoint_every = 75")),
+            tmp_path,
+            progress=False,
+        )
     with pytest.raises(InputError, match="initial.lammps_data"):
-        dem_run.run(make_scene('[initial]\nlammps_data = "nope.data"\n[protocol]\nkind = "dem-run"\n', tmp_path / "s.toml"),
-                    tmp_path, progress=False)
+        dem_run.run(
+            make_scene('[initial]\nlammps_data = "nope.data"\n[protocol]\nkind = "dem-run"\n', tmp_path / "s.toml"),
+            tmp_path,
+            progress=False,
+        )
     with pytest.raises(InputError, match="dem.mu"):
         make_scene('[dem]\nmu = -1.0\n[protocol]\nkind = "dem-run"\n')
 

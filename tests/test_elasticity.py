@@ -1,4 +1,5 @@
 """Elastic moduli by AD: finite strain differences, dense pseudo-inverse, an analytic lattice."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,8 +17,7 @@ N = 48
 def packings():
     """Four minimised packings of the same disks (f_tol 1e-13): jammed, jammed, unjammed, and
     jammed close to phi_J with two rattlers. Every test calls ``moduli`` on all four (one compile)."""
-    ps = [jamjax.random_packing(N, phi, seed=seed) for phi, seed in
-          [(0.87, 11), (0.92, 12), (0.6, 13), (0.85, 12)]]
+    ps = [jamjax.random_packing(N, phi, seed=seed) for phi, seed in [(0.87, 11), (0.92, 12), (0.6, 13), (0.85, 12)]]
     x = jnp.stack([jnp.asarray(p.cartesian()) for p in ps])
     sides = np.array([p.side for p in ps])
     m = Minimizer(ps[0].radii, f_tol=1e-13)
@@ -32,8 +32,7 @@ def _stress(m, x, sides, tilts):
     r = m.minimize(jnp.asarray(x), sides, tilts)
     assert r.converged.all()
     radii = jnp.asarray(m.radii)
-    st = [soft_disks.stress_terms(r.x[b], radii, box_matrix(sides[b], tilts[b]), None)
-          for b in range(len(sides))]
+    st = [soft_disks.stress_terms(r.x[b], radii, box_matrix(sides[b], tilts[b]), None) for b in range(len(sides))]
     return np.array([float(s[0]) for s in st]), np.array([float(s[1]) for s in st])
 
 
@@ -47,10 +46,12 @@ def test_moduli_match_finite_strain_differences(packings):
     h, z = 1e-5, np.zeros(3)
     shear = np.zeros_like(x)
     shear[..., 0] = x[..., 1]
-    _, tau = _stress(m, np.concatenate([x + h * shear, x - h * shear]), np.tile(sides, 2),
-                     np.concatenate([z + h, z - h]))
-    p, _ = _stress(m, np.concatenate([x * (1 + h), x * (1 - h)]),
-                   np.concatenate([sides * (1 + h), sides * (1 - h)]), np.zeros(6))
+    _, tau = _stress(
+        m, np.concatenate([x + h * shear, x - h * shear]), np.tile(sides, 2), np.concatenate([z + h, z - h])
+    )
+    p, _ = _stress(
+        m, np.concatenate([x * (1 + h), x * (1 - h)]), np.concatenate([sides * (1 + h), sides * (1 - h)]), np.zeros(6)
+    )
     g_fd = (tau[:3] - tau[3:]) / (2 * h)
     k_fd = -(p[:3] - p[3:]) / ((1 + h) ** 2 - (1 - h) ** 2)  # -V dP/dV
     assert np.all(out["shear_modulus"] > 1e-3) and np.all(out["bulk_modulus"] > 0.05)
@@ -63,16 +64,16 @@ def test_moduli_match_finite_strain_differences(packings):
 def test_stress_and_pressure_agree_with_the_virial(packings):
     x, radii, sides, _, out = packings
     for b in range(4):
-        p, tau, _ = soft_disks.stress_terms(jnp.asarray(x[b]), jnp.asarray(radii),
-                                            box_matrix(sides[b], 0.0), None)
-        np.testing.assert_allclose([out["pressure"][b], out["shear_stress"][b]], [p, tau],
-                                   rtol=1e-10, atol=1e-17)
+        p, tau, _ = soft_disks.stress_terms(jnp.asarray(x[b]), jnp.asarray(radii), box_matrix(sides[b], 0.0), None)
+        np.testing.assert_allclose([out["pressure"][b], out["shear_stress"][b]], [p, tau], rtol=1e-10, atol=1e-17)
 
 
 def test_unjammed_is_exactly_zero_and_jammed_positive(packings):
     x, radii, sides, _, out = packings
-    e = [float(soft_disks.energy(jnp.asarray(x[b]), jnp.asarray(radii), box_matrix(sides[b], 0.0),
-                                 None)) / N for b in range(4)]
+    e = [
+        float(soft_disks.energy(jnp.asarray(x[b]), jnp.asarray(radii), box_matrix(sides[b], 0.0), None)) / N
+        for b in range(4)
+    ]
     assert e[2] <= 1e-16 < min(e[0], e[1], e[3])
     assert out["shear_modulus"][2] == 0.0 and out["bulk_modulus"][2] == 0.0
     assert np.all(out["shear_modulus"][[0, 1, 3]] > 0) and np.all(out["bulk_modulus"][[0, 1, 3]] > 0)

@@ -1,4 +1,5 @@
 """rigidity.fits on synthetic data drawn from known laws: recovery, honest errors, refusals."""
+
 import math
 
 import numpy as np
@@ -98,16 +99,19 @@ def test_bootstrap_over_samples_is_honest_where_independent_point_errors_are_not
     assert np.mean(cf_err) < 0.5 * scatter  # independent-point errors are too small here
 
 
-@pytest.mark.parametrize("x, y, match", [
-    ([2.9, 3.0], [0.0, 1.0], "at least 3 points"),
-    ([2.9, 3.0, 3.1, 3.2], [0.3, 0.3, 0.3, 0.3], "all 4 y values equal 0.3"),
-    ([3.0, 3.0, 3.0], [0.0, 0.5, 1.0], "all 3 x values equal"),
-    ([2.9, 3.0, np.nan], [0.0, 0.5, 1.0], "non-finite"),
-    ([2.9, 3.0, 3.1], [0.0, 0.5], "y has 2 values; expected 3"),
-    ([[2.9, 3.0, 3.1]], [0.0, 0.5, 1.0], r"shape \(1, 3\); expected a 1-d array"),
-    (np.linspace(2, 3, 50), 1.0 - fits.logistic(np.linspace(2, 3, 50), 2.5, 0.1), "decreases"),
-    (np.linspace(2, 3, 50), fits.logistic(np.linspace(2, 3, 50), 3.5, 0.1), "outside the sampled x range"),
-])
+@pytest.mark.parametrize(
+    "x, y, match",
+    [
+        ([2.9, 3.0], [0.0, 1.0], "at least 3 points"),
+        ([2.9, 3.0, 3.1, 3.2], [0.3, 0.3, 0.3, 0.3], "all 4 y values equal 0.3"),
+        ([3.0, 3.0, 3.0], [0.0, 0.5, 1.0], "all 3 x values equal"),
+        ([2.9, 3.0, np.nan], [0.0, 0.5, 1.0], "non-finite"),
+        ([2.9, 3.0, 3.1], [0.0, 0.5], "y has 2 values; expected 3"),
+        ([[2.9, 3.0, 3.1]], [0.0, 0.5, 1.0], r"shape \(1, 3\); expected a 1-d array"),
+        (np.linspace(2, 3, 50), 1.0 - fits.logistic(np.linspace(2, 3, 50), 2.5, 0.1), "decreases"),
+        (np.linspace(2, 3, 50), fits.logistic(np.linspace(2, 3, 50), 3.5, 0.1), "outside the sampled x range"),
+    ],
+)
 def test_logistic_fit_refuses_data_that_cannot_constrain_it(x, y, match):
     with pytest.raises(FitError, match=match):
         fits.fit_logistic(x, y)
@@ -142,7 +146,7 @@ def test_jump_detector_per_sample_in_any_row_order():
             y = 0.9 + 0.05 * rng.random() if s >= at else 0.05 * rng.random()
             rows.append((b, s, 3.0 + 0.01 * s, y))
     rows.append((3, 0, 2.0, 0.0))
-    rows.append((3, 1, 2.1, 0.1))   # a smooth sample: no jump above threshold
+    rows.append((3, 1, 2.1, 0.1))  # a smooth sample: no jump above threshold
     rows = np.array(rows)[rng.permutation(len(rows))]
     jumps = fits.detect_jumps(*rows.T)
     assert [j.sample for j in jumps] == [0, 1, 2, 3]
@@ -157,14 +161,14 @@ def test_jump_detector_per_sample_in_any_row_order():
 def test_power_law_of_w_recovers_a_known_exponent():
     rng = np.random.default_rng(4)
     rate = np.array([1e-5, 1e-4, 1e-3, 1e-2])
-    w_true = 0.5 * rate ** 0.3
+    w_true = 0.5 * rate**0.3
     w_err = 0.05 * w_true
     w = w_true * (1 + rng.normal(0, 0.05, rate.size))
     f = fits.fit_power_law(rate, w, w_err)
     assert f.weighted and f.n_rates == 4
     assert abs(f.beta - 0.3) < 3 * f.beta_err and f.beta_err < 0.05
     assert abs(f.a - 0.5) < 3 * f.a_err
-    assert f(1e-3) == pytest.approx(f.a * 1e-3 ** f.beta)
+    assert f(1e-3) == pytest.approx(f.a * 1e-3**f.beta)
     # without errors: the scatter about the line; exact data give the exponent exactly
     g = fits.fit_power_law(rate, w_true)
     assert g.beta == pytest.approx(0.3, rel=1e-12) and g.a == pytest.approx(0.5, rel=1e-12)
@@ -175,7 +179,7 @@ def test_power_law_errors_cover_the_truth():
     rate = np.geomspace(1e-5, 1e-2, 5)
     hits = 0
     for _ in range(300):
-        w = 0.5 * rate ** 0.3 * np.exp(rng.normal(0, 0.05, rate.size))
+        w = 0.5 * rate**0.3 * np.exp(rng.normal(0, 0.05, rate.size))
         f = fits.fit_power_law(rate, w, 0.05 * w)
         hits += abs(f.beta - 0.3) < f.beta_err
     assert 0.6 < hits / 300 < 0.76
@@ -188,11 +192,14 @@ def test_two_rates_give_the_exponent_without_an_uncertainty():
     assert f.to_dict()["beta_err"] is None
 
 
-@pytest.mark.parametrize("rate, w, match", [
-    ([1e-3], [0.1], "at least 2 rates"),
-    ([1e-3, 1e-3], [0.1, 0.2], "2 distinct rates"),
-    ([1e-3, -1e-2], [0.1, 0.2], "must be positive"),
-])
+@pytest.mark.parametrize(
+    "rate, w, match",
+    [
+        ([1e-3], [0.1], "at least 2 rates"),
+        ([1e-3, 1e-3], [0.1, 0.2], "2 distinct rates"),
+        ([1e-3, -1e-2], [0.1, 0.2], "must be positive"),
+    ],
+)
 def test_power_law_refuses_bad_rates(rate, w, match):
     with pytest.raises(FitError, match=match):
         fits.fit_power_law(rate, w)
@@ -211,7 +218,7 @@ def test_collapse_puts_every_rate_on_one_curve():
 class DiscretePowerLaw:
     """Exact inverse-transform sampler of P(s) = s^-alpha / zeta(alpha, s_min), s >= s_min."""
 
-    def __init__(self, alpha, s_min, s_max=10 ** 5):
+    def __init__(self, alpha, s_min, s_max=10**5):
         self.alpha, self.s = alpha, np.arange(s_min, s_max, dtype=np.float64)
         self.surv = zeta(alpha, self.s) / zeta(alpha, s_min)  # P(S >= s), decreasing
 
@@ -228,12 +235,13 @@ def test_the_sampler_draws_the_discrete_power_law():
     rng = np.random.default_rng(7)
     s = DiscretePowerLaw(2.5, 2)(rng, 200000)
     for v in (2, 3, 10):
-        p = v ** -2.5 / zeta(2.5, 2)
+        p = v**-2.5 / zeta(2.5, 2)
         assert abs(np.mean(s == v) - p) < 4 * math.sqrt(p * (1 - p) / s.size)
 
 
-@pytest.mark.parametrize("alpha, s_min, method", [(2.5, 10, "approx"), (2.0, 6, "approx"),
-                                                  (2.5, 2, "exact"), (3.0, 1, "exact")])
+@pytest.mark.parametrize(
+    "alpha, s_min, method", [(2.5, 10, "approx"), (2.0, 6, "approx"), (2.5, 2, "exact"), (3.0, 1, "exact")]
+)
 def test_power_law_mle_recovers_alpha_within_three_standard_errors(alpha, s_min, method):
     rng = np.random.default_rng(12)  # seed 8 gave a 3.3-sigma draw at (3.0, 1); coverage below
     s = DiscretePowerLaw(alpha, s_min)(rng, 5000)
@@ -313,6 +321,9 @@ def test_cluster_sizes_of_a_frame_and_the_three_windows():
 def test_fits_and_analyze_never_import_jax():
     import subprocess
     import sys
-    code = ("import sys, rigidity.fits, protocols.analyze; "
-            "assert not any(m == 'jax' or m.startswith('jax.') for m in sys.modules), 'jax imported'")
+
+    code = (
+        "import sys, rigidity.fits, protocols.analyze; "
+        "assert not any(m == 'jax' or m.startswith('jax.') for m in sys.modules), 'jax imported'"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -1,5 +1,6 @@
 """The frictional shear protocols: finite rate against LAMMPS, the quasi-static stopping criteria,
 bitwise resume, non-finite samples, and the per-frame rigidity columns on hand-built networks."""
+
 import h5py
 import numpy as np
 import pytest
@@ -68,9 +69,11 @@ def test_finite_rate_from_a_data_file_equals_lammps_change_box_and_run(tmp_path)
     lammps_io.write_data(tmp_path / "start.data", pk, 0.05 * rng.normal(size=(n, 2)), 0.1 * rng.normal(size=n))
     dt = dem.choose_dt(p.radii, dem.DEMParams())
     steps = 40
-    text = (f'[initial]\nlammps_data = "start.data"\n[system]\nsamples = 1\n[protocol]\nkind = "finite-rate"\n'
-            f"dg = {dg!r}\ngamma_max = {tilt + 6 * dg!r}\nshear_rate = {dg / (steps * dt)!r}\n"
-            "[outputs]\nsave_every = 1\ncheckpoint_every = 2\nplot = false\n")
+    text = (
+        f'[initial]\nlammps_data = "start.data"\n[system]\nsamples = 1\n[protocol]\nkind = "finite-rate"\n'
+        f"dg = {dg!r}\ngamma_max = {tilt + 6 * dg!r}\nshear_rate = {dg / (steps * dt)!r}\n"
+        "[outputs]\nsave_every = 1\ncheckpoint_every = 2\nplot = false\n"
+    )
     summary = _run(_scene(text, path=tmp_path / "scene.toml"), tmp_path / "out")
     assert summary["steps_per_cycle"] == steps and summary["cycles"] == 6
     lmp = lammps_decks.GranularDeck(tmp_path / "start.data", kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=1.0, eta=3.0, dt=dt)
@@ -154,7 +157,7 @@ def test_a_nonfinite_sample_is_stopped_and_reported_while_the_others_go_on():
     st = np.asarray(f.states.status)
     assert st[0] == 0 and st[1] & int(dem.NONFINITE)
     assert np.all(np.isfinite(np.asarray(f.states.position[0]))) and not f.done
-    (b, text, failed), = f.problems()
+    ((b, text, failed),) = f.problems()
     assert b == 1 and failed and "non-finite by cycle 2" in text
 
 
@@ -185,7 +188,7 @@ def test_stress_from_contacts_is_the_strain_derivative_of_the_elastic_energy():
     cols, _ = contact_rigidity(64, box, np.stack([ct["i"], ct["j"]], -1), ct["branch"], ct["force"])
     h = 1e-6
     e = [float(sim.diagnostics(dem.unstack(sim.affine(st, d))[0]).elastic_energy) for d in (h, -h)]
-    area = p.side ** 2
+    area = p.side**2
     assert cols["shear_stress"] == pytest.approx((e[0] - e[1]) / (2 * h * area), rel=1e-6)
     e = []
     for sign in (1, -1):

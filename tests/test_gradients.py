@@ -5,6 +5,7 @@ pair overlaps by about 0.04 diameters), so a short run after a small strain step
 contact: the regime where the rollout is smooth. One jitted gradient and one jitted forward
 rollout (same N and capacity) serve every test, so each compiles once.
 """
+
 import dataclasses
 
 import jax
@@ -39,9 +40,17 @@ def lattice(spacing=0.96, seed=0, params=dem.DEMParams(), velocity=1e-3, omega=0
     p = params.checked()
     p = dataclasses.replace(p, dt=dem.choose_dt(radii, p)).arrays()
     fr = p.frictional
-    st = dem.DEMState(jnp.asarray(s), jnp.asarray(velocity * rng.standard_normal((n, 2))),
-                      jnp.full(n, omega) if fr else None, jnp.zeros((n, 2)), jnp.zeros(n) if fr else None,
-                      Cell.square(side), dc.empty(n, K, fr), jnp.int64(0), jnp.int32(0))
+    st = dem.DEMState(
+        jnp.asarray(s),
+        jnp.asarray(velocity * rng.standard_normal((n, 2))),
+        jnp.full(n, omega) if fr else None,
+        jnp.zeros((n, 2)),
+        jnp.zeros(n) if fr else None,
+        Cell.square(side),
+        dc.empty(n, K, fr),
+        jnp.int64(0),
+        jnp.int32(0),
+    )
     return p, ig.particles(radii), st
 
 
@@ -116,8 +125,7 @@ def test_initial_state_gradients_match_finite_differences(fns, regime, request):
     for name, h in (("velocity", 1e-4), ("position", 1e-5)):  # fractional positions, L ~ 5
         arr = getattr(st, name)
         for idx in ((7, 0), (12, 1)):
-            fd = central(lambda x: value(p, q, dataclasses.replace(st, **{name: arr.at[idx].set(x)})),
-                         arr[idx], h)
+            fd = central(lambda x: value(p, q, dataclasses.replace(st, **{name: arr.at[idx].set(x)})), arr[idx], h)
             np.testing.assert_allclose(float(g[name][idx]), fd, rtol=RTOL, err_msg=f"{name}{idx}")
 
 
@@ -138,8 +146,8 @@ def test_stress_is_the_contact_virial_of_the_simulator_table(fns, sticking):
     table = dem.contact_forces(sim, st)
     w = np.einsum("ma,mb->ab", table["branch"], table["force"])
     pressure, tau = ro.stress(p, q, st)
-    np.testing.assert_allclose(float(pressure), np.trace(w) / (2 * side ** 2), rtol=1e-12)
-    np.testing.assert_allclose(float(tau), -w[1, 0] / side ** 2, rtol=1e-12)
+    np.testing.assert_allclose(float(pressure), np.trace(w) / (2 * side**2), rtol=1e-12)
+    np.testing.assert_allclose(float(tau), -w[1, 0] / side**2, rtol=1e-12)
     assert float(pressure) > 0
 
 

@@ -1,5 +1,6 @@
 """The import rule: protocols -> jamjax, rigidity; rigidity never imports JAX; jamjax never imports
 protocols. Checked on the source (every import statement) and in a fresh interpreter."""
+
 import ast
 import pathlib
 import subprocess
@@ -23,10 +24,13 @@ def _imports(package: str) -> dict[str, set[str]]:
     return out
 
 
-@pytest.mark.parametrize("package, forbidden", [
-    ("rigidity", {"jax", "jaxlib", "jax_md", "optax", "jamjax", "protocols"}),
-    ("jamjax", {"protocols", "rigidity"}),
-])
+@pytest.mark.parametrize(
+    "package, forbidden",
+    [
+        ("rigidity", {"jax", "jaxlib", "jax_md", "optax", "jamjax", "protocols"}),
+        ("jamjax", {"protocols", "rigidity"}),
+    ],
+)
 def test_packages_import_only_downstream(package, forbidden):
     bad = {f: sorted(names & forbidden) for f, names in _imports(package).items() if names & forbidden}
     assert bad == {}

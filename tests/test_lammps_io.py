@@ -1,4 +1,5 @@
 """LAMMPS data files and dumps: our round trip, and LAMMPS itself reading and writing them."""
+
 import numpy as np
 import pytest
 
@@ -31,8 +32,16 @@ def test_lammps_reads_our_file_and_writes_one_we_read(tmp_path):
     p = _packing()
     lammps_io.write_data(tmp_path / "a.data", p)
     lmp = load_lammps()(cmdargs=["-log", "none", "-screen", "none"])
-    lmp.commands_list(["units lj", "dimension 2", "atom_style sphere", "boundary p p p",
-                       f"read_data {tmp_path / 'a.data'}", f"write_data {tmp_path / 'b.data'}"])
+    lmp.commands_list(
+        [
+            "units lj",
+            "dimension 2",
+            "atom_style sphere",
+            "boundary p p p",
+            f"read_data {tmp_path / 'a.data'}",
+            f"write_data {tmp_path / 'b.data'}",
+        ]
+    )
     ids = lmp.numpy.extract_atom("id").copy()
     order = np.argsort(ids)
     rmass = lmp.numpy.extract_atom("rmass")[order]
@@ -71,21 +80,28 @@ def test_dump_columns_and_lammps_box(tmp_path):
 
 def test_malformed_data_file_names_the_line(tmp_path):
     path = tmp_path / "bad.data"
-    path.write_text("title\n\n2 atoms\n1 atom types\n0 5 xlo xhi\n0 5 ylo yhi\n\nAtoms # sphere\n\n1 1 1.0 1.0 0.5 0.5 0\n2 1 x 1.0 1 1 0\n")
+    path.write_text(
+        "title\n\n2 atoms\n1 atom types\n0 5 xlo xhi\n0 5 ylo yhi\n\nAtoms # sphere\n\n1 1 1.0 1.0 0.5 0.5 0\n2 1 x 1.0 1 1 0\n"
+    )
     with pytest.raises(jamjax.InputError, match=r"bad.data:11"):
         lammps_io.read_data(path)
 
 
-@pytest.mark.parametrize("change, message", [
-    (("0.5 0.5 0\n", "0.5 0.5 0.3\n"), "z = 0.3 in a 2D data file"),
-    (("1 1 1.0 1.0 0.5 0.5 0", "1 1 1.0 1.0 nan 0.5 0"), "non-finite position"),
-    (("0 0 0 xy xz yz", "0 0.1 0 xy xz yz"), "xz = 0.1"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (("0.5 0.5 0\n", "0.5 0.5 0.3\n"), "z = 0.3 in a 2D data file"),
+        (("1 1 1.0 1.0 0.5 0.5 0", "1 1 1.0 1.0 nan 0.5 0"), "non-finite position"),
+        (("0 0 0 xy xz yz", "0 0.1 0 xy xz yz"), "xz = 0.1"),
+    ],
+)
 def test_data_files_that_are_not_2d_or_not_finite_are_refused(tmp_path, change, message):
     from jamjax import lammps_io
 
-    text = ("LAMMPS data\n\n2 atoms\n1 atom types\n0 5 xlo xhi\n0 5 ylo yhi\n-0.5 0.5 zlo zhi\n0 0 0 xy xz yz\n\n"
-            "Atoms # sphere\n\n1 1 1.0 1.0 0.5 0.5 0\n2 1 1.0 1.0 3.0 3.0 0\n")
+    text = (
+        "LAMMPS data\n\n2 atoms\n1 atom types\n0 5 xlo xhi\n0 5 ylo yhi\n-0.5 0.5 zlo zhi\n0 0 0 xy xz yz\n\n"
+        "Atoms # sphere\n\n1 1 1.0 1.0 0.5 0.5 0\n2 1 1.0 1.0 3.0 3.0 0\n"
+    )
     good = tmp_path / "good.data"
     good.write_text(text)
     assert lammps_io.read_data(good).packing.n == 2

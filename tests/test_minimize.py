@@ -1,4 +1,5 @@
 """FIRE minimisation: convergence in float64, per-sample status, tolerance refusal."""
+
 import jax.numpy as jnp
 import numpy as np
 import pytest

@@ -1,4 +1,5 @@
 """Notebooks run against a real (tiny) run directory, so they cannot rot silently."""
+
 import json
 import math
 import pathlib
@@ -15,9 +16,18 @@ NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 
 
 def test_aqs_small_notebook_runs_on_a_run_directory(tmp_path):
-    sc = scene.load("frictionless-aqs-small", ["system.n=32", "system.samples=1", "prepare.anneal=false",
-                                               "system.phi=0.86", "protocol.gamma_max=0.006",
-                                               "prepare.search_dphi_min=1e-3", "outputs.plot=false"])
+    sc = scene.load(
+        "frictionless-aqs-small",
+        [
+            "system.n=32",
+            "system.samples=1",
+            "prepare.anneal=false",
+            "system.phi=0.86",
+            "protocol.gamma_max=0.006",
+            "prepare.search_dphi_min=1e-3",
+            "outputs.plot=false",
+        ],
+    )
     aqs.run(sc, tmp_path, progress=False, log=lambda *a: None)
     nb = json.loads((NOTEBOOKS / "aqs_small.ipynb").read_text())
     code = "\n".join("".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code")
@@ -45,8 +55,14 @@ def _notebook_code(name, **assign):
 def _exec_notebook(name, tmp_path, overrides):
     import matplotlib.pyplot as plt
 
-    code = _notebook_code(name, FULL=False, RUN_DIR=None, OVERRIDES=overrides, OUT=str(tmp_path / "run"),
-                          FIG_DIR=str(tmp_path / "figures"))
+    code = _notebook_code(
+        name,
+        FULL=False,
+        RUN_DIR=None,
+        OVERRIDES=overrides,
+        OUT=str(tmp_path / "run"),
+        FIG_DIR=str(tmp_path / "figures"),
+    )
     ns = {}
     try:
         exec(compile(code, name, "exec"), ns)
@@ -61,8 +77,15 @@ def _figures_written(ns, tmp_path, names):
         assert (tmp_path / "figures" / f"{n}.png").stat().st_size > 5000
 
 
-RATE_TINY = ["system.n=64", "system.samples=2", "protocol.gamma_max=0.15", "protocol.shear_rate=[3e-3, 1.5e-3]",
-             "outputs.save_every=30", "outputs.checkpoint_every=1500", "outputs.plot=false"]
+RATE_TINY = [
+    "system.n=64",
+    "system.samples=2",
+    "protocol.gamma_max=0.15",
+    "protocol.shear_rate=[3e-3, 1.5e-3]",
+    "outputs.save_every=30",
+    "outputs.checkpoint_every=1500",
+    "outputs.plot=false",
+]
 
 
 def test_shear_rate_scaling_notebook_fits_every_rate(tmp_path):
@@ -80,12 +103,20 @@ def test_shear_rate_scaling_notebook_fits_every_rate(tmp_path):
         frames = sum(r["windows"][w]["n_frames"] for w in ("before", "across", "after"))
         assert frames == r["x"].size  # every analysed frame falls in one window
     assert math.isfinite(ns["power"].beta) and ns["W"].shape == (2,)
-    _figures_written(ns, tmp_path, ["pressure_strain", "largest_cluster_z_mu", "collapse", "w_vs_rate",
-                                    "cluster_sizes"])
+    _figures_written(
+        ns, tmp_path, ["pressure_strain", "largest_cluster_z_mu", "collapse", "w_vs_rate", "cluster_sizes"]
+    )
 
 
-QS_TINY = ["system.n=32", "protocol.dg=5e-3", "protocol.gamma_max=0.03", "protocol.max_relax_steps=2000",
-           "protocol.check_every=500", "outputs.checkpoint_every=50", "outputs.plot=false"]
+QS_TINY = [
+    "system.n=32",
+    "protocol.dg=5e-3",
+    "protocol.gamma_max=0.03",
+    "protocol.max_relax_steps=2000",
+    "protocol.check_every=500",
+    "outputs.checkpoint_every=50",
+    "outputs.plot=false",
+]
 
 
 def test_quasistatic_jump_notebook_finds_the_jump_and_the_forces(tmp_path):
@@ -101,10 +132,19 @@ def test_quasistatic_jump_notebook_finds_the_jump_and_the_forces(tmp_path):
     _figures_written(ns, tmp_path, ["jump", "forces"])
 
 
-AQS_TINY = ["system.n=32", "system.samples=1", "system.phi=0.8302", "prepare.anneal=false",
-            "prepare.search_phi_start=0.79", "prepare.search_dphi_min=1e-3", "protocol.gamma_max=0.1",
-            "protocol.stop_after_jammed=0.004", "outputs.save_every=1", "outputs.checkpoint_every=50",
-            "outputs.plot=false"]
+AQS_TINY = [
+    "system.n=32",
+    "system.samples=1",
+    "system.phi=0.8302",
+    "prepare.anneal=false",
+    "prepare.search_phi_start=0.79",
+    "prepare.search_dphi_min=1e-3",
+    "protocol.gamma_max=0.1",
+    "protocol.stop_after_jammed=0.004",
+    "outputs.save_every=1",
+    "outputs.checkpoint_every=50",
+    "outputs.plot=false",
+]
 
 
 def test_frictionless_jump_notebook_removes_redundant_bonds_then_one_more(tmp_path):

@@ -1,4 +1,5 @@
 """Jamming search and annealing."""
+
 import jax.numpy as jnp
 import numpy as np
 

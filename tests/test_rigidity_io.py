@@ -1,4 +1,5 @@
 """Readers, the CLI piece and the pictures."""
+
 import argparse
 import json
 
@@ -44,8 +45,7 @@ def write_traj(path, n=6):
         s = np.linalg.solve(np.array([[n, n * 0.5], [0, n * np.sqrt(3) / 2]]), x.T).T
         pos1 = s @ np.array([[side, 0.5 * side], [0.0, side]]).T
         pos0 = pos1 * 1.0
-        f["positions"] = np.stack([pos0 * 0 + np.random.default_rng(0).random(pos0.shape) * side,
-                                   pos1])[None]
+        f["positions"] = np.stack([pos0 * 0 + np.random.default_rng(0).random(pos0.shape) * side, pos1])[None]
     return x
 
 
@@ -56,14 +56,23 @@ def test_jamjax_reader_and_cli(tmp_path, capsys):
     assert snap.positions.shape == (36, 2) and np.allclose(snap.box, [[6, 3], [0, 6]])
     c = rigidity.Contacts().compute(snap.positions, snap.radii, snap.box)
     ref = rigidity.find_pairs(snap.positions, snap.box, 1.04)[0]
-    d = np.linalg.norm(rigidity.minimum_image(snap.positions[ref[:, 1]] - snap.positions[ref[:, 0]],
-                                              snap.box), axis=1)
+    d = np.linalg.norm(rigidity.minimum_image(snap.positions[ref[:, 1]] - snap.positions[ref[:, 0]], snap.box), axis=1)
     assert c.n_contacts == int((d < 1.04 - 1e-11).sum()) > 0
     rc, out, err = cli(capsys, str(p), "--k", "2", "--l", "2", "--frame", "1", "--json")
     assert rc == 0, err
     res = json.loads(out)
-    for key in ("n_nodes", "n_edges", "k", "l", "n_independent", "n_redundant", "n_free",
-                "n_clusters", "largest_cluster", "cluster_sizes"):
+    for key in (
+        "n_nodes",
+        "n_edges",
+        "k",
+        "l",
+        "n_independent",
+        "n_redundant",
+        "n_free",
+        "n_clusters",
+        "largest_cluster",
+        "cluster_sizes",
+    ):
         assert key in res
     g = rigidity.PebbleGame(2, 2).compute(c.pairs, 36)
     assert res["n_edges"] == c.n_contacts and res["largest_cluster"] == g.largest_cluster
@@ -95,18 +104,32 @@ def test_edgelist_reader_and_errors(tmp_path, capsys):
 
 def write_lammps(tmp_path, x, r, box, pairs):
     atoms = tmp_path / "atoms.dump"
-    lines = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ATOMS", str(len(x)),
-             "ITEM: BOX BOUNDS xy xz yz pp pp pp",
-             f"{min(0, box[0, 1])} {box[0, 0] + max(0, box[0, 1])} {box[0, 1]}",
-             f"0 {box[1, 1]} 0", "-0.5 0.5 0", "ITEM: ATOMS id type x y z radius"]
+    lines = [
+        "ITEM: TIMESTEP",
+        "0",
+        "ITEM: NUMBER OF ATOMS",
+        str(len(x)),
+        "ITEM: BOX BOUNDS xy xz yz pp pp pp",
+        f"{min(0, box[0, 1])} {box[0, 0] + max(0, box[0, 1])} {box[0, 1]}",
+        f"0 {box[1, 1]} 0",
+        "-0.5 0.5 0",
+        "ITEM: ATOMS id type x y z radius",
+    ]
     ids = np.arange(len(x))[::-1] + 10  # unsorted, offset ids
     lines += [f"{i} 1 {a} {b} 0 {rr}" for i, (a, b), rr in zip(ids, x, r)]
     atoms.write_text("\n".join(lines) + "\n")
     con = tmp_path / "pairs.dump"
-    lines = ["ITEM: TIMESTEP", "0", "ITEM: NUMBER OF ENTRIES", str(len(pairs)),
-             "ITEM: BOX BOUNDS xy xz yz pp pp pp",
-             f"{min(0, box[0, 1])} {box[0, 0] + max(0, box[0, 1])} {box[0, 1]}",
-             f"0 {box[1, 1]} 0", "-0.5 0.5 0", "ITEM: ENTRIES c_p[1] c_p[2] c_f[1] c_f[2]"]
+    lines = [
+        "ITEM: TIMESTEP",
+        "0",
+        "ITEM: NUMBER OF ENTRIES",
+        str(len(pairs)),
+        "ITEM: BOX BOUNDS xy xz yz pp pp pp",
+        f"{min(0, box[0, 1])} {box[0, 0] + max(0, box[0, 1])} {box[0, 1]}",
+        f"0 {box[1, 1]} 0",
+        "-0.5 0.5 0",
+        "ITEM: ENTRIES c_p[1] c_p[2] c_f[1] c_f[2]",
+    ]
     lines += [f"{ids[i]} {ids[j]} 1.0 {0.5 * (i % 2)}" for i, j in pairs]
     con.write_text("\n".join(lines) + "\n")
     return atoms, con, ids
@@ -124,10 +147,8 @@ def test_lammps_reader(tmp_path, capsys):
     c2 = rigidity.Contacts().compute(s.positions, s.radii, s.box)
     assert c2.n_contacts == c.n_contacts == len(s.pairs) == 75
     inv = np.argsort(o)
-    assert sorted(map(tuple, np.sort(inv[c.pairs], 1).tolist())) == \
-        sorted(map(tuple, np.sort(s.pairs, 1).tolist()))
-    mob = rigidity.Contacts(mu=0.3).compute(s.positions, s.radii, s.box, pairs=s.pairs,
-                                            f_n=s.f_n, f_t=s.f_t).mobilized
+    assert sorted(map(tuple, np.sort(inv[c.pairs], 1).tolist())) == sorted(map(tuple, np.sort(s.pairs, 1).tolist()))
+    mob = rigidity.Contacts(mu=0.3).compute(s.positions, s.radii, s.box, pairs=s.pairs, f_n=s.f_n, f_t=s.f_t).mobilized
     assert mob.sum() == (c.pairs[:, 0] % 2 == 1).sum()
     rc, out, err = cli(capsys, str(atoms), "--contacts", str(con), "--k", "2", "--l", "2")
     assert rc == 0, err
@@ -160,12 +181,14 @@ def test_draw_and_networkx():
     c = rigidity.Contacts().compute(x, np.full(16, 0.5 + 1e-6), box)
     g = rigidity.PebbleGame(2, 2).compute(c.pairs, 16)
     fig, ax = plt.subplots()
-    rigidity.draw_clusters(ax, x, np.full(16, 0.5), c.pairs, g.node_cluster,
-                           rattler=np.arange(16) == 3, box=box, branch=c.branch)
+    rigidity.draw_clusters(
+        ax, x, np.full(16, 0.5), c.pairs, g.node_cluster, rattler=np.arange(16) == 3, box=box, branch=c.branch
+    )
     assert len(ax.collections) == 2
     faces = ax.collections[0].get_facecolors()
     assert np.allclose(faces[3][:3], 0.6) and not np.allclose(faces[0][:3], 0.6)
     plt.close(fig)
-    G = rigidity.to_networkx(16, c.pairs, node_cluster=g.node_cluster,
-                             edge_cluster=g.edge_cluster, redundant=g.redundant)
+    G = rigidity.to_networkx(
+        16, c.pairs, node_cluster=g.node_cluster, edge_cluster=g.edge_cluster, redundant=g.redundant
+    )
     assert G.number_of_edges() == c.n_contacts and G.nodes[0]["cluster"] == g.node_cluster[0]

@@ -1,4 +1,5 @@
 """Rigidity matrix: rows are the linearised contact constraints; generic counts = pebble game."""
+
 import argparse
 import json
 import os
@@ -135,8 +136,12 @@ def test_bad_inputs_are_refused_with_the_value():
         RigidityMatrix().summary()
 
 
-DATASIM = Path(os.environ.get("JAMJAX_RIGIDLIBRARY_DATA", Path(__file__).resolve().parents[2] / "shared"
-                              / "reference" / "rigidlibrary-datasim"))
+DATASIM = Path(
+    os.environ.get(
+        "JAMJAX_RIGIDLIBRARY_DATA",
+        Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim",
+    )
+)
 
 
 def _cli(capsys, *argv):
@@ -149,8 +154,9 @@ def _cli(capsys, *argv):
     return rc, out, err
 
 
-@pytest.mark.skipif(not DATASIM.exists(), reason="RigidLibrary reference data not present "
-                    "(set JAMJAX_RIGIDLIBRARY_DATA)")
+@pytest.mark.skipif(
+    not DATASIM.exists(), reason="RigidLibrary reference data not present (set JAMJAX_RIGIDLIBRARY_DATA)"
+)
 def test_cli_matrix_method_on_a_frictional_packing(capsys):
     f = str(DATASIM / "Contact5000.dat")
     rc, out, _ = _cli(capsys, f, "--k", "3", "--l", "2", "--method", "matrix")

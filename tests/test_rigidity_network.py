@@ -1,4 +1,5 @@
 """Contacts, rattlers and the wrapping test on hand-built and lattice configurations."""
+
 import numpy as np
 import pytest
 
@@ -28,7 +29,7 @@ def test_cell_list_matches_all_images(tilt):
     rng = np.random.default_rng(int(10 * tilt) + 5)
     box = box_matrix(9.0, tilt)
     n = 120
-    x = (rng.random((n, 2)) @ box.T)
+    x = rng.random((n, 2)) @ box.T
     pairs, branch = find_pairs(x, box, 1.9)
     assert [tuple(p) for p in pairs.tolist()] == brute_pairs(x, box, 1.9)
     assert np.all(np.linalg.norm(branch, axis=1) < 1.9)
@@ -74,10 +75,13 @@ def test_wrapping_strip_and_open_patch():
 
 def test_contacts_threshold_and_mobilized():
     x = np.array([[0.0, 0.0], [0.999, 0.0], [0.0, 1.001]])
-    c = Contacts(mu=0.5).compute(x, [0.5, 0.5, 0.5], None, )
+    c = Contacts(mu=0.5).compute(
+        x,
+        [0.5, 0.5, 0.5],
+        None,
+    )
     assert c.pairs.tolist() == [[0, 1]]
-    c = Contacts(mu=0.5).compute(x, [0.5] * 3, None, pairs=[[0, 1], [0, 2]],
-                                 f_n=[1.0, 1.0], f_t=[-0.5, 0.49])
+    c = Contacts(mu=0.5).compute(x, [0.5] * 3, None, pairs=[[0, 1], [0, 2]], f_n=[1.0, 1.0], f_t=[-0.5, 0.49])
     assert c.mobilized.tolist() == [True, False] and c.z.tolist() == [2, 1, 1]
     with pytest.raises(RigidityError, match=r"radii has shape \(2,\); expected \(3\)"):
         Contacts().compute(x, [0.5, 0.5])
@@ -86,8 +90,7 @@ def test_contacts_threshold_and_mobilized():
 
 
 def k4_plus_tail():
-    return np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3],
-                     [4, 0], [4, 1], [4, 5], [5, 2]])
+    return np.array([[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3], [4, 0], [4, 1], [4, 5], [5, 2]])
 
 
 def test_rattlers_frictionless_recursive():
@@ -113,8 +116,10 @@ def test_force_balanced_angle_rule(side):
     theta_c = np.pi - 2 * np.arctan(mu)
     theta = theta_c + side * 0.01
     # particle 0 touches 1 and 2 at angle theta; 1, 2, 3, 4 form a K4
-    pos = np.array([[0, 0], [np.cos(theta / 2), np.sin(theta / 2)],
-                    [np.cos(theta / 2), -np.sin(theta / 2)], [3, 1], [3, -1]], float)
+    pos = np.array(
+        [[0, 0], [np.cos(theta / 2), np.sin(theta / 2)], [np.cos(theta / 2), -np.sin(theta / 2)], [3, 1], [3, -1]],
+        float,
+    )
     p = np.array([[0, 1], [0, 2], [1, 2], [1, 3], [1, 4], [2, 3], [2, 4], [3, 4]])
     c = Contacts().compute(pos, np.full(5, 0.5), None, pairs=p)
     r = Rattlers("force_balanced", mu=mu).compute(c)

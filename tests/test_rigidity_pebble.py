@@ -1,4 +1,5 @@
 """The (k, l) pebble game against brute force, PyRigi and the published RigidLibrary table."""
+
 import itertools
 
 import numpy as np
@@ -115,13 +116,13 @@ def load_datasim(snap=5000):
 
 
 @pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
-@pytest.mark.parametrize("k,l,redundant,free,clusters,largest", [
-    (3, 3, 330, 87, 1, 996), (3, 2, 329, 86, 1, 996), (2, 2, 0, 120, 0, 0)])
+@pytest.mark.parametrize(
+    "k,l,redundant,free,clusters,largest", [(3, 3, 330, 87, 1, 996), (3, 2, 329, 86, 1, 996), (2, 2, 0, 120, 0, 0)]
+)
 def test_rigidlibrary_published(k, l, redundant, free, clusters, largest):
     e, mob = load_datasim()
     g = PebbleGame(k, l).compute(e, 1024, np.where(mob, 1, 2) if k == 3 else None)
-    assert (g.n_redundant, g.n_free, g.n_clusters, g.largest_cluster) == \
-        (redundant, free, clusters, largest)
+    assert (g.n_redundant, g.n_free, g.n_clusters, g.largest_cluster) == (redundant, free, clusters, largest)
 
 
 @pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
@@ -158,8 +159,7 @@ def test_rigidlibrary_23_pyrigi():
     pyrigi = pytest.importorskip("pyrigi")
     e, _ = load_datasim()
     g = PebbleGame(2, 3).compute(e, 1024)
-    ref = {frozenset(c) for c in pyrigi.Graph([tuple(x) for x in e.tolist()]).rigid_components()
-           if len(c) >= 2}
+    ref = {frozenset(c) for c in pyrigi.Graph([tuple(x) for x in e.tolist()]).rigid_components() if len(c) >= 2}
     assert {frozenset(c.tolist()) for c in g.clusters} == ref
 
 

@@ -45,16 +45,16 @@ def test_no_duplicate_on_triangle_chain():
 
 
 @pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
-@pytest.mark.parametrize("k,l,redundant,free,entries,largest", [
-    (3, 3, 330, 87, 1, 996), (3, 2, 329, 86, 1, 996), (2, 3, 0, 120, 1380, 7),
-    (2, 2, 0, 120, 0, 0)])
+@pytest.mark.parametrize(
+    "k,l,redundant,free,entries,largest",
+    [(3, 3, 330, 87, 1, 996), (3, 2, 329, 86, 1, 996), (2, 3, 0, 120, 1380, 7), (2, 2, 0, 120, 0, 0)],
+)
 def test_published_table(k, l, redundant, free, entries, largest):
     """Every row of the published table, clusters counted RigidLibrary's way."""
     e, mob = load(5000)
     mult = np.where(mob, 1, 2) if k == 3 else None
     w = RigidLibraryWalk(k, l).compute(e, 1024, mult)
-    assert (w.n_redundant, w.n_free, w.n_entries, w.largest_entry) == \
-        (redundant, free, entries, largest)
+    assert (w.n_redundant, w.n_free, w.n_entries, w.largest_entry) == (redundant, free, entries, largest)
     g = PebbleGame(k, l).compute(e, 1024, mult)
     assert nodesets(w.clusters) == nodesets(g.clusters)
     assert w.n_entries == g.n_clusters + len(w.duplicates)

@@ -1,5 +1,6 @@
 """Periodic tiling of contact networks, and the contracted pebble game and vectorised wrapping
 test against the node-level implementations they replace."""
+
 from pathlib import Path
 
 import numpy as np
@@ -128,8 +129,7 @@ def test_contracted_equals_reference_on_tiled_diluted_rigidlibrary(k, l):
         keep = rng.random(len(e)) < keep_frac
         pe, mult = pebble_edges(e[keep], k, mob[keep])
         n = snap.n_particles * tiles**2
-        same_game(PebbleGame(k, l, method="reference").compute(pe, n, mult),
-                  PebbleGame(k, l).compute(pe, n, mult))
+        same_game(PebbleGame(k, l, method="reference").compute(pe, n, mult), PebbleGame(k, l).compute(pe, n, mult))
 
 
 def test_method_errors():

@@ -1,5 +1,6 @@
 """The run loop on its own (a protocol with trivial physics): cadence, locks, refusals, resume
 checks, interrupts. The physics protocols' own resume tests are in test_aqs.py and test_dem_run.py."""
+
 import json
 import os
 import signal
@@ -20,8 +21,9 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def run(out, resume=False, overwrite=False, **values):
-    return runner.run(Fake(scene(**values), log=lambda *a: None), out, resume=resume, overwrite=overwrite,
-                      progress=False)
+    return runner.run(
+        Fake(scene(**values), log=lambda *a: None), out, resume=resume, overwrite=overwrite, progress=False
+    )
 
 
 def test_cadence_rows_frames_and_summary(tmp_path):
@@ -103,8 +105,14 @@ def _wait_for_rows(path, n, proc, timeout=60.0):
 def test_a_signalled_run_resumes_to_identical_outputs(tmp_path, sig):
     full, cut = tmp_path / "full", tmp_path / "cut"
     assert _run_to_end(full, 12) == 0
-    proc = subprocess.Popen(_cmd(cut, 12, "--sleep", "0.2"), cwd=ROOT, env={**os.environ, "PYTHONPATH": ROOT},
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        _cmd(cut, 12, "--sleep", "0.2"),
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": ROOT},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     _wait_for_rows(cut / "steps.csv", 2 * 6, proc)
     proc.send_signal(sig)
     out, _ = proc.communicate(timeout=60)
@@ -151,8 +159,10 @@ def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
     traj = TrajectoryFile(path, np.ones(2), np.ones(1), "scene")
     traj.append(0, np.zeros(1), np.zeros(1), np.zeros((1, 2, 2)))
     # another process inspecting the live run, with h5py's default file locking
-    code = (f"import h5py, sys, time; f = h5py.File({str(path)!r}, 'r'); print(f['positions'].shape[1], flush=True); "
-            "time.sleep(30)")
+    code = (
+        f"import h5py, sys, time; f = h5py.File({str(path)!r}, 'r'); print(f['positions'].shape[1], flush=True); "
+        "time.sleep(30)"
+    )
     reader = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
         assert reader.stdout.readline().strip() == "1"

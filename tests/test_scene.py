@@ -1,4 +1,5 @@
 """Scene schemas: old spellings still read (with a note), values that must be finite, the registry."""
+
 import pytest
 
 import jamjax
@@ -6,8 +7,7 @@ from protocols import registry, scene
 
 
 def test_old_dem_section_and_cadence_keys_are_read_with_a_note():
-    text = ('[protocol]\nkind = "dem-run"\nsteps = 10\nsave_every = 5\ncheckpoint_every = 10\n'
-            '[dem]\nmu = 0.3\n')
+    text = '[protocol]\nkind = "dem-run"\nsteps = 10\nsave_every = 5\ncheckpoint_every = 10\n[dem]\nmu = 0.3\n'
     sc = scene.loads(text)
     assert sc["mechanics"]["mu"] == 0.3 and sc["outputs"]["save_every"] == 5 and sc["outputs"]["checkpoint_every"] == 10
     assert any("[dem] is now [mechanics]" in n for n in sc.notes)
@@ -17,12 +17,18 @@ def test_old_dem_section_and_cadence_keys_are_read_with_a_note():
         scene.loads(text + "[mechanics]\nmu = 0.5\n")
 
 
-@pytest.mark.parametrize("override, key", [
-    ("system.phi=nan", "system.phi"), ("prepare.anneal_temperature=inf", "prepare.anneal_temperature"),
-    ("protocol.gamma_max=inf", "protocol.gamma_max"), ("protocol.dg=nan", "protocol.dg"),
-    ("system.ratio=nan", "system.ratio"), ("system.seed=-1", "system.seed"),
-    ("prepare.search_dphi_min=0.1", "prepare.search_dphi_min"),
-])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("system.phi=nan", "system.phi"),
+        ("prepare.anneal_temperature=inf", "prepare.anneal_temperature"),
+        ("protocol.gamma_max=inf", "protocol.gamma_max"),
+        ("protocol.dg=nan", "protocol.dg"),
+        ("system.ratio=nan", "system.ratio"),
+        ("system.seed=-1", "system.seed"),
+        ("prepare.search_dphi_min=0.1", "prepare.search_dphi_min"),
+    ],
+)
 def test_non_finite_and_impossible_values_name_the_key(override, key):
     with pytest.raises(jamjax.InputError, match=key.replace(".", r"\.")):
         sc = scene.load("frictionless-aqs-small", [override])

@@ -1,4 +1,5 @@
 """Frictionless mechanics: forces, stress, remap invariance, neighbour lists, rattlers."""
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -52,10 +53,12 @@ def test_energy_and_stress_invariant_under_strain_remap():
     radii = jnp.asarray(p.radii)
     s2, t2 = remap_fractional(s, jnp.asarray(0.7))
     assert abs(float(t2) + 0.3) < 1e-15
+
     def obs(s, t):
         x = to_cartesian(s, p.side, t)
         b = box_matrix(p.side, t)
         return soft_disks.energy(x, radii, b, None), soft_disks.stress_terms(x, radii, b, None)[:2]
+
     e1, (p1, tau1) = obs(s, 0.7)
     e2, (p2, tau2) = obs(s2, t2)
     assert float(e1) > 0
@@ -66,10 +69,13 @@ def test_shear_stress_is_dU_dgamma_and_pressure_is_minus_dU_dV():
     x, radii, box, p = _config(n=40, phi=0.9, tilt=0.1)
     s = jnp.linalg.solve(box, x.T).T
     L = p.side
+
     def u_of_tilt(g):
         return soft_disks.energy(to_cartesian(s, L, g), radii, box_matrix(L, g), None)
+
     def u_of_scale(lam):
         return soft_disks.energy(to_cartesian(s, lam * L, 0.1), radii, box_matrix(lam * L, 0.1), None)
+
     pres, tau, _ = soft_disks.stress_terms(x, radii, box, None)
     V = L * L
     np.testing.assert_allclose(float(tau), float(jax.grad(u_of_tilt)(0.1)) / V, rtol=1e-10)
@@ -94,8 +100,9 @@ def test_cell_list_equals_all_pairs(tilt):
     f_ap = soft_disks.forces(x[0], r, box, None)
     np.testing.assert_allclose(f_cl, f_ap, rtol=0, atol=1e-14)
     np.testing.assert_allclose(soft_disks.energy(x[0], r, box, idx), soft_disks.energy(x[0], r, box, None), rtol=1e-13)
-    np.testing.assert_allclose(soft_disks.stress_terms(x[0], r, box, idx)[2],
-                               soft_disks.stress_terms(x[0], r, box, None)[2], rtol=1e-12)
+    np.testing.assert_allclose(
+        soft_disks.stress_terms(x[0], r, box, idx)[2], soft_disks.stress_terms(x[0], r, box, None)[2], rtol=1e-12
+    )
     c_cl = soft_disks.contacts(x[0], r, box, idx, 1e-11)
     c_ap = soft_disks.contacts(x[0], r, box, None, 1e-11)
     assert int(soft_disks.count_contacts(c_cl, idx)) == int(soft_disks.count_contacts(c_ap, None)) > 0
@@ -140,8 +147,24 @@ def test_cell_list_refused_for_a_tiny_box():
 def test_rattler_removal_on_a_hand_built_network():
     # a rigid core (0-5, each with >= 3 contacts), particle 6 hangs on 2 core contacts,
     # particle 7 on 6 and one core particle: removing 6 leaves 7 with 1 -> both rattlers, recursively.
-    edges = [(0, 1), (0, 2), (1, 2), (1, 3), (2, 3), (3, 4), (2, 4), (4, 5), (3, 5), (0, 5), (0, 3),
-             (6, 0), (6, 1), (7, 6), (7, 4), (8, 7)]
+    edges = [
+        (0, 1),
+        (0, 2),
+        (1, 2),
+        (1, 3),
+        (2, 3),
+        (3, 4),
+        (2, 4),
+        (4, 5),
+        (3, 5),
+        (0, 5),
+        (0, 3),
+        (6, 0),
+        (6, 1),
+        (7, 6),
+        (7, 4),
+        (8, 7),
+    ]
     n = 9
     c = np.zeros((n, n), bool)
     for i, j in edges:
@@ -154,14 +177,15 @@ def test_rattler_removal_on_a_hand_built_network():
     assert np.asarray(counts)[0] == 4 and np.asarray(counts)[6] == 0
     # ... and the half-list form with padding (pairs (2, P), padded with n) agree
     pairs = np.full((2, len(edges) + 3), n)
-    pairs[:, :len(edges)] = np.array(edges).T
+    pairs[:, : len(edges)] = np.array(edges).T
     contact = np.zeros(pairs.shape[1], bool)
-    contact[:len(edges)] = True
+    contact[: len(edges)] = True
     nr2, counts2 = soft_disks.remove_rattlers(jnp.asarray(contact), jnp.asarray(pairs), n, 3)
     np.testing.assert_array_equal(nr2, nr)
     np.testing.assert_array_equal(counts2, counts)
     # same answer from the rigidity package's independent NumPy implementation
     import rigidity
+
     r = rigidity.Rattlers("frictionless").compute(np.array(edges), n)
     assert np.array_equal(~np.asarray(r.rattler), nr)
 
@@ -197,8 +221,9 @@ def test_cell_too_small_after_compression_is_reallocated():
     pairs = nm.build(x[None], jnp.array([side]), jnp.array([0.5]))[0]
     assert nm.stats.reallocations >= 2 and nm.stats.cell_resizes >= 1
     box = box_matrix(side, 0.5)
-    np.testing.assert_allclose(soft_disks.forces(x, radii, box, pairs), soft_disks.forces(x, radii, box, None),
-                               rtol=0, atol=1e-14)
+    np.testing.assert_allclose(
+        soft_disks.forces(x, radii, box, pairs), soft_disks.forces(x, radii, box, None), rtol=0, atol=1e-14
+    )
 
 
 def test_batched_shear_step_equals_single_cells():

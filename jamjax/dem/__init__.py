@@ -17,6 +17,7 @@ Status, Diagnostics), :mod:`~jamjax.dem.forces` (the contact force law),
 (simulator and host loops), :mod:`~jamjax.dem.rollout` (differentiable short runs on a fixed list:
 ``dem.rollout.rollout``, the module keeps the name; ``stress``, ``stress_after``, ``gradient``, ``Events``).
 """
+
 from jamjax.dem.compiled import UNROLL, Compiled
 from jamjax.dem.driver import CapacityError, Simulator, contact_forces, simulator
 from jamjax.dem.integrate import Particles, select_slots
@@ -27,8 +28,31 @@ from jamjax.dem.state import DEMState, Diagnostics, Status, stack, status_text, 
 OK, OVERFLOW, LOST_CONTACT, NONFINITE = Status.OK, Status.OVERFLOW, Status.LOST_CONTACT, Status.NONFINITE
 
 __all__ = [
-    "CapacityError", "Compiled", "DEMParams", "DEMState", "Diagnostics", "Events", "LOST_CONTACT", "NONFINITE",
-    "OK", "OVERFLOW", "Particles", "Simulator", "Status", "UNROLL", "Z_MAX", "choose_dt", "contact_forces", "contact_time",
-    "gradient", "select_slots", "simulator", "stack", "status_text", "stress", "stress_after", "time_step_limits",
+    "CapacityError",
+    "Compiled",
+    "DEMParams",
+    "DEMState",
+    "Diagnostics",
+    "Events",
+    "LOST_CONTACT",
+    "NONFINITE",
+    "OK",
+    "OVERFLOW",
+    "Particles",
+    "Simulator",
+    "Status",
+    "UNROLL",
+    "Z_MAX",
+    "choose_dt",
+    "contact_forces",
+    "contact_time",
+    "gradient",
+    "select_slots",
+    "simulator",
+    "stack",
+    "status_text",
+    "stress",
+    "stress_after",
+    "time_step_limits",
     "unstack",
 ]

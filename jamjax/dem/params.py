@@ -4,6 +4,7 @@
 pytree: the numbers are leaves, passed to the jitted functions as arguments (``jax.grad`` and
 optax reach them; a new value does not recompile), ``frictional`` is static structure.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -64,7 +65,8 @@ class DEMParams:
         if self.frictional and vals["kt"] <= 0:
             raise InputError(
                 f"kt = {vals['kt']}: a frictional contact law needs kt > 0 (the history is rescaled by "
-                f"1/kt); use frictional=False for a frictionless model")
+                f"1/kt); use frictional=False for a frictionless model"
+            )
         if vals["skin"] <= 0:
             raise InputError(f"skin = {vals['skin']}: the neighbour skin must be > 0")
         return dataclasses.replace(self, **vals)
@@ -80,7 +82,8 @@ def contact_time(kn: float, gn: float, meff: float) -> float:
     if w2 <= 0:
         raise InputError(
             f"kn/meff - (gn/2)^2 = {w2:.6g} <= 0 (kn = {kn}, gn = {gn}, meff = {meff:.6g}): the contact "
-            f"is overdamped and has no contact time; lower gn below {2 * math.sqrt(kn / meff):.6g} or set dt")
+            f"is overdamped and has no contact time; lower gn below {2 * math.sqrt(kn / meff):.6g} or set dt"
+        )
     return math.pi / math.sqrt(w2)
 
 
@@ -166,5 +169,6 @@ def choose_dt(radii, params: DEMParams) -> float:
             f"dt = {dt:.6g} is beyond the stability limit dt_max = {lim['dt_limit']:.6g} of a dense packing "
             f"({Z_MAX} small-small contacts on a disk; one isolated contact: {lim['dt_limit_pair']:.6g}; kn = "
             f"{params.kn}, kt = {params.kt}, gn = {params.gn}, eta = {params.eta}); use dt < {lim['dt_limit']:.6g} "
-            f"(default {lim['dt_default']:.6g})")
+            f"(default {lim['dt_default']:.6g})"
+        )
     return dt

@@ -25,6 +25,7 @@ history rescaled onto the cone) and d/dmu is that branch's; a pair that does not
 exactly 0 to every gradient (also of its kn, gn); jnp.round in the minimum image and the remap
 contributes 0.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -82,8 +83,14 @@ class Events(NamedTuple):
     def smooth(self) -> jax.Array:
         """() bool: no contact formed or broke, no stick/slide switch, no stale list, no overflow
         (the gradient is the derivative of the rollout; a remap is allowed)."""
-        return (self.formed == 0) & (self.broken == 0) & (self.slipped == 0) & (self.stuck == 0) \
-            & ~self.stale & ~self.overflow
+        return (
+            (self.formed == 0)
+            & (self.broken == 0)
+            & (self.slipped == 0)
+            & (self.stuck == 0)
+            & ~self.stale
+            & ~self.overflow
+        )
 
 
 def _slots(p: DEMParams, q: ig.Particles, state: DEMState, update: bool) -> tuple[SlotForces, jax.Array, jax.Array]:
@@ -110,8 +117,8 @@ def _slots(p: DEMParams, q: ig.Particles, state: DEMState, update: bool) -> tupl
 class _Flags(NamedTuple):
     touch: jax.Array  # (N K,) bool
     slide: jax.Array  # (N K,) bool
-    gap: jax.Array    # () smallest |r - R_i - R_j| over candidate slots
-    slip: jax.Array   # () smallest |F_t trial - mu F_n| / (mu F_n) over touching slots
+    gap: jax.Array  # () smallest |r - R_i - R_j| over candidate slots
+    slip: jax.Array  # () smallest |F_t trial - mu F_n| / (mu F_n) over touching slots
 
 
 def _flags(p: DEMParams, q: ig.Particles, state: DEMState, update: bool) -> _Flags:
@@ -138,17 +145,22 @@ def _flags(p: DEMParams, q: ig.Particles, state: DEMState, update: bool) -> _Fla
 def _count(before: _Flags, after: _Flags) -> dict:
     both = before.touch & after.touch
     i32 = lambda b: jnp.sum(b).astype(jnp.int32)  # noqa: E731
-    return dict(formed=i32(after.touch & ~before.touch), broken=i32(before.touch & ~after.touch),
-                slipped=i32(both & after.slide & ~before.slide), stuck=i32(both & before.slide & ~after.slide),
-                sliding=i32(after.slide))
+    return dict(
+        formed=i32(after.touch & ~before.touch),
+        broken=i32(before.touch & ~after.touch),
+        slipped=i32(both & after.slide & ~before.slide),
+        stuck=i32(both & before.slide & ~after.slide),
+        sliding=i32(after.slide),
+    )
 
 
 def _add(a: dict, b: dict) -> dict:
     return {k: a[k] + b[k] for k in a}
 
 
-def rollout(p: DEMParams, q: ig.Particles, state: DEMState, n_steps: int, dg=0.0,
-            grid: dc.Grid = ALL_PAIRS) -> tuple[DEMState, Events]:
+def rollout(
+    p: DEMParams, q: ig.Particles, state: DEMState, n_steps: int, dg=0.0, grid: dc.Grid = ALL_PAIRS
+) -> tuple[DEMState, Events]:
     """Affine strain step ``dg``, then ``n_steps`` time steps, on a contact list built once.
 
     The steps are those of ``Simulator.shear(states, 1, dg, n_steps)``: the cell tilt grows by
@@ -172,8 +184,9 @@ def rollout(p: DEMParams, q: ig.Particles, state: DEMState, n_steps: int, dg=0.0
     if n_steps < 0:
         raise InputError(f"n_steps = {n_steps}: must be >= 0")
     if state.position.ndim != 2:
-        raise InputError(f"state.position shape {state.position.shape}: rollout takes one sample (N, 2); "
-                         f"use jax.vmap for a batch")
+        raise InputError(
+            f"state.position shape {state.position.shape}: rollout takes one sample (N, 2); use jax.vmap for a batch"
+        )
     cell, s = shear_cell(state.cell, state.position, dg)
     remapped = jnp.round(state.cell.tilt + dg) != 0
     st = ig.rebuild(p, q, grid, dataclasses.replace(state, position=s, cell=cell))
@@ -197,8 +210,9 @@ def rollout(p: DEMParams, q: ig.Particles, state: DEMState, n_steps: int, dg=0.0
 
     carry = (st, flags, counts, gap, slip, jnp.bool_(False))
     (st, _, counts, gap, slip, stale), _ = jax.lax.scan(body, carry, None, length=n_steps)
-    return ig.finite(st), Events(**counts, remapped=remapped, stale=stale, overflow=overflow, min_gap=gap,
-                                 min_slip=slip)
+    return ig.finite(st), Events(
+        **counts, remapped=remapped, stale=stale, overflow=overflow, min_gap=gap, min_slip=slip
+    )
 
 
 def stress(p: DEMParams, q: ig.Particles, state: DEMState) -> tuple[jax.Array, jax.Array]:

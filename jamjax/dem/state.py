@@ -4,6 +4,7 @@ A state holds fractional positions in a sheared :class:`jamjax.cell.Cell`: a fin
 is a change of the cell (:func:`jamjax.cell.shear_cell`), never of the particles' fractional
 coordinates. A batch is the same pytree with a leading (B,) on every leaf.
 """
+
 from __future__ import annotations
 
 import dataclasses
