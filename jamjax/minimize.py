@@ -41,16 +41,26 @@ class Minimizer:
       f_tol: force tolerance (refused below what float64 resolves for unit-size forces).
       max_iterations: iteration cap per minimisation and sample.
       neighbors: a :class:`NeighborManager` (default: ``auto`` mode).
+      method: ``"fire"`` (default) or ``"lbfgs"`` (optax L-BFGS, :mod:`jamjax.lbfgs`, same result
+        and per-sample convergence).
     """
 
     def __init__(self, radii, f_tol: float = 1e-12, max_iterations: int = 200_000,
-                 neighbors: NeighborManager | None = None, dt_max: float = 0.4):
+                 neighbors: NeighborManager | None = None, dt_max: float = 0.4,
+                 method: str = "fire"):
         self.radii = jnp.asarray(radii, jnp.float64)
         self.f_tol = check_tolerance("f_tol", f_tol)
         if max_iterations < 1:
             raise InputError(f"max_iterations = {max_iterations}: must be >= 1")
         self.max_iterations = int(max_iterations)
         self.neighbors = neighbors or NeighborManager(radii)
+        if method not in ("fire", "lbfgs"):
+            raise InputError(f"minimizer = {method!r}: use 'fire' or 'lbfgs'")
+        self.method = method
+        self._lbfgs = None
+        if method == "lbfgs":
+            from jamjax.lbfgs import LBFGS
+            self._lbfgs = LBFGS(self.radii, self.f_tol, self.max_iterations, self.neighbors)
         radii_j = self.radii
 
         def force_fn(x, idx, box):
@@ -64,6 +74,8 @@ class Minimizer:
         self._rebase = jax.jit(lambda st: dataclasses.replace(st, x_ref=st.x, stale=jnp.zeros_like(st.stale)))
 
     def minimize(self, x, sides, tilts) -> MinimizeResult:
+        if self._lbfgs is not None:
+            return self._lbfgs.minimize(x, sides, tilts)
         x = jnp.asarray(x, jnp.float64)
         sides = jnp.asarray(sides, jnp.float64)
         tilts = jnp.asarray(tilts, jnp.float64)

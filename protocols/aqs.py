@@ -63,6 +63,7 @@ SCHEMA = {
         "e_tol": Field(float, 1e-16, lo=0.0, lo_open=True, doc="jammed if E/N > e_tol"),
         "neighbor": Field(str, "auto", choices=("auto", "all-pairs", "cell-list"), doc="pair search"),
         "skin": Field(float, 0.4, **_pos, doc="neighbour-list skin (cell-list mode)"),
+        "minimizer": Field(str, "fire", choices=("fire", "lbfgs"), doc="FIRE or optax L-BFGS (jamjax.lbfgs)"),
     },
     "protocol": {
         "dg": Field(float, 1e-3, **_pos, doc="strain step"),
@@ -195,7 +196,8 @@ class AQS(Protocol):
         self.B = sy["samples"]
         _check_box(self.cfg, self.radii)
         self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"])
-        self.minimizer = Minimizer(self.radii, me["f_tol"], me["max_iterations"], self.neighbors)
+        self.minimizer = Minimizer(self.radii, me["f_tol"], me["max_iterations"], self.neighbors,
+                                   method=me["minimizer"])
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
         self.n_failed = np.zeros(self.B, int)
         self.rigidity = self.cfg["outputs"]["rigidity"]
