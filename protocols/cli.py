@@ -54,6 +54,8 @@ def _parser() -> argparse.ArgumentParser:
     k.add_argument("kind", choices=list(registry.KINDS), help="the protocol ([protocol] kind)")
     cli_rigidity.add_parser(sub)
     analyze.add_parser(sub)
+    from protocols import tradeoff
+    tradeoff.add_parser(sub)
     return p
 
 
@@ -87,6 +89,9 @@ def _commands(args) -> int:
         return cli_rigidity.run(args)
     if args.command == "keys":
         return _keys(args.kind)
+    if args.command == "bench":
+        from protocols import tradeoff
+        return tradeoff.main(args)
     if args.command == "run":
         summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite,
                              args.dry_run)
