@@ -22,12 +22,13 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 RES = ROOT / "benchmarks" / "results"
 DOC = ROOT / "docs" / "speed-accuracy.md"
 
-PLAN = [("frictionless-aqs-small", "f_tol"), ("frictionless-aqs-small", "minimizer"),
+PLAN = [("frictionless-aqs-small", "f_tol"), ("frictional-rate-small", "dt"),
+        ("frictional-quasistatic-small", "ke_tol"), ("frictionless-aqs-small", "minimizer"),
         ("frictionless-aqs-small", "neighbor"), ("frictionless-aqs-small", "samples"),
         ("frictionless-aqs-small", "rigidity"),
-        ("frictional-rate-small", "dt"), ("frictional-rate-small", "dg"), ("frictional-rate-small", "frictional"),
+        ("frictional-rate-small", "dg"), ("frictional-rate-small", "frictional"),
         ("frictional-rate-small", "save_every"),
-        ("frictional-quasistatic-small", "ke_tol"), ("frictional-quasistatic-small", "max_relax_steps")]
+        ("frictional-quasistatic-small", "max_relax_steps")]
 
 # a value is "accurate enough" when every measured error is within these (the AQS strain step
 # of the bench is 2e-3, the finite-rate save interval 5e-3, the quasi-static step 5e-3)
@@ -93,6 +94,12 @@ def write_doc(results, load):
         else:
             lines.append("No row is within tolerance of the reference.")
         lines += ["", SECTION.get(res["knob"], ""), ""]
+    done = {r["knob"] for r in results}
+    missing = [f"`{k}` ({sc})" for sc, k in PLAN if k not in done]
+    if missing:
+        lines += ["## Not measured in the last run", "",
+                  "No saved result for: " + ", ".join(missing) + ". Run `PYTHONPATH=. python "
+                  "benchmarks/bench_tradeoff.py --knobs " + ",".join(k for _, k in PLAN if k not in done) + "`.", ""]
     DOC.write_text("\n".join(lines) + "\n")
     print(f"wrote {DOC}")
 

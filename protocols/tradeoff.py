@@ -7,7 +7,7 @@ every run is compared with the reference:
 
 - wall time of ``runner.run`` (compilation included; import of JAX excluded), peak RSS;
 - error of the series that matter, interpolated onto the reference's strains: pressure and shear
-  stress (max |x - x_ref| / max |x_ref|), Z_NR, Z_mu and the largest-cluster fraction (max |x - x_ref|);
+  stress (max |x - x_ref| / max |x_ref| over the compared window), Z_NR, Z_mu and the largest-cluster fraction (max |x - x_ref|);
   all up to the reference's first plastic event (past it two runs part for good: avalanches are
   chaotic); past jamming, the mean shear stress (relative to the reference's largest);
 - the jamming strain (AQS: first E/N > e_tol; frictional: first largest-cluster fraction > 1/2)

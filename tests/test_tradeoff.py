@@ -1,0 +1,70 @@
+"""The speed-accuracy harness: knob overrides, error measures, the CLI entry (nothing is timed)."""
+import math
+
+import numpy as np
+import pytest
+
+from jamjax.errors import InputError
+from protocols import scene, tradeoff
+
+
+def _steps(strain, sigma, jammed, p=None):
+    n = len(strain)
+    return {"sample": [0] * n, "strain": list(strain), "shear_stress": list(sigma), "jammed": list(jammed),
+            "pressure": list(p if p is not None else sigma), "z_nr": [4.0] * n, "largest_cluster_fraction": [1.0] * n}
+
+
+def test_identical_runs_have_zero_error():
+    g = np.arange(10) * 0.01
+    sig = [0, 0, 0, 1, 2, 3, 1, 2, 3, 4]
+    st = _steps(g, sig, [0, 0, 0, 1, 1, 1, 1, 1, 1, 1])
+    e = tradeoff.compare({"steps": st}, {"steps": st}, "aqs")
+    assert e["err_jamming_strain"] == 0 and e["err_first_plastic"] == 0
+    assert e["ref_jamming_strain"] == pytest.approx(0.03) and e["ref_first_plastic"] == pytest.approx(0.06)
+    assert all(v == 0 for k, v in e.items() if k.startswith("err_"))
+
+
+def test_errors_measure_the_shifts_and_stop_at_the_first_plastic_event():
+    g = np.arange(10) * 0.01
+    ref = _steps(g, [0, 0, 0, 1, 2, 3, 1, 2, 3, 4], [0, 0, 0, 1, 1, 1, 1, 1, 1, 1])
+    # jams one step later, stress 10 % low before the drop, wildly different after it
+    run = _steps(g, [0, 0, 0, 0, 1.8, 2.7, 2.9, 0.5, 9, 9], [0, 0, 0, 0, 1, 1, 1, 1, 1, 1])
+    e = tradeoff.compare({"steps": run}, {"steps": ref}, "aqs")
+    assert e["err_jamming_strain"] == pytest.approx(0.01)
+    assert e["err_first_plastic"] == pytest.approx(0.01)
+    # compared only before the reference's first plastic event at 0.06, relative to the largest
+    # reference value there (3): |0 - 1| / 3 at 0.03
+    assert e["err_shear_stress"] == pytest.approx(1 / 3)
+    never = _steps(g, [0] * 10, [0] * 10)
+    e = tradeoff.compare({"steps": never}, {"steps": ref}, "aqs")
+    assert e["err_jamming_strain"] == math.inf
+
+
+def test_knob_overrides_are_valid_scene_keys():
+    for knob, kb in tradeoff.KNOBS.items():
+        name = {"aqs": "frictionless-aqs-small", "finite-rate": "frictional-rate-small",
+                "quasi-static": "frictional-quasistatic-small"}[kb.kind]
+        for v in [kb.reference] + kb.values:
+            sc = scene.load(name, tradeoff.BENCH[kb.kind] + tradeoff.overrides_for(knob, v))
+            assert sc.kind == kb.kind
+    ov = tradeoff.overrides_for("f_tol", "1e-6")
+    assert "mechanics.contact_tol=1e-05" in ov  # contact_tol >= 10 f_tol
+    # dt: a whole number of steps per cycle at the bench rate
+    ov = dict(o.split("=") for o in tradeoff.overrides_for("dt", "0.05"))
+    n = float(ov["protocol.dg"]) / (1e-3 * float(ov["mechanics.dt"]))
+    assert abs(n - round(n)) < 1e-9
+
+
+def test_bench_refuses_a_knob_of_another_protocol():
+    with pytest.raises(InputError, match="applies to finite-rate"):
+        tradeoff.run_knob("frictionless-aqs-small", "dt")
+    with pytest.raises(InputError, match="one of"):
+        tradeoff.run_knob("frictionless-aqs-small", "nope")
+
+
+def test_cli_has_the_bench_subcommand(capsys):
+    from protocols import cli
+    with pytest.raises(SystemExit):
+        cli.main(["bench", "--help"])
+    assert "--knob" in capsys.readouterr().out
+    assert cli.main(["bench", "frictionless-aqs-small", "--knob", "dt"]) == 2
