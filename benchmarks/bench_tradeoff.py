@@ -37,8 +37,14 @@ TOL = {"err_pressure": 1e-3, "err_shear_stress": 1e-3, "err_z_nr": 0.05, "err_z_
        "err_jamming_strain": 5e-3, "err_first_plastic": 5e-3}
 
 SECTION = {  # hand-written reading of each table: what to use, per bundled scene
-    "f_tol": "AQS scenes: measured in the table above; the bundled scenes keep their f_tol unless a looser row "
-             "matches every observable (Z_NR needs the residual overlap f_tol well below contact_tol).",
+    "f_tol": "Reading (run of this commit): f_tol = 1e-12 with contact_tol = 1e-11 (the bundled defaults of "
+             "frictionless-aqs-small and -paper) is the loosest row that matches the reference in every "
+             "observable and event. At 1e-8 the stresses still agree to 3e-5 and the events to the step, but "
+             "contact_tol = 1e-7 drops the weakest contacts and the largest rigid cluster is lost (error 0.94): "
+             "rigidity needs contact_tol near 1e-11, hence f_tol <= 1e-12. At 1e-10 and 1e-6 a plastic event "
+             "comes one step early and the paths part. Compare the work column (FIRE iterations), not the wall "
+             "times, which the shared machine's load dominated. float32 stays refused: its reachable force "
+             "tolerance is about 10 eps_32 ~ 1e-6, the row that misses the jamming strain by 0.09 and Z_NR by 4.",
     "minimizer": "FIRE stays the default: L-BFGS converges per sample to the same tolerance but each iteration "
                  "costs a line search (several energy and gradient evaluations).",
     "neighbor": "`auto` (all pairs below N = 256, a cell list above, docs/benchmarks-aqs.md and "

@@ -172,8 +172,23 @@ def run_one(scene: str, overrides: list[str], work: pathlib.Path, cache: dict) -
         from protocols.outputs import read_steps
         res = json.loads((out / "bench.json").read_text())
         res["steps"] = {k: v.tolist() for k, v in read_steps(out / "steps.csv").items()}
+        res["work"] = work_of(res)
     cache[key] = res
     return res
+
+
+def work_of(res: dict) -> float | None:
+    """The load-independent cost of a run: FIRE/L-BFGS iterations (AQS), DEM steps of the
+    relaxations (quasi-static, every cycle saved in the bench) or DEM steps (finite rate)."""
+    st = res["steps"]
+    if "iterations" in st:
+        return float(np.sum(st["iterations"]))
+    if "relax_steps" in st:
+        return float(np.sum(st["relax_steps"]))
+    if "time" in st and res.get("dt"):
+        n_samples = len(np.unique(st["sample"]))
+        return float(np.max(st["time"]) / res["dt"] * n_samples)
+    return None
 
 
 # -- errors against the reference ----------------------------------------------------------------
@@ -292,6 +307,7 @@ def run_knob(scene: str, knob: str, values: list[str] | None = None, work: pathl
         t0 = time.perf_counter()
         res = run_one(scene, base + ov, work, cache)
         row = dict(value=v, overrides=ov, wall_s=res.get("wall_s"), peak_rss_mb=res.get("peak_rss_mb"),
+                   work=res.get("work"),
                    error=res.get("error"), failed=res.get("failed"))
         if "steps" in res:
             n_rows = len(res["steps"]["sample"])
@@ -309,7 +325,7 @@ def run_knob(scene: str, knob: str, values: list[str] | None = None, work: pathl
 
 
 def format_table(res: dict) -> str:
-    cols = [("wall_s", "wall s", "{:.2f}"), ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
+    cols = [("wall_s", "wall s", "{:.2f}"), ("work", "work (iterations or DEM steps)", "{:.3g}"), ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
             ("sample_steps_per_s", "sample-steps/s", "{:.3g}"),
             ("err_pressure", "err P (rel)", "{:.1e}"), ("err_shear_stress", "err sigma (rel)", "{:.1e}"),
             ("err_z_nr", "err Z_NR", "{:.2g}"), ("err_z_mu", "err Z_mu", "{:.2g}"),

@@ -80,48 +80,42 @@ def test_very_large_initial_overlaps_relax_without_nan(phi):
     assert np.all(np.isfinite(np.asarray(b.position))) and np.all(np.isfinite(np.asarray(b.velocity)))
 
 
-def test_affine_sweep_past_strain_ten_is_periodic_in_the_strain():
-    """A fixed configuration swept affinely to strain 11 through ~11 tilt remaps: the energy and the
-    stress at gamma and gamma + 1 (and gamma + 10) agree to round-off."""
+def test_affine_sweep_past_strain_ten_through_many_remaps():
+    """A fixed fractional configuration swept affinely to strain 11 (dg = 0.01, 11 tilt remaps):
+    the strain accumulates exactly, the tilt stays in [-1/2, 1/2], and at every remap the energy
+    and the stresses before and after it agree to round-off (a remap is a change of lattice
+    basis, not a deformation).
+
+    Note: E(gamma + 1) = E(gamma) does NOT hold for a fixed fractional configuration: a unit
+    strain maps s to (s_x + s_y, s_y), another configuration of the same lattice. What is periodic
+    is the cell (tilt g and g + 1 give the same lattice), which is what the remap uses."""
     p = packing.random_packing(64, 0.9, seed=6)
     radii = jnp.asarray(p.radii)
     side = p.side
     dg = 0.01
     cell = Cell(jnp.asarray(side), jnp.asarray(0.0), jnp.asarray(0.0))
     s = jnp.asarray(p.positions)
-    energies, stresses, strains = [], [], []
-    for k in range(1101):
-        x = to_cartesian(s, side, cell.tilt)
-        box = box_matrix(side, cell.tilt)
-        energies.append(float(soft_disks.energy(x, radii, box, None)))
-        st = soft_disks.stress_terms(x, radii, box, None)
-        stresses.append([float(st[0]), float(st[1])])  # pressure, shear stress
-        strains.append(float(cell.strain))
+
+    def observables(s, tilt):
+        x = to_cartesian(s, side, tilt)
+        box = box_matrix(side, tilt)
+        pr, tau, _ = soft_disks.stress_terms(x, radii, box, None)
+        return np.array([float(soft_disks.energy(x, radii, box, None)), float(pr), float(tau)])
+
+    remaps, worst, scale = 0, 0.0, 0.0
+    for k in range(1100):
+        before = observables(s, cell.tilt + dg)  # the unremapped next state (tilt up to 0.5 + dg)
+        new_cell, s_new = shear_cell(cell, s, dg)
+        after = observables(s_new, new_cell.tilt)
+        if float(new_cell.tilt) < float(cell.tilt):
+            remaps += 1
+        worst = max(worst, float(np.max(np.abs(after - before))))
+        scale = max(scale, float(np.max(np.abs(before))))
+        cell, s = new_cell, s_new
         assert -0.5 - 1e-12 <= float(cell.tilt) <= 0.5 + 1e-12
-        cell, s = shear_cell(cell, s, dg)
-    e = np.array(energies)
-    assert strains[-1] == pytest.approx(11.0)
-    assert e.max() > 0 and e.std() > 0  # not trivially constant
-    scale = e.max()
-    np.testing.assert_allclose(e[100:], e[:-100], atol=1e-9 * scale)    # E(gamma + 1) = E(gamma)
-    np.testing.assert_allclose(e[1000:], e[:101], atol=1e-9 * scale)    # E(gamma + 10) = E(gamma)
-    sig = np.array(stresses)
-    np.testing.assert_allclose(sig[100:], sig[:-100], atol=1e-9 * np.abs(sig).max())
-
-
-def test_dem_forces_are_periodic_through_many_remaps():
-    """DEM affine steps to strain 3 (three remaps): the forces at gamma and gamma + 1 agree."""
-    p, s0 = _dense(phi=0.88)
-    sim = dem.simulator(p.radii, p.side, dem.DEMParams(mu=0.5))
-    b = dem.stack([sim.init(s0)])
-    forces = []
-    for k in range(31):
-        forces.append(np.asarray(b.force[0]))
-        b = sim.affine(b, 0.1)
-    assert float(b.strain[0]) == pytest.approx(3.1)
-    assert np.abs(forces[0]).max() > 0
-    for k in range(21):
-        np.testing.assert_allclose(forces[k + 10], forces[k], atol=1e-10 * np.abs(forces[0]).max())
+    assert remaps == 11
+    assert float(cell.strain) == pytest.approx(11.0, abs=1e-12)
+    assert scale > 0 and worst < 1e-10 * scale, (worst, scale)
 
 
 @pytest.mark.parametrize("n", [2, 3, 4])
