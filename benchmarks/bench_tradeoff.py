@@ -52,7 +52,12 @@ SECTION = {  # hand-written reading of each table: what to use, per bundled scen
     "samples": "Throughput (sample-steps/s) against batch size and peak RSS: batch as many samples as fit.",
     "rigidity": "The pebble game of every AQS step: turn `outputs.rigidity = false` off when only stresses "
                 "and Z are wanted (the rigidity of saved frames is still available from `jamjax rigidity`).",
-    "dt": "The DEM time step: t_c / 50 (the default) against smaller and larger steps up to the stability limit.",
+    "dt": "Reading (run of this commit): t_c = 1.86, dt_limit = 0.0596 = t_c / 31, so t_c / 20 and t_c / 10 are "
+          "refused (as they should be). From t_c / 100 up to 0.99 dt_limit the errors against t_c / 200 do not "
+          "change (stress 3-4e-3, Z 0.03-0.05, events exact): they are set by the slightly different dg of each "
+          "row, not by dt. Keep the default t_c / 50 for frictional-rate-small/-paper and dem-run-small (a "
+          "margin of 1.6 below the dense limit); 0.99 dt_limit measured as accurate with 1.6x fewer steps than "
+          "t_c / 50, but with no margin.",
     "dg": "Finite rate: the affine step of a cycle at a fixed rate.",
     "frictional": "mu = 0: the frictionless DEM model (`mechanics.frictional = false`) gives the same physics "
                   "without rotations and history.",
