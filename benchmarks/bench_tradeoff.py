@@ -8,6 +8,7 @@ Each knob is `jamjax bench SCENE --knob NAME` (protocols/tradeoff.py): a referen
 per value, each in a fresh interpreter, on a bench-sized copy of a bundled scene. Results:
 benchmarks/results/tradeoff_<knob>.json and .png; the doc: docs/speed-accuracy.md.
 """
+
 import argparse
 import json
 import math
@@ -22,45 +23,58 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 RES = ROOT / "benchmarks" / "results"
 DOC = ROOT / "docs" / "speed-accuracy.md"
 
-PLAN = [("frictionless-aqs-small", "f_tol"), ("frictional-rate-small", "dt"),
-        ("frictional-quasistatic-small", "ke_tol"), ("frictionless-aqs-small", "minimizer"),
-        ("frictionless-aqs-small", "neighbor"), ("frictionless-aqs-small", "samples"),
-        ("frictionless-aqs-small", "rigidity"),
-        ("frictional-rate-small", "dg"), ("frictional-rate-small", "frictional"),
-        ("frictional-rate-small", "save_every"),
-        ("frictional-quasistatic-small", "max_relax_steps")]
+PLAN = [
+    ("frictionless-aqs-small", "f_tol"),
+    ("frictional-rate-small", "dt"),
+    ("frictional-quasistatic-small", "ke_tol"),
+    ("frictionless-aqs-small", "minimizer"),
+    ("frictionless-aqs-small", "neighbor"),
+    ("frictionless-aqs-small", "samples"),
+    ("frictionless-aqs-small", "rigidity"),
+    ("frictional-rate-small", "dg"),
+    ("frictional-rate-small", "frictional"),
+    ("frictional-rate-small", "save_every"),
+    ("frictional-quasistatic-small", "max_relax_steps"),
+]
 
 # a value is "accurate enough" when every measured error is within these (the AQS strain step
 # of the bench is 2e-3, the finite-rate save interval 5e-3, the quasi-static step 5e-3)
-TOL = {"err_pressure": 1e-3, "err_shear_stress": 1e-3, "err_z_nr": 0.05, "err_z_mu": 0.05,
-       "err_largest_cluster_fraction": 0.05, "err_mean_shear_stress": 0.05,
-       "err_jamming_strain": 5e-3, "err_first_plastic": 5e-3}
+TOL = {
+    "err_pressure": 1e-3,
+    "err_shear_stress": 1e-3,
+    "err_z_nr": 0.05,
+    "err_z_mu": 0.05,
+    "err_largest_cluster_fraction": 0.05,
+    "err_mean_shear_stress": 0.05,
+    "err_jamming_strain": 5e-3,
+    "err_first_plastic": 5e-3,
+}
 
 SECTION = {  # hand-written reading of each table: what to use, per bundled scene
     "f_tol": "Reading (run of this commit): f_tol = 1e-12 with contact_tol = 1e-11 (the bundled defaults of "
-             "frictionless-aqs-small and -paper) is the loosest row that matches the reference in every "
-             "observable and event. At 1e-8 the stresses still agree to 3e-5 and the events to the step, but "
-             "contact_tol = 1e-7 drops the weakest contacts and the largest rigid cluster is lost (error 0.94): "
-             "rigidity needs contact_tol near 1e-11, hence f_tol <= 1e-12. At 1e-10 and 1e-6 a plastic event "
-             "comes one step early and the paths part. Compare the work column (FIRE iterations), not the wall "
-             "times, which the shared machine's load dominated. float32 stays refused: its reachable force "
-             "tolerance is about 10 eps_32 ~ 1e-6, the row that misses the jamming strain by 0.09 and Z_NR by 4.",
+    "frictionless-aqs-small and -paper) is the loosest row that matches the reference in every "
+    "observable and event. At 1e-8 the stresses still agree to 3e-5 and the events to the step, but "
+    "contact_tol = 1e-7 drops the weakest contacts and the largest rigid cluster is lost (error 0.94): "
+    "rigidity needs contact_tol near 1e-11, hence f_tol <= 1e-12. At 1e-10 and 1e-6 a plastic event "
+    "comes one step early and the paths part. Compare the work column (FIRE iterations), not the wall "
+    "times, which the shared machine's load dominated. float32 stays refused: its reachable force "
+    "tolerance is about 10 eps_32 ~ 1e-6, the row that misses the jamming strain by 0.09 and Z_NR by 4.",
     "minimizer": "FIRE stays the default: L-BFGS converges per sample to the same tolerance but each iteration "
-                 "costs a line search (several energy and gradient evaluations).",
+    "costs a line search (several energy and gradient evaluations).",
     "neighbor": "`auto` (all pairs below N = 256, a cell list above, docs/benchmarks-aqs.md and "
-                "benchmarks/results/neighbors.json) stays; the skin changes only the cost.",
+    "benchmarks/results/neighbors.json) stays; the skin changes only the cost.",
     "samples": "Throughput (sample-steps/s) against batch size and peak RSS: batch as many samples as fit.",
     "rigidity": "The pebble game of every AQS step: turn `outputs.rigidity = false` off when only stresses "
-                "and Z are wanted (the rigidity of saved frames is still available from `jamjax rigidity`).",
+    "and Z are wanted (the rigidity of saved frames is still available from `jamjax rigidity`).",
     "dt": "Reading (run of this commit): t_c = 1.86, dt_limit = 0.0596 = t_c / 31, so t_c / 20 and t_c / 10 are "
-          "refused (as they should be). From t_c / 100 up to 0.99 dt_limit the errors against t_c / 200 do not "
-          "change (stress 3-4e-3, Z 0.03-0.05, events exact): they are set by the slightly different dg of each "
-          "row, not by dt. Keep the default t_c / 50 for frictional-rate-small/-paper and dem-run-small (a "
-          "margin of 1.6 below the dense limit); 0.99 dt_limit measured as accurate with 1.6x fewer steps than "
-          "t_c / 50, but with no margin.",
+    "refused (as they should be). From t_c / 100 up to 0.99 dt_limit the errors against t_c / 200 do not "
+    "change (stress 3-4e-3, Z 0.03-0.05, events exact): they are set by the slightly different dg of each "
+    "row, not by dt. Keep the default t_c / 50 for frictional-rate-small/-paper and dem-run-small (a "
+    "margin of 1.6 below the dense limit); 0.99 dt_limit measured as accurate with 1.6x fewer steps than "
+    "t_c / 50, but with no margin.",
     "dg": "Finite rate: the affine step of a cycle at a fixed rate.",
     "frictional": "mu = 0: the frictionless DEM model (`mechanics.frictional = false`) gives the same physics "
-                  "without rotations and history.",
+    "without rotations and history.",
     "save_every": "Analysis (contacts, rattlers, pebble game) only at saved steps.",
     "ke_tol": "Quasi-static: the kinetic-energy threshold.",
     "max_relax_steps": "Quasi-static: the step cap of a relaxation.",
@@ -68,49 +82,75 @@ SECTION = {  # hand-written reading of each table: what to use, per bundled scen
 
 
 def within(row):
-    return not row.get("error") and all(row.get(k) is None or (isinstance(row[k], float) and math.isnan(row[k]))
-                                        or row[k] <= t for k, t in TOL.items())
+    return not row.get("error") and all(
+        row.get(k) is None or (isinstance(row[k], float) and math.isnan(row[k])) or row[k] <= t for k, t in TOL.items()
+    )
 
 
 def write_doc(results, load):
     from protocols import tradeoff
-    lines = ["# Speed against accuracy", "",
-             "Generated by `PYTHONPATH=. python benchmarks/bench_tradeoff.py` (all knobs, this file, the plots "
-             "`benchmarks/results/tradeoff_<knob>.png`); one knob: `jamjax bench SCENE --knob NAME [--values ...]`. "
-             "Do not edit by hand.", "",
-             "Method (protocols/tradeoff.py): every knob runs a bench-sized copy of a bundled scene (N = 64, one "
-             "sample unless the knob is the batch size) once at a tight reference setting and once per value, "
-             "each in a fresh interpreter: wall time is `runner.run` with compilation (JAX import excluded), "
-             "peak RSS the child's. Errors are against the reference, on the reference's strains: pressure and "
-             "shear stress relative to the reference's largest value, Z_NR, Z_mu and the largest-cluster "
-             "fraction absolute, all up to the reference's first plastic event (beyond it two runs that differ "
-             "in any round-off follow different avalanches, so only statistics compare: the mean shear stress "
-             "after jamming); jamming strain (AQS: first E/N > e_tol; frictional: first largest-cluster "
-             "fraction > 1/2) and first plastic event (first stress drop > 1 % of the largest stress after "
-             "jamming) as |gamma - gamma_ref|; `never` = the event happened in one run only.", "",
-             f"Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs; load average "
-             f"{load}. Timings are noisy (compare rows within one table, run back to back).", "",
-             "A row is *within tolerance* when " + ", ".join(f"{k[4:]} <= {v:g}" for k, v in TOL.items()) + ".", ""]
+
+    lines = [
+        "# Speed against accuracy",
+        "",
+        "Generated by `PYTHONPATH=. python benchmarks/bench_tradeoff.py` (all knobs, this file, the plots "
+        "`benchmarks/results/tradeoff_<knob>.png`); one knob: `jamjax bench SCENE --knob NAME [--values ...]`. "
+        "Do not edit by hand.",
+        "",
+        "Method (protocols/tradeoff.py): every knob runs a bench-sized copy of a bundled scene (N = 64, one "
+        "sample unless the knob is the batch size) once at a tight reference setting and once per value, "
+        "each in a fresh interpreter: wall time is `runner.run` with compilation (JAX import excluded), "
+        "peak RSS the child's. Errors are against the reference, on the reference's strains: pressure and "
+        "shear stress relative to the reference's largest value, Z_NR, Z_mu and the largest-cluster "
+        "fraction absolute, all up to the reference's first plastic event (beyond it two runs that differ "
+        "in any round-off follow different avalanches, so only statistics compare: the mean shear stress "
+        "after jamming); jamming strain (AQS: first E/N > e_tol; frictional: first largest-cluster "
+        "fraction > 1/2) and first plastic event (first stress drop > 1 % of the largest stress after "
+        "jamming) as |gamma - gamma_ref|; `never` = the event happened in one run only.",
+        "",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs; load average "
+        f"{load}. Timings are noisy (compare rows within one table, run back to back).",
+        "",
+        "A row is *within tolerance* when " + ", ".join(f"{k[4:]} <= {v:g}" for k, v in TOL.items()) + ".",
+        "",
+    ]
     for res in results:
-        lines += [f"## `{res['knob']}` ({res['scene']}, {res['kind']})", "", res["doc"] + ".", "",
-                  "Bench overrides: `" + " ".join(o for o in res["bench_overrides"] if "lammps_data" not in o) + "`"
-                  + (" and a shared prepared start (LAMMPS data file)" if res["kind"] == "aqs" else "") + ".", "",
-                  tradeoff.format_table(res), "",
-                  f"![{res['knob']}](../benchmarks/results/tradeoff_{res['knob']}.png)", ""]
+        lines += [
+            f"## `{res['knob']}` ({res['scene']}, {res['kind']})",
+            "",
+            res["doc"] + ".",
+            "",
+            "Bench overrides: `"
+            + " ".join(o for o in res["bench_overrides"] if "lammps_data" not in o)
+            + "`"
+            + (" and a shared prepared start (LAMMPS data file)" if res["kind"] == "aqs" else "")
+            + ".",
+            "",
+            tradeoff.format_table(res),
+            "",
+            f"![{res['knob']}](../benchmarks/results/tradeoff_{res['knob']}.png)",
+            "",
+        ]
         ok = [r for r in res["rows"][1:] if within(r)]
         if ok:
             best = min(ok, key=lambda r: r["wall_s"])
-            lines.append(f"Fastest row within tolerance: **{best['value']}** ({best['wall_s']:.2f} s against "
-                         f"{res['rows'][0]['wall_s']:.2f} s for the reference).")
+            lines.append(
+                f"Fastest row within tolerance: **{best['value']}** ({best['wall_s']:.2f} s against "
+                f"{res['rows'][0]['wall_s']:.2f} s for the reference)."
+            )
         else:
             lines.append("No row is within tolerance of the reference.")
         lines += ["", SECTION.get(res["knob"], ""), ""]
     done = {r["knob"] for r in results}
     missing = [f"`{k}` ({sc})" for sc, k in PLAN if k not in done]
     if missing:
-        lines += ["## Not measured in the last run", "",
-                  "No saved result for: " + ", ".join(missing) + ". Run `PYTHONPATH=. python "
-                  "benchmarks/bench_tradeoff.py --knobs " + ",".join(k for _, k in PLAN if k not in done) + "`.", ""]
+        lines += [
+            "## Not measured in the last run",
+            "",
+            "No saved result for: " + ", ".join(missing) + ". Run `PYTHONPATH=. python "
+            "benchmarks/bench_tradeoff.py --knobs " + ",".join(k for _, k in PLAN if k not in done) + "`.",
+            "",
+        ]
     DOC.write_text("\n".join(lines) + "\n")
     print(f"wrote {DOC}")
 
@@ -121,6 +161,7 @@ def main():
     ap.add_argument("--knobs", default="")
     a = ap.parse_args()
     from protocols import tradeoff
+
     RES.mkdir(exist_ok=True)
     want = set(a.knobs.split(",")) if a.knobs else None
     load = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip().split("load average:")[-1]
@@ -136,8 +177,9 @@ def main():
             (RES / f"tradeoff_{knob}.json").write_text(json.dumps(res, indent=1, default=float) + "\n")
             tradeoff.pareto_plot(res, RES / f"tradeoff_{knob}.png")
             print(tradeoff.format_table(res), f"\n({time.perf_counter() - t0:.0f} s)\n", flush=True)
-    results = [json.loads((RES / f"tradeoff_{k}.json").read_text()) for _, k in PLAN
-               if (RES / f"tradeoff_{k}.json").exists()]
+    results = [
+        json.loads((RES / f"tradeoff_{k}.json").read_text()) for _, k in PLAN if (RES / f"tradeoff_{k}.json").exists()
+    ]
     write_doc(results, results[0].get("load_average", load) if results else load)
 
 

@@ -11,6 +11,7 @@ Neighbour lists (cell-list mode): every accepted step that leaves some particle 
 rebuilds the list at the new positions and restarts L-BFGS there (its memory reset). The last
 minimisation of every sample therefore ran, and was checked, on a list valid at its positions.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -38,17 +39,19 @@ class LBFGSState:
 class LBFGS:
     """L-BFGS to ``max_i |F_i| < f_tol`` for batches of the same disks (see the module docstring)."""
 
-    def __init__(self, radii, f_tol: float, max_iterations: int, neighbors, memory: int = 10,
-                 max_linesearch_steps: int = 30):
+    def __init__(
+        self, radii, f_tol: float, max_iterations: int, neighbors, memory: int = 10, max_linesearch_steps: int = 30
+    ):
         self.radii = jnp.asarray(radii, jnp.float64)
         self.f_tol = float(f_tol)
         self.max_iterations = int(max_iterations)
         self.neighbors = neighbors
         radii_j = self.radii
         half_skin_sq = (0.5 * neighbors.skin) ** 2 if neighbors.mode == "cell-list" else jnp.inf
-        opt = optax.lbfgs(memory_size=memory,
-                          linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=max_linesearch_steps))
-        tol_sq = self.f_tol ** 2
+        opt = optax.lbfgs(
+            memory_size=memory, linesearch=optax.scale_by_zoom_linesearch(max_linesearch_steps=max_linesearch_steps)
+        )
+        tol_sq = self.f_tol**2
 
         def init(x, idx, box):
             f = soft_disks.forces(x, radii_j, box, idx)

@@ -5,6 +5,7 @@
 list for samples whose trial step left the skin, and checks overflow (see ``neighbors``). Each
 sample reports its own convergence; a sample that hits the iteration cap does not stop the others.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -45,9 +46,15 @@ class Minimizer:
         and per-sample convergence).
     """
 
-    def __init__(self, radii, f_tol: float = 1e-12, max_iterations: int = 200_000,
-                 neighbors: NeighborManager | None = None, dt_max: float = 0.4,
-                 method: str = "fire"):
+    def __init__(
+        self,
+        radii,
+        f_tol: float = 1e-12,
+        max_iterations: int = 200_000,
+        neighbors: NeighborManager | None = None,
+        dt_max: float = 0.4,
+        method: str = "fire",
+    ):
         self.radii = jnp.asarray(radii, jnp.float64)
         self.f_tol = check_tolerance("f_tol", f_tol)
         if max_iterations < 1:
@@ -60,6 +67,7 @@ class Minimizer:
         self._lbfgs = None
         if method == "lbfgs":
             from jamjax.lbfgs import LBFGS
+
             self._lbfgs = LBFGS(self.radii, self.f_tol, self.max_iterations, self.neighbors)
         radii_j = self.radii
 
@@ -68,8 +76,7 @@ class Minimizer:
 
         init, apply, conv = fire(force_fn, self.f_tol, skin=self.neighbors.skin, dt_max=dt_max)
         self._init = jax.jit(jax.vmap(lambda x, idx, box: init(x, idx=idx, box=box)))
-        self._apply = jax.jit(jax.vmap(lambda st, m, idx, box: apply(st, m, idx=idx, box=box),
-                                       in_axes=(0, None, 0, 0)))
+        self._apply = jax.jit(jax.vmap(lambda st, m, idx, box: apply(st, m, idx=idx, box=box), in_axes=(0, None, 0, 0)))
         self._conv = jax.jit(jax.vmap(conv))
         self._rebase = jax.jit(lambda st: dataclasses.replace(st, x_ref=st.x, stale=jnp.zeros_like(st.stale)))
 

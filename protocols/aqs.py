@@ -12,6 +12,7 @@ per sample and step), ``trajectory.h5`` (every ``save_every`` steps and the last
 and ``checkpoint.npz`` every ``checkpoint_every`` steps, from which ``resume=True`` continues with
 bit-for-bit the same rows and frames.
 """
+
 from __future__ import annotations
 
 import pathlib
@@ -68,26 +69,51 @@ SCHEMA = {
     "protocol": {
         "dg": Field(float, 1e-3, **_pos, doc="strain step"),
         "gamma_max": Field(float, 0.5, **_pos, doc="largest strain"),
-        "stop_after_jammed": Field(float, 0.0, lo=0.0, doc="stop once all samples are jammed for this strain (0: run to gamma_max)"),
+        "stop_after_jammed": Field(
+            float, 0.0, lo=0.0, doc="stop once all samples are jammed for this strain (0: run to gamma_max)"
+        ),
     },
     "outputs": {
         "save_every": Field(int, 10, lo=1, doc="steps between trajectory frames"),
         "checkpoint_every": Field(int, 20, lo=1, doc="steps between checkpoints"),
         "plot": Field(bool, True, doc="write pressure_vs_strain.png"),
-        "moduli": Field(bool, False, doc="shear and bulk moduli of every step by automatic differentiation "
-                                         "(affine part plus the non-affine Hessian correction): steps.csv columns "
-                                         "shear_modulus, bulk_modulus"),
-        "rigidity": Field(bool, True, doc="(2,2) pebble game of every step: rigid-cluster columns in steps.csv and "
-                                          "cluster labels in trajectory.h5"),
+        "moduli": Field(
+            bool,
+            False,
+            doc="shear and bulk moduli of every step by automatic differentiation "
+            "(affine part plus the non-affine Hessian correction): steps.csv columns "
+            "shear_modulus, bulk_modulus",
+        ),
+        "rigidity": Field(
+            bool,
+            True,
+            doc="(2,2) pebble game of every step: rigid-cluster columns in steps.csv and "
+            "cluster labels in trajectory.h5",
+        ),
     },
 }
 
-COLUMNS = ["sample", "step", "strain", "tilt", "phi", "energy_per_particle", "pressure", "shear_stress",
-           "z", "z_nr", "n_contacts", "n_rattlers", "max_force", "iterations", "converged", "jammed"]
+COLUMNS = [
+    "sample",
+    "step",
+    "strain",
+    "tilt",
+    "phi",
+    "energy_per_particle",
+    "pressure",
+    "shear_stress",
+    "z",
+    "z_nr",
+    "n_contacts",
+    "n_rattlers",
+    "max_force",
+    "iterations",
+    "converged",
+    "jammed",
+]
 # the (2,2) rigidity of every step (outputs.rigidity), after the engine's columns
 MODULI_COLUMNS = ["shear_modulus", "bulk_modulus"]
-RIGIDITY_COLUMNS = ["largest_cluster", "largest_cluster_fraction", "largest_cluster_fraction_nr", "n_clusters",
-                    "p_inf"]
+RIGIDITY_COLUMNS = ["largest_cluster", "largest_cluster_fraction", "largest_cluster_fraction_nr", "n_clusters", "p_inf"]
 
 
 def _check(cfg):
@@ -96,8 +122,10 @@ def _check(cfg):
         raise InputError(f"protocol.dg = {p['dg']}: a strain step above 0.05 is not quasistatic; use dg <= 0.05")
     pr = cfg["prepare"]
     if pr["search_dphi_min"] > pr["search_dphi"]:
-        raise InputError(f"prepare.search_dphi_min = {pr['search_dphi_min']:g} is above prepare.search_dphi = "
-                         f"{pr['search_dphi']:g}: the search would stop before its first halving; lower search_dphi_min")
+        raise InputError(
+            f"prepare.search_dphi_min = {pr['search_dphi_min']:g} is above prepare.search_dphi = "
+            f"{pr['search_dphi']:g}: the search would stop before its first halving; lower search_dphi_min"
+        )
     if m["contact_tol"] < 10 * m["f_tol"]:
         raise InputError(
             f"mechanics.contact_tol = {m['contact_tol']:g} is within 10x of mechanics.f_tol = {m['f_tol']:g}: "
@@ -120,9 +148,11 @@ def _check_box(cfg, radii) -> None:
     need = d * 2.0 * np.sqrt(1.25)
     if side < need:
         n_min = int(np.ceil(sy["n"] * (need / side) ** 2))
-        raise InputError(f"system.n = {sy['n']}: the box side L = {side:.3g} at phi = {phi:g} is too small for the "
-                         f"contact distance {d:g} (minimum image in a cell tilted to 1/2 needs L > {need:.3g}); "
-                         f"use system.n >= {n_min}")
+        raise InputError(
+            f"system.n = {sy['n']}: the box side L = {side:.3g} at phi = {phi:g} is too small for the "
+            f"contact distance {d:g} (minimum image in a cell tilted to 1/2 needs L > {need:.3g}); "
+            f"use system.n >= {n_min}"
+        )
 
 
 def _prepared(cfg, scene_dir: pathlib.Path, minimizer: Minimizer, radii, log):
@@ -137,32 +167,61 @@ def _prepared(cfg, scene_dir: pathlib.Path, minimizer: Minimizer, radii, log):
             raise InputError(f"initial.lammps_data = {str(path)!r} does not exist")
         data = lammps_io.read_data(path)
         if data.packing.n != radii.shape[0] or not np.allclose(data.packing.radii, radii):
-            raise InputError(f"{path}: its {data.packing.n} radii differ from system.n/system.ratio; "
-                             "set system.n and system.ratio to match the file")
+            raise InputError(
+                f"{path}: its {data.packing.n} radii differ from system.n/system.ratio; "
+                "set system.n and system.ratio to match the file"
+            )
         s = np.broadcast_to(data.packing.positions, (B,) + data.packing.positions.shape).copy()
         info["start"] = f"lammps_data {path}"
         return jnp.asarray(s), data.packing.side, data.packing.tilt, info
-    s0 = jnp.stack([random_packing(sy["n"], pr["search_phi_start"], seed=sy["seed"] + b, ratio=sy["ratio"]).positions
-                    for b in range(B)])
+    s0 = jnp.stack(
+        [
+            random_packing(sy["n"], pr["search_phi_start"], seed=sy["seed"] + b, ratio=sy["ratio"]).positions
+            for b in range(B)
+        ]
+    )
     if pr["anneal"] and pr["anneal_steps"] > 0:
-        log(f"annealing {B} samples: {pr['anneal_steps']} Brownian steps at phi = {pr['anneal_phi']}, T = {pr['anneal_temperature']}")
-        s0 = prepare.anneal_at(s0, radii, pr["anneal_phi"], pr["anneal_temperature"], pr["anneal_steps"],
-                               seed=sy["seed"], dt=pr["anneal_dt"], neighbors=minimizer.neighbors)
+        log(
+            f"annealing {B} samples: {pr['anneal_steps']} Brownian steps at phi = {pr['anneal_phi']}, T = {pr['anneal_temperature']}"
+        )
+        s0 = prepare.anneal_at(
+            s0,
+            radii,
+            pr["anneal_phi"],
+            pr["anneal_temperature"],
+            pr["anneal_steps"],
+            seed=sy["seed"],
+            dt=pr["anneal_dt"],
+            neighbors=minimizer.neighbors,
+        )
     log("O'Hern jamming search")
-    jr = prepare.jamming_search(minimizer, s0, radii, pr["search_phi_start"], pr["search_dphi"],
-                                pr["search_dphi_min"], cfg["mechanics"]["e_tol"])
-    info.update(phi_j=jr.phi_j.tolist(), search_converged=jr.converged.tolist(),
-                starts_jammed=(jr.phi_j <= phi).tolist(), start="random" + (" + anneal" if pr["anneal"] else ""))
+    jr = prepare.jamming_search(
+        minimizer,
+        s0,
+        radii,
+        pr["search_phi_start"],
+        pr["search_dphi"],
+        pr["search_dphi_min"],
+        cfg["mechanics"]["e_tol"],
+    )
+    info.update(
+        phi_j=jr.phi_j.tolist(),
+        search_converged=jr.converged.tolist(),
+        starts_jammed=(jr.phi_j <= phi).tolist(),
+        start="random" + (" + anneal" if pr["anneal"] else ""),
+    )
     log(f"phi_j per sample: {np.array2string(jr.phi_j, precision=5)}; decompressing to phi = {phi}")
     return jnp.asarray(jr.s), box_side(radii, phi), 0.0, info
 
 
 def _plot(out_dir: pathlib.Path, table_path: pathlib.Path):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     from protocols.outputs import read_steps
+
     d = read_steps(table_path)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
     for b in np.unique(d["sample"]):
@@ -196,8 +255,9 @@ class AQS(Protocol):
         self.B = sy["samples"]
         _check_box(self.cfg, self.radii)
         self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"])
-        self.minimizer = Minimizer(self.radii, me["f_tol"], me["max_iterations"], self.neighbors,
-                                   method=me["minimizer"])
+        self.minimizer = Minimizer(
+            self.radii, me["f_tol"], me["max_iterations"], self.neighbors, method=me["minimizer"]
+        )
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
         self.n_failed = np.zeros(self.B, int)
         self.rigidity = self.cfg["outputs"]["rigidity"]
@@ -215,8 +275,9 @@ class AQS(Protocol):
         return self.step >= self.n_steps or (stop > 0 and bool(np.all(self.strain - self.jam_strain >= stop - 1e-12)))
 
     def start(self, out_dir):
-        self.s, self.side, tilt0, self.info = _prepared(self.cfg, self.scene.directory, self.minimizer, self.radii,
-                                                        self.log)
+        self.s, self.side, tilt0, self.info = _prepared(
+            self.cfg, self.scene.directory, self.minimizer, self.radii, self.log
+        )
         self.tilt = np.full(self.B, float(tilt0))
         self.strain = self.tilt.copy()
         self.jam_strain = np.full(self.B, np.nan)  # strain since which the sample has been jammed without a break
@@ -243,16 +304,40 @@ class AQS(Protocol):
         self.jam_strain = np.where(jammed, np.where(np.isnan(self.jam_strain), self.strain, self.jam_strain), np.nan)
         self.n_failed += ~res.converged
         phi = float(np.sum(np.pi * self.radii**2) / self.side**2)
-        self._rows = [dict(sample=b, step=self.step, strain=self.strain[b], tilt=self.tilt[b], phi=phi,
-                           energy_per_particle=obs["energy_per_particle"][b], pressure=obs["pressure"][b],
-                           shear_stress=obs["shear_stress"][b], z=obs["z"][b], z_nr=obs["z_nr"][b],
-                           n_contacts=int(obs["n_contacts"][b]), n_rattlers=int(obs["n_rattlers"][b]),
-                           max_force=res.max_force[b], iterations=int(res.iterations[b]),
-                           converged=bool(res.converged[b]), jammed=bool(jammed[b])) for b in range(B)]
+        self._rows = [
+            dict(
+                sample=b,
+                step=self.step,
+                strain=self.strain[b],
+                tilt=self.tilt[b],
+                phi=phi,
+                energy_per_particle=obs["energy_per_particle"][b],
+                pressure=obs["pressure"][b],
+                shear_stress=obs["shear_stress"][b],
+                z=obs["z"][b],
+                z_nr=obs["z_nr"][b],
+                n_contacts=int(obs["n_contacts"][b]),
+                n_rattlers=int(obs["n_rattlers"][b]),
+                max_force=res.max_force[b],
+                iterations=int(res.iterations[b]),
+                converged=bool(res.converged[b]),
+                jammed=bool(jammed[b]),
+            )
+            for b in range(B)
+        ]
         if self.moduli:
             from jamjax.elasticity import moduli
-            m = moduli(res.x, self.radii, sides, tilts, jammed=jammed, pairs=res.idx, contact_tol=me["contact_tol"],
-                       e_tol=me["e_tol"])
+
+            m = moduli(
+                res.x,
+                self.radii,
+                sides,
+                tilts,
+                jammed=jammed,
+                pairs=res.idx,
+                contact_tol=me["contact_tol"],
+                e_tol=me["e_tol"],
+            )
             self.moduli_unconverged += ~np.asarray(m["converged"], bool)
             for b, row in enumerate(self._rows):
                 row.update(shear_modulus=float(m["shear_modulus"][b]), bulk_modulus=float(m["bulk_modulus"][b]))
@@ -275,17 +360,28 @@ class AQS(Protocol):
 
     def frame(self):
         sides, tilts = jnp.full(self.B, self.side), jnp.asarray(self.tilt)
-        out = dict(strain=self.strain, tilt=self.tilt,
-                   positions=np.asarray(to_cartesian(self.s, sides[:, None], tilts[:, None])))
+        out = dict(
+            strain=self.strain,
+            tilt=self.tilt,
+            positions=np.asarray(to_cartesian(self.s, sides[:, None], tilts[:, None])),
+        )
         if self.rigidity:
             out["cluster_label"] = np.stack(self._labels)
         return out
 
     def checkpoint(self):
         nbr = {f"nbr_{k}": v for k, v in self.neighbors.state_dict().items()}
-        return (dict(side=self.side, info=self.info),
-                dict(s=np.asarray(self.s), tilt=self.tilt, strain=self.strain, jam_strain=self.jam_strain,
-                     first_jam=self.first_jam, **nbr))
+        return (
+            dict(side=self.side, info=self.info),
+            dict(
+                s=np.asarray(self.s),
+                tilt=self.tilt,
+                strain=self.strain,
+                jam_strain=self.jam_strain,
+                first_jam=self.first_jam,
+                **nbr,
+            ),
+        )
 
     def restore(self, meta, arr, out_dir):
         self.s, self.tilt, self.strain = jnp.asarray(arr["s"]), arr["tilt"], arr["strain"]
@@ -296,26 +392,53 @@ class AQS(Protocol):
     def summary(self):
         sy = self.cfg["system"]
         nan_none = lambda a: [None if np.isnan(v) else float(v) for v in a]  # noqa: E731
-        return dict(samples=self.B, n=int(self.radii.shape[0]), phi=sy["phi"], final_strain=self.strain.tolist(),
-                    first_jamming_strain=nan_none(self.first_jam), jammed_since_strain=nan_none(self.jam_strain),
-                    unconverged_minimisations_this_session=self.n_failed.tolist(), neighbor_mode=self.neighbors.mode,
-                    neighbor_builds=self.neighbors.stats.builds,
-                    neighbor_reallocations=self.neighbors.stats.reallocations, **self.info)
+        return dict(
+            samples=self.B,
+            n=int(self.radii.shape[0]),
+            phi=sy["phi"],
+            final_strain=self.strain.tolist(),
+            first_jamming_strain=nan_none(self.first_jam),
+            jammed_since_strain=nan_none(self.jam_strain),
+            unconverged_minimisations_this_session=self.n_failed.tolist(),
+            neighbor_mode=self.neighbors.mode,
+            neighbor_builds=self.neighbors.stats.builds,
+            neighbor_reallocations=self.neighbors.stats.reallocations,
+            **self.info,
+        )
 
     def problems(self):
-        out = [(b, f"{n} minimisation(s) did not reach max|F| < {self.cfg['mechanics']['f_tol']:g} within "
-                   f"{self.cfg['mechanics']['max_iterations']} iterations (raise mechanics.max_iterations)", True)
-               for b, n in enumerate(self.n_failed) if n]
-        out += [(b, f"{n} moduli solve(s) (conjugate gradients) did not converge", False)
-                for b, n in enumerate(self.moduli_unconverged) if n]
+        out = [
+            (
+                b,
+                f"{n} minimisation(s) did not reach max|F| < {self.cfg['mechanics']['f_tol']:g} within "
+                f"{self.cfg['mechanics']['max_iterations']} iterations (raise mechanics.max_iterations)",
+                True,
+            )
+            for b, n in enumerate(self.n_failed)
+            if n
+        ]
+        out += [
+            (b, f"{n} moduli solve(s) (conjugate gradients) did not converge", False)
+            for b, n in enumerate(self.moduli_unconverged)
+            if n
+        ]
         stop = self.cfg["protocol"]["stop_after_jammed"]
         if stop > 0:
             for b in range(self.B):
                 if not self.strain[b] - self.jam_strain[b] >= stop - 1e-12:
-                    first = "never jammed" if np.isnan(self.first_jam[b]) else \
-                        f"first jammed at strain {self.first_jam[b]:.4g} but not jammed for the last {stop:g}"
-                    out.append((b, f"{first} at protocol.gamma_max = {self.cfg['protocol']['gamma_max']:g}: the stop "
-                                   "rule (every sample jammed for stop_after_jammed at once) was not met", False))
+                    first = (
+                        "never jammed"
+                        if np.isnan(self.first_jam[b])
+                        else f"first jammed at strain {self.first_jam[b]:.4g} but not jammed for the last {stop:g}"
+                    )
+                    out.append(
+                        (
+                            b,
+                            f"{first} at protocol.gamma_max = {self.cfg['protocol']['gamma_max']:g}: the stop "
+                            "rule (every sample jammed for stop_after_jammed at once) was not met",
+                            False,
+                        )
+                    )
         return out
 
     def finish(self, out_dir):

@@ -5,6 +5,7 @@ Every failure ends here as one line on stderr (what, which value, what to do) an
 2 for bad input, 1 for a run in which a sample failed, 130 for an interrupt; ``--debug`` shows the
 traceback as well.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -15,12 +16,21 @@ DEMO_SCENE = "frictionless-aqs-small"
 # the demo stops both runs at strain 0.2 (past the jamming of every sample seen) to stay within
 # minutes; the frictional part is frictional-rate-small at half the size, saved every 10 cycles
 DEMO_AQS = ["protocol.gamma_max=0.2"]
-DEMO_FRICTIONAL = ("frictional-rate-small", ["system.n=128", "system.samples=2", "protocol.gamma_max=0.2",
-                                             "outputs.save_every=10", "outputs.checkpoint_every=500"])
+DEMO_FRICTIONAL = (
+    "frictional-rate-small",
+    [
+        "system.n=128",
+        "system.samples=2",
+        "protocol.gamma_max=0.2",
+        "outputs.save_every=10",
+        "outputs.checkpoint_every=500",
+    ],
+)
 
 
 def _version() -> str:
     import importlib.metadata as md
+
     try:
         return md.version("jamjax")
     except md.PackageNotFoundError:
@@ -34,19 +44,32 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"jamjax {_version()}")
     p.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = p.add_subparsers(dest="command", required=True)
-    r = sub.add_parser("run", help="run a scene (a TOML file or a bundled scene name)",
-                       description="Run a scene. Protocols ([protocol] kind): " + registry.describe())
+    r = sub.add_parser(
+        "run",
+        help="run a scene (a TOML file or a bundled scene name)",
+        description="Run a scene. Protocols ([protocol] kind): " + registry.describe(),
+    )
     r.add_argument("scene", help="path to a scene .toml or a bundled scene name (see `jamjax scenes`)")
     r.add_argument("--out", required=True, help="output directory")
-    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                   help="override one scene value (TOML syntax); repeatable")
+    r.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.KEY=VALUE",
+        help="override one scene value (TOML syntax); repeatable",
+    )
     g = r.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.npz")
     g.add_argument("--overwrite", action="store_true", help="replace a run already in DIR")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
-    r.add_argument("--dry-run", action="store_true", help="print the resolved scene and the estimated cost; run nothing")
-    d = sub.add_parser("demo", help=f"run the bundled {DEMO_SCENE} scene and a small frictional finite-rate run at "
-                                    "two rates, with their rigidity analysis and figures, and say where they are")
+    r.add_argument(
+        "--dry-run", action="store_true", help="print the resolved scene and the estimated cost; run nothing"
+    )
+    d = sub.add_parser(
+        "demo",
+        help=f"run the bundled {DEMO_SCENE} scene and a small frictional finite-rate run at "
+        "two rates, with their rigidity analysis and figures, and say where they are",
+    )
     d.add_argument("--out", default="out/demo")
     d.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     sub.add_parser("scenes", help="list the bundled scenes")
@@ -55,6 +78,7 @@ def _parser() -> argparse.ArgumentParser:
     cli_rigidity.add_parser(sub)
     analyze.add_parser(sub)
     from protocols import tradeoff
+
     tradeoff.add_parser(sub)
     return p
 
@@ -74,39 +98,48 @@ def _run_scene(name, out, overrides, resume, progress, overwrite=False, dry_run=
     if split is None:
         protocol = registry.protocol(sc.kind)(sc)
         return runner.run(protocol, pathlib.Path(out), resume=resume, overwrite=overwrite, progress=progress)
-    return runner.run_series(split, pathlib.Path(out), registry.protocol(sc.kind), resume=resume, overwrite=overwrite,
-                             progress=progress)
+    return runner.run_series(
+        split, pathlib.Path(out), registry.protocol(sc.kind), resume=resume, overwrite=overwrite, progress=progress
+    )
 
 
 def _commands(args) -> int:
     if args.command == "scenes":
         from protocols.scene import bundled_scenes, load
+
         for name in bundled_scenes():
             print(f"{name:30s} {load(name).config['scene']['description']}")
         return 0
     if args.command == "rigidity":
         from protocols import cli_rigidity
+
         return cli_rigidity.run(args)
     if args.command == "keys":
         return _keys(args.kind)
     if args.command == "bench":
         from protocols import tradeoff
+
         return tradeoff.main(args)
     if args.command == "run":
-        summary = _run_scene(args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite,
-                             args.dry_run)
+        summary = _run_scene(
+            args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite, args.dry_run
+        )
         if summary.get("dry_run"):
             return 0
     else:
         return _demo(args)
     out = pathlib.Path(args.out)
-    print(f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, "
-          f"{out / 'summary.json'}")
+    print(
+        f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, {out / 'summary.json'}"
+    )
     if summary.get("figure"):
         print(f"figure:  {summary['figure']}")
     if summary.get("failed_samples"):
-        print(f"jamjax: run finished with failed samples {summary['failed_samples']}: see the lines above and "
-              f"{out / 'summary.json'} (problems)", file=sys.stderr)
+        print(
+            f"jamjax: run finished with failed samples {summary['failed_samples']}: see the lines above and "
+            f"{out / 'summary.json'} (problems)",
+            file=sys.stderr,
+        )
         return 1
     return 0
 
@@ -140,11 +173,15 @@ def _demo(args) -> int:
     figs = rigidity_steps.plot_rigidity(rows, out / "aqs" / "trajectory.h5", out / "aqs")
     name, overrides = DEMO_FRICTIONAL
     fr = _run_scene(name, out / "frictional", overrides, False, True, overwrite=True)
-    print(f"frictionless AQS: {out / 'aqs'}: steps.csv (with (2,2) rigid clusters of every step), trajectory.h5, "
-          f"summary.json; figures {aqs.get('figure')}, " + ", ".join(map(str, figs)))
+    print(
+        f"frictionless AQS: {out / 'aqs'}: steps.csv (with (2,2) rigid clusters of every step), trajectory.h5, "
+        f"summary.json; figures {aqs.get('figure')}, " + ", ".join(map(str, figs))
+    )
     fr_figs = fr.get("figures") or {}
-    print(f"frictional finite rate (gdot = 1e-3, 1e-4): {out / 'frictional'}: index.json, rate_*/steps.csv, "
-          f"analysis.json; figures " + ", ".join(map(str, fr_figs.values() if isinstance(fr_figs, dict) else fr_figs)))
+    print(
+        f"frictional finite rate (gdot = 1e-3, 1e-4): {out / 'frictional'}: index.json, rate_*/steps.csv, "
+        f"analysis.json; figures " + ", ".join(map(str, fr_figs.values() if isinstance(fr_figs, dict) else fr_figs))
+    )
     failed = (aqs.get("failed_samples") or []) + (fr.get("failed_samples") or [])
     if failed:
         print(f"jamjax: demo finished with failed samples {failed}: see summary.json", file=sys.stderr)
@@ -156,14 +193,18 @@ def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "analyze":  # NumPy/SciPy only: no jamjax (JAX) import
         from protocols import analyze
+
         return analyze.main(args)
     from jamjax.errors import JamjaxError
 
     try:
         return _commands(args)
     except KeyboardInterrupt:
-        print("jamjax: interrupted; a run that had started wrote a checkpoint: continue it with the same "
-              "command and --resume", file=sys.stderr)
+        print(
+            "jamjax: interrupted; a run that had started wrote a checkpoint: continue it with the same "
+            "command and --resume",
+            file=sys.stderr,
+        )
         return 130
     except (JamjaxError, ValueError, OSError) as e:
         if args.debug:
@@ -173,8 +214,10 @@ def main(argv=None) -> int:
     except Exception as e:  # the last line of defence: one line, never a traceback without --debug
         if args.debug:
             raise
-        print(f"jamjax: internal error: {type(e).__name__}: {e} (rerun with --debug for the traceback and report it)",
-              file=sys.stderr)
+        print(
+            f"jamjax: internal error: {type(e).__name__}: {e} (rerun with --debug for the traceback and report it)",
+            file=sys.stderr,
+        )
         return 1
 
 

@@ -19,6 +19,7 @@ by all runs; frictional: the scene's own seeded, FIRE-prepared start), so the di
 knob's. ``run_knob`` returns the rows; ``benchmarks/bench_tradeoff.py`` runs every knob and writes
 ``docs/speed-accuracy.md``.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -36,19 +37,44 @@ import numpy as np
 
 def InputError(msg):  # noqa: N802  (jamjax.errors.InputError, imported late: `jamjax bench --help` needs no JAX)
     from jamjax.errors import InputError as E
+
     return E(msg)
+
 
 # bench sizes: small enough for tens of seconds a run, big enough to jam within the strain
 BENCH = {
-    "aqs": ["system.n=64", "system.samples=1", "protocol.dg=2e-3", "protocol.gamma_max=0.16",
-            "protocol.stop_after_jammed=0.0", "outputs.save_every=1000", "outputs.checkpoint_every=1000",
-            "outputs.plot=false"],
-    "finite-rate": ["system.n=64", "system.samples=1", "system.phi=0.84", "protocol.shear_rate=1e-3",
-                    "protocol.dg=1e-3", "protocol.gamma_max=0.25", "outputs.save_every=5",
-                    "outputs.checkpoint_every=1000", "outputs.plot=false"],
-    "quasi-static": ["system.n=64", "system.samples=1", "system.phi=0.84", "protocol.dg=5e-3",
-                     "protocol.gamma_max=0.1", "protocol.check_every=250", "outputs.save_every=1",
-                     "outputs.checkpoint_every=1000", "outputs.plot=false"],
+    "aqs": [
+        "system.n=64",
+        "system.samples=1",
+        "protocol.dg=2e-3",
+        "protocol.gamma_max=0.16",
+        "protocol.stop_after_jammed=0.0",
+        "outputs.save_every=1000",
+        "outputs.checkpoint_every=1000",
+        "outputs.plot=false",
+    ],
+    "finite-rate": [
+        "system.n=64",
+        "system.samples=1",
+        "system.phi=0.84",
+        "protocol.shear_rate=1e-3",
+        "protocol.dg=1e-3",
+        "protocol.gamma_max=0.25",
+        "outputs.save_every=5",
+        "outputs.checkpoint_every=1000",
+        "outputs.plot=false",
+    ],
+    "quasi-static": [
+        "system.n=64",
+        "system.samples=1",
+        "system.phi=0.84",
+        "protocol.dg=5e-3",
+        "protocol.gamma_max=0.1",
+        "protocol.check_every=250",
+        "outputs.save_every=1",
+        "outputs.checkpoint_every=1000",
+        "outputs.plot=false",
+    ],
 }
 # the AQS start: prepared once with these settings (anneal shortened) and written as a data file
 AQS_PREPARE = ["system.phi=0.84", "prepare.anneal_steps=10000", "protocol.gamma_max=2e-3"]
@@ -56,36 +82,82 @@ AQS_PREPARE = ["system.phi=0.84", "prepare.anneal_steps=10000", "protocol.gamma_
 
 @dataclasses.dataclass
 class Knob:
-    kind: str                   # the protocol kind it applies to
+    kind: str  # the protocol kind it applies to
     doc: str
-    values: list                # default values (strings as on the command line)
-    reference: str              # the tight reference value
-    label: str                  # column title
+    values: list  # default values (strings as on the command line)
+    reference: str  # the tight reference value
+    label: str  # column title
 
 
 KNOBS = {
-    "dt": Knob("finite-rate", "DEM time step as a fraction of the contact time t_c ('limit' = 0.99 dt_limit); "
-               "dg adjusted to a whole number of steps per cycle so that the rate stays exact",
-               ["0.01", "0.02", "0.05", "0.1", "limit"], "0.005", "dt / t_c"),
-    "f_tol": Knob("aqs", "FIRE force tolerance, with contact_tol = max(1e-11, 10 f_tol)",
-                  ["1e-6", "1e-8", "1e-10", "1e-12"], "1e-13", "f_tol"),
+    "dt": Knob(
+        "finite-rate",
+        "DEM time step as a fraction of the contact time t_c ('limit' = 0.99 dt_limit); "
+        "dg adjusted to a whole number of steps per cycle so that the rate stays exact",
+        ["0.01", "0.02", "0.05", "0.1", "limit"],
+        "0.005",
+        "dt / t_c",
+    ),
+    "f_tol": Knob(
+        "aqs",
+        "FIRE force tolerance, with contact_tol = max(1e-11, 10 f_tol)",
+        ["1e-6", "1e-8", "1e-10", "1e-12"],
+        "1e-13",
+        "f_tol",
+    ),
     "minimizer": Knob("aqs", "FIRE or optax L-BFGS at f_tol = 1e-12", ["fire", "lbfgs"], "fire@1e-13", "minimizer"),
-    "neighbor": Knob("aqs", "all pairs, or a cell list with the given skin", ["all-pairs", "cell-list:0.2",
-                     "cell-list:0.4", "cell-list:0.8"], "all-pairs@1e-13", "pair search"),
-    "dg": Knob("finite-rate", "affine strain step of a cycle at a fixed rate (dt = 0.025: whole steps per cycle)",
-               ["1e-4", "1e-3", "5e-3", "1e-2"], "2.5e-5", "dg"),
-    "ke_tol": Knob("quasi-static", "kinetic-energy threshold of a quasi-static relaxation (max_relax_steps = 3e4)",
-                   ["1e-8", "1e-10", "1e-12"], "1e-14", "ke_tol"),
-    "max_relax_steps": Knob("quasi-static", "step cap of a quasi-static relaxation (ke_tol = 1e-14)",
-                            ["1000", "3000", "10000"], "30000", "max_relax_steps"),
-    "samples": Knob("aqs", "samples per batch (throughput and peak RSS; every sample starts alike)",
-                    ["1", "2", "4", "8"], "1@1e-13", "samples"),
-    "frictional": Knob("finite-rate", "mu = 0: frictional contact law (rotations, history) or the frictionless model",
-                       ["true", "false"], "true", "frictional"),
-    "rigidity": Knob("aqs", "AQS (2,2) pebble game of every step on or off", ["true", "false"], "true",
-                     "outputs.rigidity"),
-    "save_every": Knob("finite-rate", "cycles between analysed steps (contacts, rattlers, pebble game)",
-                       ["1", "5", "20"], "5", "save_every"),
+    "neighbor": Knob(
+        "aqs",
+        "all pairs, or a cell list with the given skin",
+        ["all-pairs", "cell-list:0.2", "cell-list:0.4", "cell-list:0.8"],
+        "all-pairs@1e-13",
+        "pair search",
+    ),
+    "dg": Knob(
+        "finite-rate",
+        "affine strain step of a cycle at a fixed rate (dt = 0.025: whole steps per cycle)",
+        ["1e-4", "1e-3", "5e-3", "1e-2"],
+        "2.5e-5",
+        "dg",
+    ),
+    "ke_tol": Knob(
+        "quasi-static",
+        "kinetic-energy threshold of a quasi-static relaxation (max_relax_steps = 3e4)",
+        ["1e-8", "1e-10", "1e-12"],
+        "1e-14",
+        "ke_tol",
+    ),
+    "max_relax_steps": Knob(
+        "quasi-static",
+        "step cap of a quasi-static relaxation (ke_tol = 1e-14)",
+        ["1000", "3000", "10000"],
+        "30000",
+        "max_relax_steps",
+    ),
+    "samples": Knob(
+        "aqs",
+        "samples per batch (throughput and peak RSS; every sample starts alike)",
+        ["1", "2", "4", "8"],
+        "1@1e-13",
+        "samples",
+    ),
+    "frictional": Knob(
+        "finite-rate",
+        "mu = 0: frictional contact law (rotations, history) or the frictionless model",
+        ["true", "false"],
+        "true",
+        "frictional",
+    ),
+    "rigidity": Knob(
+        "aqs", "AQS (2,2) pebble game of every step on or off", ["true", "false"], "true", "outputs.rigidity"
+    ),
+    "save_every": Knob(
+        "finite-rate",
+        "cycles between analysed steps (contacts, rattlers, pebble game)",
+        ["1", "5", "20"],
+        "5",
+        "save_every",
+    ),
 }
 
 
@@ -105,7 +177,11 @@ def overrides_for(knob: str, value: str, radii=None) -> list[str]:
         mode, _, skin = value.partition(":")
         return [f'mechanics.neighbor="{mode}"'] + ([f"mechanics.skin={skin}"] if skin else [])
     if knob == "dg":
-        return ["mechanics.dt=0.025", f"protocol.dg={value}", f"outputs.save_every={max(1, round(5e-3 / float(value)))}"]
+        return [
+            "mechanics.dt=0.025",
+            f"protocol.dg={value}",
+            f"outputs.save_every={max(1, round(5e-3 / float(value)))}",
+        ]
     if knob == "ke_tol":
         return [f"protocol.ke_tol={value}", "protocol.max_relax_steps=30000"]
     if knob == "max_relax_steps":
@@ -124,6 +200,7 @@ def overrides_for(knob: str, value: str, radii=None) -> list[str]:
 def _dt_limits():
     from jamjax import dem
     from jamjax.packing import bidisperse_radii
+
     return dem.time_step_limits(bidisperse_radii(128, 1.4), dem.DEMParams())
 
 
@@ -149,14 +226,20 @@ def _child(scene: str, out: str, overrides: list[str]) -> None:
     summary = runner.run(proto, pathlib.Path(out), overwrite=True, progress=False)
     wall = time.perf_counter() - t0
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    res = dict(wall_s=wall, peak_rss_mb=rss, failed=summary.get("failed_samples") or [],
-               first_jamming_strain=summary.get("first_jamming_strain"), dt=summary.get("dt"),
-               timing=summary.get("timing"))
+    res = dict(
+        wall_s=wall,
+        peak_rss_mb=rss,
+        failed=summary.get("failed_samples") or [],
+        first_jamming_strain=summary.get("first_jamming_strain"),
+        dt=summary.get("dt"),
+        timing=summary.get("timing"),
+    )
     (pathlib.Path(out) / "bench.json").write_text(json.dumps(res))
 
 
 def run_one(scene: str, overrides: list[str], work: pathlib.Path, cache: dict) -> dict:
     from protocols import scene as scene_mod
+
     key = json.dumps(scene_mod.load(scene, overrides).config, sort_keys=True, default=str)  # the resolved scene
     if key in cache:
         return cache[key]
@@ -164,12 +247,17 @@ def run_one(scene: str, overrides: list[str], work: pathlib.Path, cache: dict) -
     env = dict(os.environ)
     root = str(pathlib.Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    p = subprocess.run([sys.executable, "-m", "protocols.tradeoff", "_child", scene, str(out), json.dumps(overrides)],
-                       env=env, capture_output=True, text=True)
+    p = subprocess.run(
+        [sys.executable, "-m", "protocols.tradeoff", "_child", scene, str(out), json.dumps(overrides)],
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     if p.returncode != 0:
         res = dict(error=(p.stderr.strip().splitlines() or ["?"])[-1])
     else:
         from protocols.outputs import read_steps
+
         res = json.loads((out / "bench.json").read_text())
         res["steps"] = {k: v.tolist() for k, v in read_steps(out / "steps.csv").items()}
         res["work"] = work_of(res)
@@ -214,8 +302,13 @@ def _events(steps: dict, b: int, kind: str, sigma_scale: float):
     return jam, _first(g, drop)
 
 
-SERIES = [("pressure", "rel"), ("shear_stress", "rel"), ("z_nr", "abs"), ("z_mu", "abs"),
-          ("largest_cluster_fraction", "abs")]
+SERIES = [
+    ("pressure", "rel"),
+    ("shear_stress", "rel"),
+    ("z_nr", "abs"),
+    ("z_mu", "abs"),
+    ("largest_cluster_fraction", "abs"),
+]
 
 
 def compare(run: dict, ref: dict, kind: str) -> dict:
@@ -252,18 +345,29 @@ def compare(run: dict, ref: dict, kind: str) -> dict:
     means = []
     for b in samples:
         g, x = _per_sample(ss, int(b), "shear_stress")
-        means.append(abs(float(np.mean(x[g >= jr])) - m_ref) / sig_scale if math.isfinite(jr) and np.any(g >= jr)
-                     else math.nan)
+        means.append(
+            abs(float(np.mean(x[g >= jr])) - m_ref) / sig_scale if math.isfinite(jr) and np.any(g >= jr) else math.nan
+        )
     out["err_mean_shear_stress"] = float(np.max(means))
     jam, plast = [], []
     for b in samples:
         j, p = _events(ss, int(b), kind, sig_scale)
-        jam.append(abs(j - jr) if math.isfinite(j) and math.isfinite(jr) else (0.0 if not (math.isfinite(j) or
-                   math.isfinite(jr)) else math.inf))
-        plast.append(abs(p - pr) if math.isfinite(p) and math.isfinite(pr) else (0.0 if not (math.isfinite(p) or
-                     math.isfinite(pr)) else math.inf))
-    out.update(err_jamming_strain=float(np.max(jam)), err_first_plastic=float(np.max(plast)),
-               ref_jamming_strain=jr, ref_first_plastic=pr)
+        jam.append(
+            abs(j - jr)
+            if math.isfinite(j) and math.isfinite(jr)
+            else (0.0 if not (math.isfinite(j) or math.isfinite(jr)) else math.inf)
+        )
+        plast.append(
+            abs(p - pr)
+            if math.isfinite(p) and math.isfinite(pr)
+            else (0.0 if not (math.isfinite(p) or math.isfinite(pr)) else math.inf)
+        )
+    out.update(
+        err_jamming_strain=float(np.max(jam)),
+        err_first_plastic=float(np.max(plast)),
+        ref_jamming_strain=jr,
+        ref_first_plastic=pr,
+    )
     return out
 
 
@@ -280,8 +384,14 @@ def aqs_start(work: pathlib.Path, scene: str, cache: dict) -> str:
     return str(path)
 
 
-def run_knob(scene: str, knob: str, values: list[str] | None = None, work: pathlib.Path | None = None,
-             cache: dict | None = None, log=print) -> dict:
+def run_knob(
+    scene: str,
+    knob: str,
+    values: list[str] | None = None,
+    work: pathlib.Path | None = None,
+    cache: dict | None = None,
+    log=print,
+) -> dict:
     """Reference and one run per value of ``knob`` on the bench-sized ``scene``: a dict with ``rows``."""
     from protocols import scene as scene_mod
 
@@ -306,9 +416,15 @@ def run_knob(scene: str, knob: str, values: list[str] | None = None, work: pathl
         ov = overrides_for(knob, v)
         t0 = time.perf_counter()
         res = run_one(scene, base + ov, work, cache)
-        row = dict(value=v, overrides=ov, wall_s=res.get("wall_s"), peak_rss_mb=res.get("peak_rss_mb"),
-                   work=res.get("work"),
-                   error=res.get("error"), failed=res.get("failed"))
+        row = dict(
+            value=v,
+            overrides=ov,
+            wall_s=res.get("wall_s"),
+            peak_rss_mb=res.get("peak_rss_mb"),
+            work=res.get("work"),
+            error=res.get("error"),
+            failed=res.get("failed"),
+        )
         if "steps" in res:
             n_rows = len(res["steps"]["sample"])
             row["samples"] = int(len(np.unique(res["steps"]["sample"])))
@@ -317,23 +433,50 @@ def run_knob(scene: str, knob: str, values: list[str] | None = None, work: pathl
             if res.get("timing"):
                 row["analysis_s"] = res["timing"].get("analysis_s")
         rows.append(row)
-        log(f"{knob} = {v:>14s}: " + (f"error: {row['error']}" if row.get("error") else
-            f"{row['wall_s']:7.2f} s ({time.perf_counter() - t0:5.1f} s with start-up), "
-            + ", ".join(f"{k[4:]} {row[k]:.2g}" for k in row if k.startswith("err_"))))
-    return dict(scene=scene, knob=knob, kind=kind, doc=kb.doc, label=kb.label, reference=kb.reference,
-                bench_overrides=base, rows=rows)
+        log(
+            f"{knob} = {v:>14s}: "
+            + (
+                f"error: {row['error']}"
+                if row.get("error")
+                else f"{row['wall_s']:7.2f} s ({time.perf_counter() - t0:5.1f} s with start-up), "
+                + ", ".join(f"{k[4:]} {row[k]:.2g}" for k in row if k.startswith("err_"))
+            )
+        )
+    return dict(
+        scene=scene,
+        knob=knob,
+        kind=kind,
+        doc=kb.doc,
+        label=kb.label,
+        reference=kb.reference,
+        bench_overrides=base,
+        rows=rows,
+    )
 
 
 def format_table(res: dict) -> str:
-    cols = [("wall_s", "wall s", "{:.2f}"), ("work", "work (iterations or DEM steps)", "{:.3g}"), ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
-            ("sample_steps_per_s", "sample-steps/s", "{:.3g}"),
-            ("err_pressure", "err P (rel)", "{:.1e}"), ("err_shear_stress", "err sigma (rel)", "{:.1e}"),
-            ("err_z_nr", "err Z_NR", "{:.2g}"), ("err_z_mu", "err Z_mu", "{:.2g}"),
-            ("err_largest_cluster_fraction", "err cluster frac", "{:.2g}"),
-            ("err_mean_shear_stress", "err mean sigma after jamming (rel)", "{:.1e}"),
-            ("err_jamming_strain", "err gamma_J", "{:.2g}"), ("err_first_plastic", "err gamma_plastic", "{:.2g}")]
-    present = [c for c in cols if any(r.get(c[0]) is not None and not (isinstance(r.get(c[0]), float) and
-                                                                         math.isnan(r[c[0]])) for r in res["rows"])]
+    cols = [
+        ("wall_s", "wall s", "{:.2f}"),
+        ("work", "work (iterations or DEM steps)", "{:.3g}"),
+        ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
+        ("sample_steps_per_s", "sample-steps/s", "{:.3g}"),
+        ("err_pressure", "err P (rel)", "{:.1e}"),
+        ("err_shear_stress", "err sigma (rel)", "{:.1e}"),
+        ("err_z_nr", "err Z_NR", "{:.2g}"),
+        ("err_z_mu", "err Z_mu", "{:.2g}"),
+        ("err_largest_cluster_fraction", "err cluster frac", "{:.2g}"),
+        ("err_mean_shear_stress", "err mean sigma after jamming (rel)", "{:.1e}"),
+        ("err_jamming_strain", "err gamma_J", "{:.2g}"),
+        ("err_first_plastic", "err gamma_plastic", "{:.2g}"),
+    ]
+    present = [
+        c
+        for c in cols
+        if any(
+            r.get(c[0]) is not None and not (isinstance(r.get(c[0]), float) and math.isnan(r[c[0]]))
+            for r in res["rows"]
+        )
+    ]
     head = f"| {res['label']} | " + " | ".join(c[1] for c in present) + " |"
     lines = [head, "|" + " --- |" * (len(present) + 1)]
     for i, r in enumerate(res["rows"]):
@@ -351,21 +494,29 @@ def format_table(res: dict) -> str:
 
 def pareto_plot(res: dict, path: pathlib.Path, err_keys=("err_shear_stress", "err_z_nr", "err_jamming_strain")):
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for key in err_keys:
-        pts = [(r["wall_s"], r.get(key), r["value"]) for r in res["rows"][1:] if r.get(key) is not None
-               and not r.get("error") and math.isfinite(r[key])]
+        pts = [
+            (r["wall_s"], r.get(key), r["value"])
+            for r in res["rows"][1:]
+            if r.get(key) is not None and not r.get("error") and math.isfinite(r[key])
+        ]
         if not pts:
             continue
         floor = 1e-16
         ax.plot([p[0] for p in pts], [max(p[1], floor) for p in pts], "o-", label=key[4:])
         for x, y, v in pts:
             ax.annotate(v, (x, max(y, floor)), fontsize=7, xytext=(3, 3), textcoords="offset points")
-    ax.set(xlabel="wall time (s)", ylabel="error vs reference (floored at 1e-16)", yscale="log",
-           title=f"{res['knob']} ({res['scene']})")
+    ax.set(
+        xlabel="wall time (s)",
+        ylabel="error vs reference (floored at 1e-16)",
+        yscale="log",
+        title=f"{res['knob']} ({res['scene']})",
+    )
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -384,10 +535,13 @@ def main(args) -> int:
 
 
 def add_parser(sub) -> None:
-    b = sub.add_parser("bench", help="speed against accuracy of one knob on a bench-sized scene "
-                                     "(reference run plus one run per value)")
+    b = sub.add_parser(
+        "bench", help="speed against accuracy of one knob on a bench-sized scene (reference run plus one run per value)"
+    )
     b.add_argument("scene", help="a bundled scene name or .toml of the knob's protocol")
-    b.add_argument("--knob", required=True, choices=list(KNOBS), help="; ".join(f"{k}: {v.doc}" for k, v in KNOBS.items()))
+    b.add_argument(
+        "--knob", required=True, choices=list(KNOBS), help="; ".join(f"{k}: {v.doc}" for k, v in KNOBS.items())
+    )
     b.add_argument("--values", default="", help="comma-separated values (default: the knob's list)")
     b.add_argument("--work", default=None, help="folder for the runs (default: a temporary folder)")
     b.add_argument("--json", default="", help="also save the rows to this JSON file")

@@ -1,5 +1,4 @@
 """Stability at the extremes: mu = 0 and mu = 1e6, huge overlaps, strains past 10, tiny N."""
-import dataclasses
 
 import jax.numpy as jnp
 import numpy as np
@@ -121,6 +120,7 @@ def test_affine_sweep_past_strain_ten_through_many_remaps():
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_tiny_systems_refused_by_aqs(n, tmp_path):
     from protocols import aqs, scene
+
     with pytest.raises(InputError, match="use system.n >="):
         aqs.AQS(scene.load("frictionless-aqs-small", [f"system.n={n}"]), log=lambda *a: None)
 
@@ -131,8 +131,9 @@ def test_tiny_systems_run_in_the_dem(n):
     (or the simulator refuses with an InputError naming the problem)."""
     radii = packing.bidisperse_radii(n)
     side = 4.0
-    s = np.array([[0.5, 0.5], [0.5 + 0.9 * (radii[0] + radii[1]) / side, 0.5]] +
-                 [[0.15 + 0.3 * k, 0.2] for k in range(n - 2)])
+    s = np.array(
+        [[0.5, 0.5], [0.5 + 0.9 * (radii[0] + radii[1]) / side, 0.5]] + [[0.15 + 0.3 * k, 0.2] for k in range(n - 2)]
+    )
     try:
         sim = dem.simulator(radii, side, dem.DEMParams())
     except InputError as e:  # a refusal is allowed, with a message

@@ -1,4 +1,5 @@
 """The speed-accuracy harness: knob overrides, error measures, the CLI entry (nothing is timed)."""
+
 import math
 
 import numpy as np
@@ -10,8 +11,15 @@ from protocols import scene, tradeoff
 
 def _steps(strain, sigma, jammed, p=None):
     n = len(strain)
-    return {"sample": [0] * n, "strain": list(strain), "shear_stress": list(sigma), "jammed": list(jammed),
-            "pressure": list(p if p is not None else sigma), "z_nr": [4.0] * n, "largest_cluster_fraction": [1.0] * n}
+    return {
+        "sample": [0] * n,
+        "strain": list(strain),
+        "shear_stress": list(sigma),
+        "jammed": list(jammed),
+        "pressure": list(p if p is not None else sigma),
+        "z_nr": [4.0] * n,
+        "largest_cluster_fraction": [1.0] * n,
+    }
 
 
 def test_identical_runs_have_zero_error():
@@ -42,8 +50,11 @@ def test_errors_measure_the_shifts_and_stop_at_the_first_plastic_event():
 
 def test_knob_overrides_are_valid_scene_keys():
     for knob, kb in tradeoff.KNOBS.items():
-        name = {"aqs": "frictionless-aqs-small", "finite-rate": "frictional-rate-small",
-                "quasi-static": "frictional-quasistatic-small"}[kb.kind]
+        name = {
+            "aqs": "frictionless-aqs-small",
+            "finite-rate": "frictional-rate-small",
+            "quasi-static": "frictional-quasistatic-small",
+        }[kb.kind]
         for v in [kb.reference] + kb.values:
             sc = scene.load(name, tradeoff.BENCH[kb.kind] + tradeoff.overrides_for(knob, v))
             assert sc.kind == kb.kind
@@ -64,6 +75,7 @@ def test_bench_refuses_a_knob_of_another_protocol():
 
 def test_cli_has_the_bench_subcommand(capsys):
     from protocols import cli
+
     with pytest.raises(SystemExit):
         cli.main(["bench", "--help"])
     assert "--knob" in capsys.readouterr().out
