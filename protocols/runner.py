@@ -366,7 +366,9 @@ def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, 
     for rate, sc in scenes:
         sub = f"rate_{rate:g}"
         log(f"shear rate {rate:g} -> {out_dir / sub}")
-        s = run(protocol_cls(sc, log), out_dir / sub, resume=resume, overwrite=overwrite, progress=progress)
+        # a series killed part-way: the rates it had not started yet start now
+        again = resume and (out_dir / sub / "checkpoint.npz").exists()
+        s = run(protocol_cls(sc, log), out_dir / sub, resume=again, overwrite=overwrite, progress=progress)
         summaries.append(s)
         runs.append(dict(shear_rate=rate, effective_rate=s.get("shear_rate", rate), dir=sub))
         failed += [f"{sub}: sample {b}" for b in s["failed_samples"]]
