@@ -1,14 +1,17 @@
-"""DEM throughput: jamjax (B = 1 and batched) against LAMMPS gran/hooke/history, same machine,
-same run, same cores.
+"""DEM throughput: jamjax against LAMMPS gran/hooke/history, same machine, same run.
 
 N = 2000 and 16384 bidisperse disks at phi = 0.81, mu = 1, kn = kt = 2, gn = 3, gt = 1.5,
 eta = 3, dt = t_c / 50, skin 0.3. The start is the same for both codes: random positions
 relaxed by 200 frictionless DEM steps, with small random velocities and spins, written to a
-LAMMPS data file. The driver runs one worker process per core count C (1 and 2): the worker
-pins itself to C cores before JAX or LAMMPS start, gives JAX C CPU devices
-(``--xla_force_host_platform_device_count=C``, one thread each; ``sim.run`` splits a batch over
-them) and runs LAMMPS serially (C = 1) or with ``-sf omp -pk omp C``, in the same process.
-Writes ``benchmarks/results/dem_throughput.json``. Usage: ``python benchmarks/bench_dem.py [--quick]``.
+LAMMPS data file. Two cases per N: settling at rest (plain time steps) and sheared (an affine
+step every CYCLE steps, ``sim.shear`` against ``change_box ... remap`` + ``run``).
+
+One core: a worker pinned to one core runs jamjax (each batch size) and serial LAMMPS in the
+same process, alternated REPEAT times; the best wall and CPU time of each are kept (the CPU
+time of the process is what a loaded machine disturbs least). Whole machine: 8 samples of
+N = 2000 on C = all cores (C JAX CPU devices, ``sim.run`` splits the batch) against C serial
+LAMMPS processes at once, one per core. Writes ``benchmarks/results/dem_throughput.json``.
+Usage: ``python benchmarks/bench_dem.py [--quick]``.
 """
 from __future__ import annotations
 
@@ -31,7 +34,6 @@ if WORKER:
     os.environ["OMP_NUM_THREADS"] = str(CORES)
 
 import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -39,9 +41,11 @@ sys.path.insert(0, str(ROOT))
 
 import jamjax  # noqa: E402,F401
 from jamjax import dem, lammps_io, packing  # noqa: E402
-from jamjax.dem import contacts as dc  # noqa: E402
 
 PARAMS = dict(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=1.0, eta=3.0)
+GAMMA_DOT = 1e-3  # shear rate of the sheared case (affine steps of GAMMA_DOT dt CYCLE every CYCLE steps)
+CYCLE = 100
+REPEAT = 3
 
 
 def start(n, seed=0):
@@ -52,49 +56,29 @@ def start(n, seed=0):
     return packing.Packing(p.radii, p.side, s), 0.05 * rng.normal(size=(n, 2)), 0.05 * rng.normal(size=n)
 
 
-def timed(fn, *args, repeat=5):
-    out = fn(*args)
-    jax.block_until_ready(out)
-    t = time.perf_counter()
-    for _ in range(repeat):
-        out = fn(*args)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - t) / repeat
+def clocks(fn):
+    """(wall, CPU time of this process) of ``fn()``; the CPU time is what a loaded machine
+    disturbs least (both codes run in this process, one thread each)."""
+    c, t = time.process_time(), time.perf_counter()
+    jax.block_until_ready(fn())
+    return time.perf_counter() - t, time.process_time() - c
 
 
-def bench_jamjax(pk, v, w, batch, steps):
+def jamjax_runner(pk, v, w, batch, steps, shear):
+    """A function running ``steps`` time steps of a batch (settling, or ``shear``: affine steps
+    of GAMMA_DOT dt CYCLE every CYCLE steps), warmed up (compiled, capacities settled)."""
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS))
-    st = sim.init(pk.positions, velocity=v, omega=w)
-    states = dem.stack([st] * batch)
-    states = sim.run(states, 50, chunk=50)  # compile, settle capacities
-    jax.block_until_ready(states)
-    b0 = int(states.contacts.builds[0])
-    t = time.perf_counter()
-    states = sim.run(states, steps, chunk=steps)
-    jax.block_until_ready(states)
-    wall = time.perf_counter() - t
-    builds = int(states.contacts.builds[0]) - b0
-    return sim, dem.unstack(states)[0], {
-        "batch": batch, "steps": steps, "wall_s": wall, "rebuilds": builds,
-        "particle_steps_per_s": pk.n * batch * steps / wall, "capacity_K": int(states.contacts.capacity),
-        "max_candidates": int(np.max(np.asarray(states.contacts.max_candidates))),
-        "status": [dem.status_text(s) for s in np.asarray(states.status)],
-    }
+    states = dem.stack([sim.init(pk.positions, velocity=v, omega=w)] * batch)
+    if shear:
+        fn = lambda st: sim.shear(st, steps // CYCLE, GAMMA_DOT * sim.dt * CYCLE, CYCLE)  # noqa: E731
+    else:
+        fn = lambda st: sim.run(st, steps, chunk=steps)  # noqa: E731
+    for _ in range(2):  # the second call sees the grown capacities: no compile in the timed calls
+        jax.block_until_ready(fn(states))
+    return sim, lambda: fn(states)
 
 
-def profile(sim, st, pk, step_wall):
-    """Cost of one rebuild and of one step inside the jitted loop (occupied slots only), and of
-    a force evaluation and a single jitted step on all K slots (``sim.forces``, ``sim.step``)."""
-    forces = jax.jit(lambda s: sim.forces(s, True))
-    grid = dc.make_grid(pk.side, pk.radii, sim.params.skin, sim.capacities["cell"])
-    rad = jnp.asarray(pk.radii)
-    build = jax.jit(lambda s: dc.build(s.position, s.side, s.tilt, rad, sim.params.skin, grid, s.contacts))
-    step = sim.step
-    return {"force_eval_all_slots_s": timed(forces, st), "rebuild_s": timed(build, st),
-            "single_step_all_slots_s": timed(step, st), "run_step_s": step_wall}
-
-
-def bench_lammps(pk, v, w, steps, dt, cores):
+def lammps_runner(pk, v, w, steps, dt, shear, cores=1):
     from jamjax import lammps_decks as lammps_helpers
     if not lammps_helpers.available():
         return None
@@ -102,64 +86,118 @@ def bench_lammps(pk, v, w, steps, dt, cores):
     args = ["-log", "none", "-screen", "none", "-nocite"]
     if cores > 1:
         args += ["-sf", "omp", "-pk", "omp", str(cores)]
-    with tempfile.TemporaryDirectory() as d:
-        path = pathlib.Path(d) / "start.data"
-        lammps_io.write_data(path, pk, v, w)
-        lmp = lammps(cmdargs=args)
-        for line in lammps_helpers.deck(path, dt=dt, **PARAMS):
-            if line:
-                lmp.command(line)
-        lmp.command("run 50")
-        t = time.perf_counter()
-        lmp.command(f"run {steps}")
-        wall = time.perf_counter() - t
-        lmp.close()
-    return {"steps": steps, "wall_s": wall, "particle_steps_per_s": pk.n * steps / wall,
-            "mode": "serial" if cores == 1 else f"-sf omp -pk omp {cores}"}
+    d = tempfile.mkdtemp()
+    path = pathlib.Path(d) / "start.data"
+    lammps_io.write_data(path, pk, v, w)
+    lmp = lammps(cmdargs=args)
+    for line in lammps_helpers.deck(path, dt=dt, **PARAMS):
+        if line:
+            lmp.command(line)
+    lmp.command("run 50")
+
+    def run():
+        if not shear:
+            lmp.command(f"run {steps}")
+            return
+        for _ in range(steps // CYCLE):
+            lmp.command(f"change_box all xy delta {GAMMA_DOT * dt * CYCLE * pk.side!r} remap units box")
+            lmp.command(f"run {CYCLE} post no")
+    return run
 
 
 def worker(quick):
-    c = CORES
-    batches = {1: ([1, 4, 16], [1, 4]), 2: ([2, 4, 16], [2, 4])}[min(c, 2)]
-    cases = [(2000, 2000 if not quick else 200, batches[0]), (16384, 300 if not quick else 30, batches[1])]
-    out = {"cores": c, "cpus": sorted(os.sched_getaffinity(0)), "devices": jax.local_device_count(), "cases": []}
+    """One core: jamjax (each batch) and LAMMPS serial alternated, REPEAT rounds, best of each."""
+    repeat = 1 if quick else REPEAT
+    cases = [(2000, 200 if quick else 2000, [1, 4, 16]), (16384, 40 if quick else 300, [1, 4])]
+    out = {"cores": 1, "cpus": sorted(os.sched_getaffinity(0)), "cases": []}
     for n, steps, bs in cases:
         pk, v, w = start(n)
-        case = {"n": n, "jamjax": []}
-        for b in bs:
-            s = max(steps // b, 20)
-            sim, st, r = bench_jamjax(pk, v, w, b, s)
-            print(f"[{c} core(s)] jamjax N={n} B={b}: {r['particle_steps_per_s']:.3g} particle-steps/s "
-                  f"({r['rebuilds']} rebuilds in {s} steps, K={r['capacity_K']}, P={sim.capacities['P']})",
-                  file=sys.stderr, flush=True)
-            r["capacity_P"] = sim.capacities["P"]
-            case["jamjax"].append(r)
-            if b == bs[0] and c == 1:
-                case["profile"] = profile(sim, st, pk, r["wall_s"] / s)
-        lmp = bench_lammps(pk, v, w, steps * 2, sim.dt, c)
-        case["lammps"] = lmp
-        if lmp:
-            print(f"[{c} core(s)] LAMMPS N={n}: {lmp['particle_steps_per_s']:.3g} particle-steps/s",
-                  file=sys.stderr, flush=True)
-            best = max(r["particle_steps_per_s"] for r in case["jamjax"])
-            case["best_jamjax_over_lammps"] = best / lmp["particle_steps_per_s"]
-        out["cases"].append(case)
+        for shear in (False, True):
+            mode = "shear" if shear else "settle"
+            runners = {}
+            for b in bs:
+                s = max(steps // b // CYCLE, 1) * CYCLE
+                sim, fn = jamjax_runner(pk, v, w, b, s, shear)
+                runners[f"jamjax B={b}"] = (fn, n * b * s, sim)
+            runners["lammps"] = (lammps_runner(pk, v, w, steps, sim.dt, shear), n * steps, None)
+            best = {k: [float("inf"), float("inf")] for k in runners}
+            for _ in range(repeat):
+                for k, (fn, _, _) in runners.items():
+                    if fn is not None:
+                        wall, cpu = clocks(fn)
+                        best[k] = [min(best[k][0], wall), min(best[k][1], cpu)]
+            case = {"n": n, "mode": mode, "load_average": os.getloadavg(), "rows": {}}
+            for k, (fn, work, sim) in runners.items():
+                if fn is None:
+                    continue
+                row = {"wall_s": best[k][0], "cpu_s": best[k][1], "particle_steps": work,
+                       "particle_steps_per_s_wall": work / best[k][0], "particle_steps_per_s_cpu": work / best[k][1]}
+                if sim is not None:
+                    row["capacities"] = sim.capacities.as_dict()
+                case["rows"][k] = row
+            if "lammps" in case["rows"]:
+                lw = case["rows"]["lammps"]["particle_steps_per_s_wall"]
+                lc = case["rows"]["lammps"]["particle_steps_per_s_cpu"]
+                jj = [r for k, r in case["rows"].items() if k != "lammps"]
+                case["best_jamjax_over_lammps_wall"] = max(r["particle_steps_per_s_wall"] for r in jj) / lw
+                case["best_jamjax_over_lammps_cpu"] = max(r["particle_steps_per_s_cpu"] for r in jj) / lc
+            for k, r in case["rows"].items():
+                print(f"[1 core] N={n} {mode} {k}: {r['particle_steps_per_s_wall']:.3g} (wall) "
+                      f"{r['particle_steps_per_s_cpu']:.3g} (cpu) particle-steps/s", file=sys.stderr, flush=True)
+            out["cases"].append(case)
     print(json.dumps(out))
+
+
+def machine_worker(quick):
+    """Whole machine: 8 samples of N = 2000 on C devices (one per core) in this process."""
+    steps = 100 if quick else 1000
+    pk, v, w = start(2000)
+    sim, fn = jamjax_runner(pk, v, w, 8, steps, False)
+    best = min(clocks(fn)[0] for _ in range(1 if quick else REPEAT))
+    print(json.dumps({"cores": CORES, "devices": jax.local_device_count(), "batch": 8, "n": 2000, "steps": steps,
+                      "wall_s": best, "particle_steps_per_s": 2000 * 8 * steps / best}))
+
+
+def lammps_worker(quick):
+    """One serial LAMMPS process (pinned by the driver) running N = 2000 for the machine test."""
+    steps = 100 if quick else 1000
+    pk, v, w = start(2000)
+    sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS))
+    fn = lammps_runner(pk, v, w, steps, sim.dt, False)
+    print(json.dumps({"wall_s": clocks(fn)[0], "steps": steps}))
+
+
+def _run_json(args, cpus):
+    return subprocess.Popen([sys.executable, __file__] + args, stdout=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: os.sched_setaffinity(0, cpus))
+
+
+def machine(quick):
+    """8 samples of N = 2000 on all C cores (C devices) against C concurrent LAMMPS processes."""
+    cpus = sorted(os.sched_getaffinity(0))
+    flag = ["--quick"] if quick else []
+    jj = json.loads(_run_json(["--worker", "machine", "--cores", str(len(cpus))] + flag, set(cpus))
+                    .communicate()[0].splitlines()[-1])
+    procs = [_run_json(["--worker", "lammps"] + flag, {c}) for c in cpus]
+    outs = [json.loads(p.communicate()[0].splitlines()[-1]) for p in procs]
+    lmp = sum(2000 * o["steps"] / o["wall_s"] for o in outs)
+    return {"jamjax": jj, "lammps_processes": outs, "lammps_particle_steps_per_s": lmp,
+            "jamjax_over_lammps": jj["particle_steps_per_s"] / lmp, "load_average": os.getloadavg()}
 
 
 def main():
     quick = "--quick" in sys.argv
     if WORKER:
-        return worker(quick)
+        kind = sys.argv[sys.argv.index("--worker") + 1]
+        return {"core": worker, "machine": machine_worker, "lammps": lammps_worker}[kind](quick)
     results = {"machine": platform.processor() or platform.machine(), "jax": jax.__version__, "params": PARAMS,
-               "phi": 0.81, "runs": []}
-    ncpu = len(os.sched_getaffinity(0))
-    for cores in [c for c in (1, 2) if c <= ncpu]:
-        args = [sys.executable, __file__, "--worker", "--cores", str(cores)] + (["--quick"] if quick else [])
-        res = subprocess.run(args, check=True, stdout=subprocess.PIPE, text=True)
-        results["runs"].append(json.loads(res.stdout.strip().splitlines()[-1]))
+               "phi": 0.81, "shear": {"gamma_dot": GAMMA_DOT, "cycle_steps": CYCLE},
+               "command": " ".join(["python"] + sys.argv), "load_average_start": os.getloadavg()}
+    cpu0 = {sorted(os.sched_getaffinity(0))[0]}
+    res = _run_json(["--worker", "core"] + (["--quick"] if quick else []), cpu0).communicate()[0]
+    results["one_core"] = json.loads(res.strip().splitlines()[-1])
+    results["whole_machine"] = machine(quick)
     out = ROOT / "benchmarks" / "results" / "dem_throughput.json"
-    out.parent.mkdir(parents=True, exist_ok=True)
     if not quick:
         out.write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps(results, indent=2))

@@ -83,10 +83,36 @@ def scatter_history(hist, pairs: Pairs, shape):
     return jnp.zeros((n * k, 2), hist.dtype).at[pairs.sel].set(hist, mode="drop").reshape(n, k, 2)
 
 
-def pair_forces(p: DEMParams, q: Particles, state: DEMState, i, pf, hist, update: bool):
+PAIR_BLOCK = 4096  # pairs evaluated per block: a block's ~30 intermediate arrays stay in the L2 cache
+
+
+def pair_forces(p: DEMParams, q: Particles, state: DEMState, i, pf, hist, update: bool, block: int | None = None):
     """Forces (N, 2), torques (N,) and new history (P, 2) of one sample from the flat list of
     pairs (i, pf) (P,) (``pf = N``: empty) with history ``hist`` (P, 2): the force on i is
-    summed and the reaction on j scattered."""
+    summed and the reaction on j scattered.
+
+    Long lists are evaluated in blocks of ``block`` pairs (default :data:`PAIR_BLOCK`), one
+    after the other, accumulating into the same force arrays: XLA:CPU materialises every
+    intermediate of the force law over the whole list, which leaves the cache at large N."""
+    fr = p.frictional
+    n = state.position.shape[0]
+    np_ = i.shape[0]
+    block = block or PAIR_BLOCK
+    f = jnp.zeros((n, 2))
+    torque = jnp.zeros(n) if fr else None
+    hists = []
+    for a in range(0, np_, block):
+        if a:  # block b starts when b - 1 is done
+            f, torque = jax.lax.optimization_barrier((f, torque))
+        f, torque, h = _block_forces(p, q, state, i[a:a + block], pf[a:a + block],
+                                     hist[a:a + block] if fr else None, update, f, torque)
+        hists.append(h)
+    f = f - p.eta * state.velocity
+    hist = (hists[0] if len(hists) == 1 else jnp.concatenate(hists)) if fr else None
+    return f, torque, hist
+
+
+def _block_forces(p, q, state, i, pf, hist, update, f, torque):
     fr = p.frictional
     n = state.position.shape[0]
     valid = pf < n
@@ -105,11 +131,9 @@ def pair_forces(p: DEMParams, q: Particles, state: DEMState, i, pf, hist, update
         out = slot_forces(p, *args)
     fij = jnp.stack([out.fx, out.fy], -1)
     # i is sorted (row order); empty slots (pf = N) drop, padding slots add exact zeros to N - 1
-    f = jnp.zeros((n, 2)).at[i].add(fij, indices_are_sorted=True).at[pf].add(-fij, mode="drop")
-    f = f - p.eta * v
-    torque = None
+    f = f.at[i].add(fij, indices_are_sorted=True).at[pf].add(-fij, mode="drop")
     if fr:
-        torque = jnp.zeros(n).at[i].add(out.torque, indices_are_sorted=True).at[pf].add(out.torque_j, mode="drop")
+        torque = torque.at[i].add(out.torque, indices_are_sorted=True).at[pf].add(out.torque_j, mode="drop")
     return f, torque, out.history
 
 
