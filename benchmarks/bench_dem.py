@@ -45,7 +45,7 @@ from jamjax import dem, lammps_io, packing  # noqa: E402
 PARAMS = dict(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=1.0, eta=3.0)
 GAMMA_DOT = 1e-3  # shear rate of the sheared case (affine steps of GAMMA_DOT dt CYCLE every CYCLE steps)
 CYCLE = 100
-REPEAT = 3
+REPEAT = 2
 
 
 def start(n, seed=0):
