@@ -13,6 +13,7 @@ N = 2000 on C = all cores (C JAX CPU devices, ``sim.run`` splits the batch) agai
 LAMMPS processes at once, one per core. Writes ``benchmarks/results/dem_throughput.json``.
 Usage: ``python benchmarks/bench_dem.py [--quick]``.
 """
+
 from __future__ import annotations
 
 import json
@@ -29,8 +30,10 @@ CORES = int(sys.argv[sys.argv.index("--cores") + 1]) if "--cores" in sys.argv el
 if WORKER:
     _cpus = sorted(os.sched_getaffinity(0))[:CORES]
     os.sched_setaffinity(0, set(_cpus))
-    os.environ["XLA_FLAGS"] = (f"--xla_force_host_platform_device_count={CORES} "
-                               "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
+    os.environ["XLA_FLAGS"] = (
+        f"--xla_force_host_platform_device_count={CORES} "
+        "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    )
     os.environ["OMP_NUM_THREADS"] = str(CORES)
 
 import jax  # noqa: E402
@@ -80,6 +83,7 @@ def jamjax_runner(pk, v, w, batch, steps, shear):
 
 def lammps_runner(pk, v, w, steps, dt, shear, cores=1):
     from jamjax import lammps_decks as lammps_helpers
+
     if not lammps_helpers.available():
         return None
     lammps = lammps_helpers.load_lammps()
@@ -102,6 +106,7 @@ def lammps_runner(pk, v, w, steps, dt, shear, cores=1):
         for _ in range(steps // CYCLE):
             lmp.command(f"change_box all xy delta {GAMMA_DOT * dt * CYCLE * pk.side!r} remap units box")
             lmp.command(f"run {CYCLE} post no")
+
     return run
 
 
@@ -130,8 +135,13 @@ def worker(quick):
             for k, (fn, work, sim) in runners.items():
                 if fn is None:
                     continue
-                row = {"wall_s": best[k][0], "cpu_s": best[k][1], "particle_steps": work,
-                       "particle_steps_per_s_wall": work / best[k][0], "particle_steps_per_s_cpu": work / best[k][1]}
+                row = {
+                    "wall_s": best[k][0],
+                    "cpu_s": best[k][1],
+                    "particle_steps": work,
+                    "particle_steps_per_s_wall": work / best[k][0],
+                    "particle_steps_per_s_cpu": work / best[k][1],
+                }
                 if sim is not None:
                     row["capacities"] = sim.capacities.as_dict()
                 case["rows"][k] = row
@@ -142,8 +152,12 @@ def worker(quick):
                 case["best_jamjax_over_lammps_wall"] = max(r["particle_steps_per_s_wall"] for r in jj) / lw
                 case["best_jamjax_over_lammps_cpu"] = max(r["particle_steps_per_s_cpu"] for r in jj) / lc
             for k, r in case["rows"].items():
-                print(f"[1 core] N={n} {mode} {k}: {r['particle_steps_per_s_wall']:.3g} (wall) "
-                      f"{r['particle_steps_per_s_cpu']:.3g} (cpu) particle-steps/s", file=sys.stderr, flush=True)
+                print(
+                    f"[1 core] N={n} {mode} {k}: {r['particle_steps_per_s_wall']:.3g} (wall) "
+                    f"{r['particle_steps_per_s_cpu']:.3g} (cpu) particle-steps/s",
+                    file=sys.stderr,
+                    flush=True,
+                )
             out["cases"].append(case)
     print(json.dumps(out))
 
@@ -154,8 +168,19 @@ def machine_worker(quick):
     pk, v, w = start(2000)
     sim, fn = jamjax_runner(pk, v, w, 8, steps, False)
     best = min(clocks(fn)[0] for _ in range(1 if quick else REPEAT))
-    print(json.dumps({"cores": CORES, "devices": jax.local_device_count(), "batch": 8, "n": 2000, "steps": steps,
-                      "wall_s": best, "particle_steps_per_s": 2000 * 8 * steps / best}))
+    print(
+        json.dumps(
+            {
+                "cores": CORES,
+                "devices": jax.local_device_count(),
+                "batch": 8,
+                "n": 2000,
+                "steps": steps,
+                "wall_s": best,
+                "particle_steps_per_s": 2000 * 8 * steps / best,
+            }
+        )
+    )
 
 
 def lammps_worker(quick):
@@ -168,21 +193,33 @@ def lammps_worker(quick):
 
 
 def _run_json(args, cpus):
-    return subprocess.Popen([sys.executable, __file__] + args, stdout=subprocess.PIPE, text=True,
-                            preexec_fn=lambda: os.sched_setaffinity(0, cpus))
+    return subprocess.Popen(
+        [sys.executable, __file__] + args,
+        stdout=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: os.sched_setaffinity(0, cpus),
+    )
 
 
 def machine(quick):
     """8 samples of N = 2000 on all C cores (C devices) against C concurrent LAMMPS processes."""
     cpus = sorted(os.sched_getaffinity(0))
     flag = ["--quick"] if quick else []
-    jj = json.loads(_run_json(["--worker", "machine", "--cores", str(len(cpus))] + flag, set(cpus))
-                    .communicate()[0].splitlines()[-1])
+    jj = json.loads(
+        _run_json(["--worker", "machine", "--cores", str(len(cpus))] + flag, set(cpus))
+        .communicate()[0]
+        .splitlines()[-1]
+    )
     procs = [_run_json(["--worker", "lammps"] + flag, {c}) for c in cpus]
     outs = [json.loads(p.communicate()[0].splitlines()[-1]) for p in procs]
     lmp = sum(2000 * o["steps"] / o["wall_s"] for o in outs)
-    return {"jamjax": jj, "lammps_processes": outs, "lammps_particle_steps_per_s": lmp,
-            "jamjax_over_lammps": jj["particle_steps_per_s"] / lmp, "load_average": os.getloadavg()}
+    return {
+        "jamjax": jj,
+        "lammps_processes": outs,
+        "lammps_particle_steps_per_s": lmp,
+        "jamjax_over_lammps": jj["particle_steps_per_s"] / lmp,
+        "load_average": os.getloadavg(),
+    }
 
 
 def main():
@@ -190,9 +227,15 @@ def main():
     if WORKER:
         kind = sys.argv[sys.argv.index("--worker") + 1]
         return {"core": worker, "machine": machine_worker, "lammps": lammps_worker}[kind](quick)
-    results = {"machine": platform.processor() or platform.machine(), "jax": jax.__version__, "params": PARAMS,
-               "phi": 0.81, "shear": {"gamma_dot": GAMMA_DOT, "cycle_steps": CYCLE},
-               "command": " ".join(["python"] + sys.argv), "load_average_start": os.getloadavg()}
+    results = {
+        "machine": platform.processor() or platform.machine(),
+        "jax": jax.__version__,
+        "params": PARAMS,
+        "phi": 0.81,
+        "shear": {"gamma_dot": GAMMA_DOT, "cycle_steps": CYCLE},
+        "command": " ".join(["python"] + sys.argv),
+        "load_average_start": os.getloadavg(),
+    }
     cpu0 = {sorted(os.sched_getaffinity(0))[0]}
     res = _run_json(["--worker", "core"] + (["--quick"] if quick else []), cpu0).communicate()[0]
     results["one_core"] = json.loads(res.strip().splitlines()[-1])

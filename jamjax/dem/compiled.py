@@ -4,6 +4,7 @@
 the same N, capacities and structure shares one compilation (parameters, particle constants and
 dt are run-time arguments).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -83,11 +84,13 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
 
     def open_pairs(p, st):
         """(states without slot history, pair lists, pair history) after a (re)build."""
+
         def one(x):
             x, sel = _select(n_pairs, x)
             pairs = ig.pair_list(x.contacts.partner, sel)
             hist = ig.gather_history(x.contacts.history, pairs) if p.frictional else None
             return x, pairs, hist
+
         st, pairs, hist = _each(one, st)
         if p.frictional:
             st = dataclasses.replace(st, contacts=dataclasses.replace(st.contacts, history=None))
@@ -109,8 +112,9 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
         st, pairs, hist = jax.lax.cond(need, lambda a: rebuild(p, q, a), lambda a: a, (st, pairs, hist))
         # only what the forces read is sliced per sample
         slim = dataclasses.replace(st, force=None, torque=None, contacts=None, step=None, status=None)
-        f, torque, hist = _each_unrolled(lambda x, pr, h: ig.pair_forces(p, q, x, pr.i, pr.pf, h, True),
-                                         slim, pairs, hist)
+        f, torque, hist = _each_unrolled(
+            lambda x, pr, h: ig.pair_forces(p, q, x, pr.i, pr.pf, h, True), slim, pairs, hist
+        )
         st = jax.vmap(lambda x: ig.kick(p, q, x))(dataclasses.replace(st, force=f, torque=torque))
         return dataclasses.replace(st, step=st.step + 1), pairs, hist
 
@@ -130,6 +134,7 @@ def _cycles_fn(grid: dc.Grid, n_pairs: int):
         def one(_, st):
             st = jax.vmap(lambda x: ig.affine(p, q, grid, x, dg))(st)
             return run_chunk(p, q, st, n_steps)
+
         return jax.lax.fori_loop(0, n_cycles, one, states)
 
     return cycles
@@ -157,5 +162,12 @@ def sharded_chunk(grid: dc.Grid, n_pairs: int, n_devices: int) -> Callable:
     from jax.sharding import PartitionSpec as P
 
     mesh = Mesh(np.array(jax.local_devices()[:n_devices]), ("batch",))
-    return jax.jit(jax.shard_map(_chunk_fn(grid, n_pairs), mesh=mesh, in_specs=(P(), P(), P("batch"), P()),
-                                 out_specs=P("batch"), check_vma=False))
+    return jax.jit(
+        jax.shard_map(
+            _chunk_fn(grid, n_pairs),
+            mesh=mesh,
+            in_specs=(P(), P(), P("batch"), P()),
+            out_specs=P("batch"),
+            check_vma=False,
+        )
+    )

@@ -16,6 +16,7 @@ a grid cell with more particles than its capacity) raises ``overflow``: the host
 grow the capacities and redo the chunk (see :meth:`jamjax.dem.Simulator.run`). A run never continues on a
 truncated list.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -81,7 +82,8 @@ def make_grid(side: float, radii, skin: float, cell_capacity: int) -> Grid:
         raise InputError(
             f"box side L = {side:.6g} is too small for the contact cutoff 2 R_max + skin = {rc:.6g}: "
             f"minimum image in a cell tilted up to 1/2 needs L > 3 * cutoff = {3 * rc:.6g}; use more "
-            f"particles or a smaller skin")
+            f"particles or a smaller skin"
+        )
     nx = int(math.floor(side / (1.5 * rc)))
     ny = int(math.floor(side / rc))
     if nx < 3 or ny < 3:
@@ -162,8 +164,16 @@ def empty(n: int, capacity: int, frictional: bool) -> ContactList:
     """An empty list of K = ``capacity`` slots (every slot free, no history)."""
     partner = jnp.full((n, capacity), n, jnp.int32)
     history = jnp.zeros((n, capacity, 2), jnp.float64) if frictional else None
-    return ContactList(partner, history, jnp.zeros((n, 2), jnp.float64), jnp.int32(0), jnp.int32(0),
-                       jnp.bool_(False), jnp.bool_(False), jnp.int32(0))
+    return ContactList(
+        partner,
+        history,
+        jnp.zeros((n, 2), jnp.float64),
+        jnp.int32(0),
+        jnp.int32(0),
+        jnp.bool_(False),
+        jnp.bool_(False),
+        jnp.int32(0),
+    )
 
 
 def resize(contacts: ContactList, capacity: int) -> ContactList:

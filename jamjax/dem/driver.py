@@ -1,5 +1,6 @@
 """The batched DEM driver: :func:`simulator` builds the functions of one model, and the host
 loops that run jitted chunks, grow the capacities on overflow and redo the chunk."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -56,8 +57,15 @@ class Simulator(NamedTuple):
     particles: ig.Particles
 
 
-def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: int | None = None,
-              cell_capacity: int | None = None, pair_capacity: int | None = None) -> Simulator:
+def simulator(
+    radii,
+    side: float,
+    params: DEMParams = DEMParams(),
+    *,
+    capacity: int | None = None,
+    cell_capacity: int | None = None,
+    pair_capacity: int | None = None,
+) -> Simulator:
     """Build the DEM functions for disks of ``radii`` (N,) in a box of side ``side``.
 
     ``capacity`` (K slots per particle), ``cell_capacity`` and ``pair_capacity`` (P) start small
@@ -124,7 +132,8 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
             grow(out, bad)
         raise CapacityError(
             f"contact capacities kept overflowing after 12 enlargements ({caps}): particles are piling up "
-            f"(a state far from physical, e.g. a time step too large or overlaps too deep)")
+            f"(a state far from physical, e.g. a time step too large or overlaps too deep)"
+        )
 
     def run(states: DEMState, n_steps: int, chunk: int = 1000) -> DEMState:
         """Advance a batch (leading B) by ``n_steps`` time steps in jitted chunks."""
@@ -149,8 +158,12 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
         host round trips per cycle); an overflow redoes the whole call with larger capacities."""
         if int(n_cycles) < 0 or int(n_steps) < 0:
             raise InputError(f"n_cycles = {n_cycles}, n_steps = {n_steps}: must be >= 0")
-        return guarded(lambda st: fns().cycles(p_arr, q, st, jnp.int32(n_cycles), jnp.asarray(dg, jnp.float64),
-                                               jnp.int32(n_steps)), states)
+        return guarded(
+            lambda st: fns().cycles(
+                p_arr, q, st, jnp.int32(n_cycles), jnp.asarray(dg, jnp.float64), jnp.int32(n_steps)
+            ),
+            states,
+        )
 
     def setup(state: DEMState) -> DEMState:
         """Setup forces (rebuilds the list first); one sample or a batch (leading B)."""
@@ -176,14 +189,22 @@ def simulator(radii, side: float, params: DEMParams = DEMParams(), *, capacity: 
                 raise InputError(f"omega shape {w.shape}: expected ({n},)")
         s = jnp.mod(s, 1.0)
         state = DEMState(
-            position=jnp.where(s >= 1.0, 0.0, s), velocity=v, omega=w, force=jnp.zeros((n, 2)),
-            torque=jnp.zeros(n) if fr else None, cell=Cell.square(side, tilt, strain),
-            contacts=dc.empty(n, caps["K"], fr), step=jnp.int64(0), status=jnp.int32(0))
+            position=jnp.where(s >= 1.0, 0.0, s),
+            velocity=v,
+            omega=w,
+            force=jnp.zeros((n, 2)),
+            torque=jnp.zeros(n) if fr else None,
+            cell=Cell.square(side, tilt, strain),
+            contacts=dc.empty(n, caps["K"], fr),
+            step=jnp.int64(0),
+            status=jnp.int32(0),
+        )
         state = setup(state)
         if int(state.status) & int(Status.NONFINITE):
             raise InputError(
                 "the initial state gives non-finite forces: non-finite positions, velocities or spins, or two "
-                "particles at the same place (r = 0 has no contact normal); check the start or move them apart")
+                "particles at the same place (r = 0 has no contact normal); check the start or move them apart"
+            )
         return state
 
     def step(state: DEMState) -> DEMState:
@@ -212,8 +233,18 @@ def _slot_table(p: DEMParams, q: ig.Particles, state: DEMState):
     mi, mj = q.mass[:, None], q.mass_ext[pt]
     v = state.velocity
     ones = jnp.ones_like(dx)
-    args = (dx, dy, pt < n, q.radius[:, None] * ones, q.radius_ext[pt], mi * mj / (mi + mj), v[:, None, 0] * ones,
-            v[:, None, 1] * ones, v[pj][..., 0], v[pj][..., 1])
+    args = (
+        dx,
+        dy,
+        pt < n,
+        q.radius[:, None] * ones,
+        q.radius_ext[pt],
+        mi * mj / (mi + mj),
+        v[:, None, 0] * ones,
+        v[:, None, 1] * ones,
+        v[pj][..., 0],
+        v[pj][..., 1],
+    )
     if p.frictional:
         out = slot_forces(p, *args, state.omega[:, None] * ones, state.omega[pj], state.contacts.history, p.dt, False)
     else:
@@ -243,7 +274,15 @@ def contact_forces(sim: Simulator, state: DEMState) -> dict | list[dict]:
         touch, fx, fy, fn, ft, dx, dy = (a[b] for a in tables)
         i, k = np.nonzero(touch)
         fn, ft = fn[i, k], ft[i, k]
-        out.append({"i": i, "j": partner[b][i, k], "fn": fn, "ft": ft,
-                    "mobilized": ft > sim.params.mu * fn * (1 - 1e-12),
-                    "force": np.stack([fx[i, k], fy[i, k]], -1), "branch": np.stack([dx[i, k], dy[i, k]], -1)})
+        out.append(
+            {
+                "i": i,
+                "j": partner[b][i, k],
+                "fn": fn,
+                "ft": ft,
+                "mobilized": ft > sim.params.mu * fn * (1 - 1e-12),
+                "force": np.stack([fx[i, k], fy[i, k]], -1),
+                "branch": np.stack([dx[i, k], dy[i, k]], -1),
+            }
+        )
     return out if batched else out[0]

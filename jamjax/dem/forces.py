@@ -10,6 +10,7 @@ candidate partners per particle, each pair held once). ``d = x_i - x_j`` is the 
 separation; j gets the opposite force and the torque ``torque_j``. The parameters come from
 :class:`jamjax.dem.DEMParams` (numbers or traced arrays).
 """
+
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -44,8 +45,24 @@ def _safe_norm(a, b):
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, s, 1.0)), 0.0)
 
 
-def slot_forces(law: DEMParams, dx, dy, valid, radi, radj, meff, vix, viy, vjx, vjy,
-                wi=None, wj=None, history=None, dt=0.0, update_history: bool = True) -> SlotForces:
+def slot_forces(
+    law: DEMParams,
+    dx,
+    dy,
+    valid,
+    radi,
+    radj,
+    meff,
+    vix,
+    viy,
+    vjx,
+    vjy,
+    wi=None,
+    wj=None,
+    history=None,
+    dt=0.0,
+    update_history: bool = True,
+) -> SlotForces:
     """Contact forces on ``i`` from ``j`` for every slot.
 
     Args:

@@ -10,6 +10,7 @@ Every function takes the parameters ``p`` (:class:`DEMParams` with array leaves)
 particle constants ``q`` (:class:`Particles`) as arguments, so one compilation serves every
 parameter value.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -51,8 +52,8 @@ class Pairs(NamedTuple):
     partner ``pf`` (``N`` = empty). A batch has a leading (B,)."""
 
     sel: jax.Array  # (P,)
-    i: jax.Array    # (P,)
-    pf: jax.Array   # (P,)
+    i: jax.Array  # (P,)
+    pf: jax.Array  # (P,)
 
 
 def select_slots(partner, n_pairs: int):
@@ -104,8 +105,9 @@ def pair_forces(p: DEMParams, q: Particles, state: DEMState, i, pf, hist, update
     for a in range(0, np_, block):
         if a:  # block b starts when b - 1 is done
             f, torque = jax.lax.optimization_barrier((f, torque))
-        f, torque, h = _block_forces(p, q, state, i[a:a + block], pf[a:a + block],
-                                     hist[a:a + block] if fr else None, update, f, torque)
+        f, torque, h = _block_forces(
+            p, q, state, i[a : a + block], pf[a : a + block], hist[a : a + block] if fr else None, update, f, torque
+        )
         hists.append(h)
     f = f - p.eta * state.velocity
     hist = (hists[0] if len(hists) == 1 else jnp.concatenate(hists)) if fr else None
@@ -170,8 +172,9 @@ def kick(p: DEMParams, q: Particles, state: DEMState) -> DEMState:
 
 
 def drift(p: DEMParams, state: DEMState) -> DEMState:
-    return dataclasses.replace(state, position=displace(state.position, p.dt * state.velocity,
-                                                        state.cell.side, state.cell.tilt))
+    return dataclasses.replace(
+        state, position=displace(state.position, p.dt * state.velocity, state.cell.side, state.cell.tilt)
+    )
 
 
 def rebuild(p: DEMParams, q: Particles, grid: dc.Grid, state: DEMState) -> DEMState:
@@ -185,8 +188,11 @@ def need_rebuild(p: DEMParams, state: DEMState):
 
 
 def finite(state: DEMState) -> DEMState:
-    ok = jnp.all(jnp.isfinite(state.position)) & jnp.all(jnp.isfinite(state.velocity)) \
+    ok = (
+        jnp.all(jnp.isfinite(state.position))
+        & jnp.all(jnp.isfinite(state.velocity))
         & jnp.all(jnp.isfinite(state.force))
+    )
     if state.omega is not None:
         ok = ok & jnp.all(jnp.isfinite(state.omega))
     bit = jnp.where(ok, 0, int(Status.NONFINITE)).astype(jnp.int32)
@@ -225,12 +231,12 @@ def diagnostics(p: DEMParams, q: Particles, state: DEMState) -> Diagnostics:
     touch = (pt < n) & (rsq < radsum * radsum)
     delta = jnp.where(touch, radsum - jnp.sqrt(jnp.where(touch, rsq, 1.0)), 0.0)
     n_c = jnp.sum(touch)
-    ke = 0.5 * jnp.sum(q.mass[:, None] * state.velocity ** 2)
-    elastic = 0.5 * p.kn * jnp.sum(delta ** 2)
+    ke = 0.5 * jnp.sum(q.mass[:, None] * state.velocity**2)
+    elastic = 0.5 * p.kn * jnp.sum(delta**2)
     if p.frictional:
-        rot = 0.5 * jnp.sum(q.inertia * state.omega ** 2)
-        elastic = elastic + 0.5 * p.kt * jnp.sum(cl.history ** 2)
+        rot = 0.5 * jnp.sum(q.inertia * state.omega**2)
+        elastic = elastic + 0.5 * p.kt * jnp.sum(cl.history**2)
     else:
         rot = jnp.zeros(())
-    fmax = jnp.sqrt(jnp.max(jnp.sum(state.force ** 2, -1)))
+    fmax = jnp.sqrt(jnp.max(jnp.sum(state.force**2, -1)))
     return Diagnostics(ke, rot, n_c, 2.0 * n_c / n, fmax, elastic)
