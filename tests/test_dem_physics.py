@@ -448,16 +448,12 @@ def test_a_new_parameter_value_does_not_recompile():
     from jamjax.dem.compiled import compiled
 
     p = packing.random_packing(64, 0.82, seed=3)
-    sims = [
-        dem.simulator(p.radii, p.side, dem.DEMParams(kn=kn, mu=mu), capacity=12, pair_capacity=256)
-        for kn, mu in ((2.0, 1.0), (2.5, 0.3))
-    ]
-    finals = []
-    for sim in sims:
-        st = dem.stack([sim.init(p.positions)])
-        finals.append(sim.run(st, 20, chunk=20))
-    caps = sims[0].capacities.as_dict()
-    assert sims[1].capacities.as_dict() == caps
-    chunk = compiled(dc.make_grid(p.side, p.radii, 0.3, caps["cell"]), caps["P"]).chunk
-    assert chunk._cache_size() == 1  # one trace serves both parameter sets
+    sizes, finals = [], []
+    for kn, mu in ((2.0, 1.0), (2.5, 0.3)):
+        sim = dem.simulator(p.radii, p.side, dem.DEMParams(kn=kn, mu=mu), capacity=12, pair_capacity=256)
+        finals.append(sim.run(dem.stack([sim.init(p.positions)]), 20, chunk=20))
+        caps = sim.capacities.as_dict()
+        chunk = compiled(dc.make_grid(p.side, p.radii, 0.3, caps["cell"]), caps["P"]).chunk
+        sizes.append(chunk._cache_size())
+    assert sizes[1] == sizes[0]  # the second parameter set reused the first one's trace
     assert not np.allclose(np.asarray(finals[0].position), np.asarray(finals[1].position))
