@@ -126,6 +126,11 @@ def _check(cfg):
             f"prepare.search_dphi_min = {pr['search_dphi_min']:g} is above prepare.search_dphi = "
             f"{pr['search_dphi']:g}: the search would stop before its first halving; lower search_dphi_min"
         )
+    if m["neighbor"] != "all-pairs" and not m["skin"] > 0.2:
+        raise InputError(
+            f"mechanics.skin = {m['skin']:g}: FIRE moves a particle by at most 0.1 per step, which must "
+            "stay below half the skin; use mechanics.skin > 0.2 (default 0.4)"
+        )
     if m["contact_tol"] < 10 * m["f_tol"]:
         raise InputError(
             f"mechanics.contact_tol = {m['contact_tol']:g} is within 10x of mechanics.f_tol = {m['f_tol']:g}: "

@@ -48,3 +48,9 @@ def test_aqs_refuses_boxes_too_small_for_the_minimum_image(n):
     with pytest.raises(jamjax.InputError, match=rf"system\.n = {n}: the box side .* use system\.n >= \d+"):
         registry.protocol(sc.kind)(sc)
     registry.protocol(sc.kind)(scene.load("frictionless-aqs-small", ["system.n=16"]))  # large enough
+
+
+def test_a_skin_too_thin_for_fire_names_the_key():
+    sc = scene.load("frictionless-aqs-small", ["mechanics.skin=0.2", 'mechanics.neighbor="cell-list"'])
+    with pytest.raises(jamjax.InputError, match=r"mechanics\.skin = 0\.2: .* use mechanics\.skin > 0\.2"):
+        registry.protocol(sc.kind)(sc)
