@@ -2,8 +2,6 @@
 
 import argparse
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -136,12 +134,7 @@ def test_bad_inputs_are_refused_with_the_value():
         RigidityMatrix().summary()
 
 
-DATASIM = Path(
-    os.environ.get(
-        "JAMJAX_RIGIDLIBRARY_DATA",
-        Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim",
-    )
-)
+from tests.reference import DATASIM, SKIP_REASON  # noqa: E402
 
 
 def _cli(capsys, *argv):
@@ -154,9 +147,7 @@ def _cli(capsys, *argv):
     return rc, out, err
 
 
-@pytest.mark.skipif(
-    not DATASIM.exists(), reason="RigidLibrary reference data not present (set JAMJAX_RIGIDLIBRARY_DATA)"
-)
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 def test_cli_matrix_method_on_a_frictional_packing(capsys):
     f = str(DATASIM / "Contact5000.dat")
     rc, out, _ = _cli(capsys, f, "--k", "3", "--l", "2", "--method", "matrix")

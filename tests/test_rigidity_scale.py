@@ -1,8 +1,6 @@
 """Periodic tiling of contact networks, and the contracted pebble game and vectorised wrapping
 test against the node-level implementations they replace."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -16,8 +14,7 @@ from rigidity import (
 )
 from rigidity.readers import read_rigidlibrary
 from rigidity.tiling import image_shifts, tile_network, tile_positions
-
-DATASIM = Path(__file__).resolve().parents[2] / "shared" / "reference" / "rigidlibrary-datasim"
+from tests.reference import DATASIM, SKIP_REASON  # noqa: E402
 
 
 def triangular(n_side, tilt=0.0):
@@ -117,7 +114,7 @@ def test_contracted_equals_reference_on_random_graphs(k, l):
             same_game(ref, new)
 
 
-@pytest.mark.skipif(not DATASIM.exists(), reason="reference data not present")
+@pytest.mark.skipif(not DATASIM.exists(), reason=SKIP_REASON)
 @pytest.mark.parametrize("k,l", [(3, 2), (3, 3), (2, 2)])
 def test_contracted_equals_reference_on_tiled_diluted_rigidlibrary(k, l):
     snap = read_rigidlibrary(DATASIM, 5000)
