@@ -329,6 +329,9 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
                 raise KeyboardInterrupt
     finally:
         if bar is not None:
+            if protocol.done:  # a stop rule may end the run before the planned last step
+                bar.total = protocol.step
+                bar.refresh()
             bar.close()
 
     summary = dict(protocol=protocol.kind, scene=cfg["scene"]["name"], last_step=protocol.step)
