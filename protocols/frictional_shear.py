@@ -23,6 +23,7 @@ A sample whose state turns non-finite is reported with its cycle and frozen; the
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import time
 
@@ -156,8 +157,7 @@ def rate_scenes(scene):
 def _freeze(mask, old, new):
     """``new`` where ``mask`` (B,) is False, ``old`` where True (capacities brought to ``new``'s)."""
     if old.contacts.capacity != new.contacts.capacity:
-        old = jax.tree_util.tree_map(lambda a: a, old)
-        old = type(old)(**{**old.__dict__, "contacts": dc.resize(old.contacts, new.contacts.capacity)})
+        old = dataclasses.replace(old, contacts=dc.resize(old.contacts, new.contacts.capacity))
     m = jnp.asarray(mask)
     return jax.tree_util.tree_map(lambda a, b: jnp.where(m.reshape((-1,) + (1,) * (a.ndim - 1)), a, b), old, new)
 
@@ -328,11 +328,12 @@ class FrictionalShear(Protocol):
         self.states = states
         self.relax = steps, reason
 
-    def _kinetic(self, states) -> np.ndarray:
+    def _kinetic(self, states, tables=None) -> np.ndarray:
         """(B,) kinetic energy of the relaxation criterion: translational, plus rotational of the
         particles that touch another one. A disk out of contact keeps its spin for ever (the drag
         acts on translations only, as LAMMPS ``fix viscous``) without exerting any force: its spin
-        would keep the total above any tolerance."""
+        would keep the total above any tolerance. ``tables``: the states' contact tables
+        (:func:`jamjax.dem.contact_forces`), if already computed."""
         q = self.sim.particles
         m = np.asarray(q.mass)
         v = np.asarray(states.velocity)
@@ -340,7 +341,7 @@ class FrictionalShear(Protocol):
         if states.omega is not None:
             w = np.asarray(states.omega)
             touching = np.zeros(w.shape, bool)
-            for b, ct in enumerate(dem.contact_forces(self.sim, states)):
+            for b, ct in enumerate(tables or dem.contact_forces(self.sim, states)):
                 touching[b, ct["i"]] = touching[b, ct["j"]] = True
             ke = ke + 0.5 * np.sum(np.where(touching, np.asarray(q.inertia) * w * w, 0.0), -1)
         return ke
@@ -351,10 +352,11 @@ class FrictionalShear(Protocol):
         n = self.sim.radii.shape[0]
         mu = self.params.mu
         self._rows, self._labels, self._contacts = [], [], []
-        ke = self._kinetic(st)
+        tables = dem.contact_forces(self.sim, st)  # one evaluation for the criterion KE and the rows
+        ke = self._kinetic(st, tables)
         side, tilt, strain = np.asarray(st.side), np.asarray(st.tilt), np.asarray(st.strain)
         steps, status = np.asarray(st.step), np.asarray(st.status)
-        for b, ct in enumerate(dem.contact_forces(self.sim, st)):
+        for b, ct in enumerate(tables):
             pairs = np.stack([ct["i"], ct["j"]], -1)
             L, g = float(side[b]), float(tilt[b])
             box = np.array([[L, g * L], [0.0, L]])

@@ -197,7 +197,7 @@ def read_checkpoint(path: pathlib.Path) -> tuple[dict, dict]:
     return meta, arrays
 
 
-def _prepare_folder(out_dir: pathlib.Path, resume: bool, overwrite: bool) -> None:
+def _prepare_folder(out_dir: pathlib.Path) -> None:
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"--out {out_dir} is a file; give a directory")
     try:
@@ -211,7 +211,7 @@ def _prepare_folder(out_dir: pathlib.Path, resume: bool, overwrite: bool) -> Non
 def run(protocol: Protocol, out_dir, *, resume: bool = False, overwrite: bool = False, progress: bool = True) -> dict:
     """Run ``protocol`` into ``out_dir`` (see the module docstring); returns the summary."""
     out_dir = pathlib.Path(out_dir)
-    _prepare_folder(out_dir, resume, overwrite)
+    _prepare_folder(out_dir)
     with run_lock(out_dir), _Interrupt() as interrupt:
         return _run_locked(protocol, out_dir, resume, overwrite, progress, interrupt)
 
@@ -364,7 +364,7 @@ def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, 
     """One complete run per ``(rate, scene)`` into ``out_dir/rate_<rate>/``, and ``out_dir/index.json``
     listing them (the input of ``jamjax analyze out_dir``). Returns the combined summary."""
     out_dir = pathlib.Path(out_dir)
-    _prepare_folder(out_dir, resume, overwrite)
+    _prepare_folder(out_dir)
     runs, failed, summaries = [], [], []
     for rate, sc in scenes:
         sub = f"rate_{rate:g}"
