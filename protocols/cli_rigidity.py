@@ -17,22 +17,34 @@ def add_parser(subparsers):
     p.add_argument(
         "file", metavar="FILE", help="trajectory.h5, LAMMPS dump, edge list or RigidLibrary Contact<snap>.dat"
     )
-    p.add_argument("--k", type=int, default=2, help="pebbles per node (2 frictionless, 3 frictional)")
-    p.add_argument("--l", type=int, default=2, help="trivial motions (2 in the paper, 0 <= l < 2k)")
+    p.add_argument(
+        "--k",
+        type=int,
+        default=None,
+        help="pebbles per node (2 frictionless, 3 frictional; default: the run's, else 2)",
+    )
+    p.add_argument(
+        "--l", type=int, default=None, help="trivial motions (2 in the paper, 0 <= l < 2k; default: the run's, else 2)"
+    )
     p.add_argument("--n", type=int, default=None, help="number of nodes (edge lists, pair dumps)")
     p.add_argument("--format", choices=FORMATS, default="auto")
     p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
     p.add_argument("--sample", type=int, default=0, help="sample of a jamjax trajectory")
     p.add_argument("--frame", type=int, default=-1, help="frame of a jamjax or LAMMPS file")
     p.add_argument("--contacts", default=None, help="LAMMPS pair/local dump of the contacts")
-    p.add_argument("--mu", type=float, default=None, help="friction coefficient (mobilization)")
+    p.add_argument("--mu", type=float, default=None, help="friction coefficient (mobilization; default: the run's)")
     p.add_argument(
         "--rattlers",
         choices=("none", "frictionless", "frictional", "force_balanced"),
-        default="none",
-        help="recursive rattler removal before the game",
+        default=None,
+        help="recursive rattler removal before the game (default: the run's rule, else none)",
     )
-    p.add_argument("--contact-tol", type=float, default=1e-11)
+    p.add_argument(
+        "--contact-tol",
+        type=float,
+        default=None,
+        help="overlap above which a pair is a contact (default: the run's, else 1e-11)",
+    )
     p.add_argument(
         "--method",
         choices=("pebble", "matrix"),
@@ -84,6 +96,67 @@ def _matrix_summary(snap, args, rule):
     return out
 
 
+GENERIC = dict(k=2, l=2, mu=None, rattlers="none", contact_tol=1e-11)
+
+
+def run_settings(path) -> dict:
+    """The analysis settings a jamjax run used for its own rigidity columns, read from the resolved
+    scene stored in its ``trajectory.h5``: k, l, mu, rattlers, contact_tol (``{}`` when the file
+    has no scene). Re-analysing a frame with them reproduces the run's steps.csv row."""
+    import tomllib
+
+    import h5py
+
+    try:
+        with h5py.File(path, "r", locking=False) as h:
+            text = h.attrs.get("scene", None)
+    except OSError:
+        return {}
+    if isinstance(text, bytes):
+        text = text.decode()
+    if not text:
+        return {}
+    try:
+        sc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError:
+        return {}
+    kind = sc.get("protocol", {}).get("kind")
+    me, an = sc.get("mechanics", {}), sc.get("analysis", {})
+    if kind == "aqs":
+        return dict(k=2, l=2, mu=None, rattlers="frictionless", contact_tol=float(me.get("contact_tol", 1e-11)))
+    if kind in ("finite-rate", "quasi-static"):
+        frictional = bool(me.get("frictional", True))
+        rule = an.get("rattlers", "auto")
+        if rule == "auto":
+            rule = "frictional" if kind == "finite-rate" else "force_balanced"
+        return dict(
+            k=3 if frictional else 2,
+            l=int(an.get("l", 2)),
+            mu=float(me.get("mu", 1.0)) if frictional else None,
+            rattlers=rule,
+            contact_tol=1e-11,
+        )
+    return {}
+
+
+def _settings(args, fmt):
+    """Fill the options the user left out: from the run for a jamjax trajectory, else GENERIC."""
+    base = dict(GENERIC)
+    source = "defaults"
+    if fmt == "jamjax":
+        found = run_settings(args.file)
+        if found:
+            base.update(found)
+            source = "run"
+    given = []
+    for key in GENERIC:
+        if getattr(args, key) is None:
+            setattr(args, key, base[key])
+        else:
+            given.append(key)
+    return source if not given else (f"{source}, " if source == "run" else "") + "given: " + ",".join(given)
+
+
 def _detect(path):
     name = Path(path).name
     if name.endswith((".h5", ".hdf5")):
@@ -115,11 +188,14 @@ def run(args):
         return fail(f"{path} is a directory; give a file (a run's trajectory.h5, a LAMMPS dump, an edge list)")
     if Path(path).stat().st_size == 0:
         return fail(f"{path} is empty: there is no network to analyse")
+    fmt = args.format if args.format != "auto" else _detect(path)
+    source = _settings(args, fmt)
     if not (args.contact_tol > 0 and np.isfinite(args.contact_tol)):
         return fail(f"--contact-tol {args.contact_tol!r}: give a positive overlap (default 1e-11)")
     if args.mu is not None and not (args.mu >= 0 and np.isfinite(args.mu)):
         return fail(f"--mu {args.mu!r}: give a friction coefficient >= 0")
-    fmt = args.format if args.format != "auto" else _detect(path)
+    if args.n is not None and args.n < 1:
+        return fail(f"--n {args.n}: give the number of nodes, at least 1")
     try:
         if fmt == "jamjax":
             snap = rigidity.read_jamjax(path, sample=args.sample, frame=args.frame)
@@ -145,6 +221,9 @@ def run(args):
     out.pop("_objects", None)
     out["file"] = str(path)
     out["format"] = fmt
+    out["settings"] = dict(
+        k=args.k, l=args.l, mu=args.mu, rattlers=args.rattlers, contact_tol=args.contact_tol, source=source
+    )
     if fmt == "jamjax":  # which configuration was analysed
         import h5py
 

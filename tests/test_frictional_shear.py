@@ -119,7 +119,7 @@ def test_finite_rate_resume_is_bitwise(tmp_path):
         np.testing.assert_array_equal(a["contacts/1/6/f_n"][:], b["contacts/1/6/f_n"][:])
 
 
-def test_quasi_static_criteria_and_resume(tmp_path):
+def test_quasi_static_criteria_and_resume(tmp_path, capsys):
     _run(_scene(QS), tmp_path / "full")
     d = read_steps(tmp_path / "full" / "steps.csv")
     # jammed start: every strain step needs a relaxation, ended by the kinetic criterion on a check
@@ -143,6 +143,25 @@ def test_quasi_static_criteria_and_resume(tmp_path):
     _run(_scene(QS.replace("gamma_max = 0.01", "gamma_max = 0.006")), tmp_path / "part")
     _run(_scene(QS), tmp_path / "part", resume=True)
     assert (tmp_path / "part" / "steps.csv").read_bytes() == (tmp_path / "full" / "steps.csv").read_bytes()
+    # `jamjax rigidity` on a saved frame, with no options, reproduces the run's own row (the run's
+    # game (3, 2), mu and force-balanced rattler rule are read from the trajectory's scene)
+    import argparse
+    import json
+
+    from protocols import cli_rigidity
+
+    parser = argparse.ArgumentParser(prog="jamjax")
+    cli_rigidity.add_parser(parser.add_subparsers(dest="command"))
+    for sample, frame in ((0, 3), (1, 5)):
+        argv = ["rigidity", str(tmp_path / "full" / "trajectory.h5"), "--sample", str(sample), "--frame", str(frame)]
+        assert cli_rigidity.run(parser.parse_args(argv)) == 0
+        got = json.loads(capsys.readouterr().out)
+        row = (d["sample"] == sample) & (d["step"] == got["step"])
+        assert got["settings"] == dict(k=3, l=2, mu=1.0, rattlers="force_balanced", contact_tol=1e-11, source="run")
+        assert got["largest_cluster"] == d["largest_cluster"][row][0] > 0
+        assert got["n_rattlers"] == d["n_rattlers"][row][0]
+        assert got["z_mu"] == pytest.approx(d["z_mu"][row][0], abs=1e-12)
+        assert got["p_inf"] == pytest.approx(d["p_inf"][row][0], abs=1e-12)
 
 
 def test_a_nonfinite_sample_is_stopped_and_reported_while_the_others_go_on():
