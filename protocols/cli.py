@@ -169,7 +169,7 @@ def _demo(args) -> int:
 
     out = pathlib.Path(args.out)
     aqs = _run_scene(DEMO_SCENE, out / "aqs", DEMO_AQS + list(args.set), False, True, overwrite=True)
-    rows = rigidity_steps.analyse_trajectory(out / "aqs" / "trajectory.h5", out / "aqs" / "rigidity.csv")
+    rows = rigidity_steps.rows_from_steps(out / "aqs" / "steps.csv")  # the run analysed every step
     figs = rigidity_steps.plot_rigidity(rows, out / "aqs" / "trajectory.h5", out / "aqs")
     name, overrides = DEMO_FRICTIONAL
     fr = _run_scene(name, out / "frictional", overrides, False, True, overwrite=True)

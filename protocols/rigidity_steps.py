@@ -72,6 +72,23 @@ def analyse_trajectory(
     return rows
 
 
+def rows_from_steps(steps_csv) -> list[dict]:
+    """The rigidity rows of every step of an AQS run, read from its ``steps.csv`` (which carries
+    the (2,2) columns of every step), in the form :func:`plot_rigidity` takes."""
+    from protocols.outputs import read_steps
+
+    d = read_steps(steps_csv)
+    ints, floats = ("sample", "step", "largest_cluster"), ("strain", "z_nr", "p_inf")
+    return [
+        dict(
+            {k: int(d[k][i]) for k in ints},
+            **{k: float(d[k][i]) for k in floats},
+            largest_fraction=float(d["largest_cluster_fraction"][i]),
+        )
+        for i in range(len(d["step"]))
+    ]
+
+
 def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
     """N_largest/N and P_inf against Z_NR (all frames), and a cluster picture of one jammed frame."""
     import matplotlib
@@ -94,11 +111,12 @@ def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
     fig.savefig(p1, dpi=120)
     plt.close(fig)
     paths = [p1]
-    jammed = [r for r in rows if r["largest_cluster"] > 0]
+    with h5py.File(trajectory) as h:
+        saved = h["saved_steps"][:].tolist()
+    jammed = [r for r in rows if r["largest_cluster"] > 0 and r["step"] in saved]  # a frame to draw
     if jammed:
         r = max(jammed, key=lambda r: (r["z_nr"] < 4.2, r["largest_cluster"]))
-        with h5py.File(trajectory) as h:
-            frame = int(np.flatnonzero(h["saved_steps"][:] == r["step"])[0])
+        frame = saved.index(r["step"])
         snap = rigidity.read_jamjax(trajectory, sample=r["sample"], frame=frame)
         d = rigidity.analyse(snap, 2, 2, rattlers="frictionless", wrapping=True)
         objs = d["_objects"]

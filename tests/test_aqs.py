@@ -190,6 +190,17 @@ def test_rigidity_of_every_saved_frame(tmp_path):
             # jammed above isostaticity: one (2,2) cluster spans every non-rattler
             assert r["z_nr"] > 4.0
             assert r["largest_cluster"] == 32 - r["n_rattlers"] and r["p_inf"] > 0
+    # the run's own per-step columns (what the demo plots) equal the re-analysis at saved steps
+    from protocols.rigidity_steps import plot_rigidity, rows_from_steps
+
+    every = {(r["sample"], r["step"]): r for r in rows_from_steps(tmp_path / "steps.csv")}
+    assert len(every) == len(steps["step"])
+    for r in rows:
+        e = every[(r["sample"], r["step"])]
+        assert e["largest_cluster"] == r["largest_cluster"] and e["p_inf"] == pytest.approx(r["p_inf"], abs=1e-12)
+        assert e["largest_fraction"] == pytest.approx(r["largest_fraction"], abs=1e-12)
+    paths = plot_rigidity(list(every.values()), tmp_path / "trajectory.h5", tmp_path)
+    assert [p.name for p in paths] == ["largest_cluster_vs_z.png", "rigid_clusters.png"]
 
 
 def test_aqs_starts_from_a_lammps_data_file(tmp_path):
