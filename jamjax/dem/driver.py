@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from typing import Callable, NamedTuple
 
 import jax
@@ -23,6 +24,14 @@ from jamjax.errors import CapacityError, InputError
 
 _TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
 
+ENGINES = ("jax", "numba")
+DEFAULT_ENGINE = "jax"
+
+
+def default_engine() -> str:
+    """The engine of a simulator built without ``engine=``: ``JAMJAX_DEM_ENGINE`` or :data:`DEFAULT_ENGINE`."""
+    return os.environ.get("JAMJAX_DEM_ENGINE", "") or DEFAULT_ENGINE
+
 
 class Simulator(NamedTuple):
     """Functions of one DEM model (see :func:`simulator`).
@@ -40,6 +49,8 @@ class Simulator(NamedTuple):
       grid-cell capacity, ``P`` occupied slots evaluated per step), as grown so far
     params: the checked parameters with the resolved dt (float leaves); particles: the
       per-particle constants (:class:`jamjax.dem.integrate.Particles`).
+    engine: ``"jax"`` or ``"numba"``, what runs init / setup / affine / shear / run (``step``,
+      ``forces`` and ``diagnostics`` are always the pure JAX functions).
     """
 
     init: Callable
@@ -55,6 +66,7 @@ class Simulator(NamedTuple):
     forces: Callable
     capacities: Capacities
     particles: ig.Particles
+    engine: str = "jax"
 
 
 def simulator(
@@ -65,6 +77,8 @@ def simulator(
     capacity: int | None = None,
     cell_capacity: int | None = None,
     pair_capacity: int | None = None,
+    engine: str | None = None,
+    threads: int | None = None,
 ) -> Simulator:
     """Build the DEM functions for disks of ``radii`` (N,) in a box of side ``side``.
 
@@ -72,7 +86,19 @@ def simulator(
     and grow on demand; pass them to fix the initial allocation (a resumed run passes the ones it
     had). Compiled code is shared between simulators of the same N, capacities and structure
     (frictional or not): the parameters and dt are run-time values.
+
+    ``engine`` picks what runs the time loop (init, setup, affine, shear, run): ``"jax"`` (the
+    jitted pure functions, the reference) or ``"numba"`` (the hand-written CPU kernels of
+    :mod:`jamjax.dem.kernel`, the same arithmetic to round-off, samples of a batch in parallel
+    threads); ``None``: ``JAMJAX_DEM_ENGINE`` or :data:`DEFAULT_ENGINE`. ``threads`` (numba
+    engine only): threads for the samples of a batch (default: numba's, ``NUMBA_NUM_THREADS``
+    or the number of cores).
     """
+    engine = default_engine() if engine is None else engine
+    if engine not in ENGINES:
+        raise InputError(f"engine = {engine!r}: expected one of {', '.join(map(repr, ENGINES))}")
+    if threads is not None and (int(threads) != threads or threads < 1):
+        raise InputError(f"threads = {threads!r}: expected a positive integer")
     radii = np.asarray(radii, np.float64)
     if radii.ndim != 1 or radii.shape[0] < 2:
         raise InputError(f"radii shape {radii.shape}: expected (N,) with N >= 2")
@@ -88,6 +114,20 @@ def simulator(
     caps = Capacities(K=int(capacity or 8), cell=int(cell_capacity or 0), P=int(pair_capacity or 0))
     p_arr = params.arrays()
     q = ig.particles(radii)
+    kernels = None
+
+    def nb():
+        """The numba kernels and this model's constants (imported and built on first use)."""
+        nonlocal kernels
+        if kernels is None:
+            from jamjax.dem import kernel
+
+            kernels = kernel, kernel.Model(params, radii, np.asarray(q.mass), grid0.nx, grid0.ny)
+        if threads is not None:
+            import numba
+
+            numba.set_num_threads(int(threads))
+        return kernels
 
     def grid() -> dc.Grid:
         return dc.Grid(grid0.nx, grid0.ny, caps["cell"]) if grid0.nx else grid0
@@ -143,12 +183,18 @@ def simulator(
         done = 0
         while done < n_steps:
             m = min(int(chunk), n_steps - done)
+            if engine == "numba":
+                states = guarded(lambda st, m_: nb()[0].run(nb()[1], st, m_), states, m)
+                done += m
+                continue
             states = guarded(lambda st, m_: chunk_fn(st.step.shape[0])(p_arr, q, st, m_), states, jnp.int32(m))
             done += m
         return states
 
     def affine(states: DEMState, dg) -> DEMState:
         """Affine strain step ``dg`` of a batch (positions only), remap, rebuild, setup forces."""
+        if engine == "numba":
+            return guarded(lambda st: nb()[0].affine(nb()[1], st, float(dg)), states)
         return guarded(lambda st, d: fns().affine(p_arr, q, st, d), states, jnp.asarray(dg, jnp.float64))
 
     def shear(states: DEMState, n_cycles: int, dg, n_steps: int) -> DEMState:
@@ -158,6 +204,8 @@ def simulator(
         host round trips per cycle); an overflow redoes the whole call with larger capacities."""
         if int(n_cycles) < 0 or int(n_steps) < 0:
             raise InputError(f"n_cycles = {n_cycles}, n_steps = {n_steps}: must be >= 0")
+        if engine == "numba":
+            return guarded(lambda st: nb()[0].shear(nb()[1], st, int(n_cycles), float(dg), int(n_steps)), states)
         return guarded(
             lambda st: fns().cycles(
                 p_arr, q, st, jnp.int32(n_cycles), jnp.asarray(dg, jnp.float64), jnp.int32(n_steps)
@@ -169,7 +217,10 @@ def simulator(
         """Setup forces (rebuilds the list first); one sample or a batch (leading B)."""
         batched = state.step.ndim == 1
         states = state if batched else jax.tree_util.tree_map(lambda a: a[None], state)
-        out = guarded(lambda st: fns().setup(p_arr, q, st), states)
+        if engine == "numba":
+            out = guarded(lambda st: nb()[0].setup_states(nb()[1], st), states)
+        else:
+            out = guarded(lambda st: fns().setup(p_arr, q, st), states)
         return out if batched else jax.tree_util.tree_map(lambda a: a[0], out)
 
     def init(position, tilt=0.0, velocity=None, omega=None, strain=None) -> DEMState:
@@ -220,7 +271,9 @@ def simulator(
         where the force law is smooth; no rebuild, so the list must be current)."""
         return ig.forces(p_arr, q, state, update_history)
 
-    return Simulator(init, setup, step, affine, shear, run, diagnostics, params, params.dt, radii, forces, caps, q)
+    return Simulator(
+        init, setup, step, affine, shear, run, diagnostics, params, params.dt, radii, forces, caps, q, engine
+    )
 
 
 def _slot_table(p: DEMParams, q: ig.Particles, state: DEMState):

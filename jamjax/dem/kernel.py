@@ -1,0 +1,539 @@
+"""The DEM time loop as hand-written numba kernels (CPU), an engine beside the pure-JAX path.
+
+The pure functions of :mod:`jamjax.dem.integrate` stay the reference (and the only path for
+gradients, :mod:`jamjax.dem.rollout`); this module does the same arithmetic pair by pair in
+compiled loops, so that each pair's force law is evaluated once per step (XLA:CPU evaluates it
+about three times, docs/performance.md). Everything here works on NumPy arrays of a batch
+(leading B) and runs the samples in parallel with ``numba.prange`` (one sample per thread;
+threads: numba's default, the number of cores, overridable with ``NUMBA_NUM_THREADS`` or the
+simulator's ``threads``).
+
+What each kernel does, in the order of :func:`jamjax.dem.integrate.step`:
+
+* time step: half kick of v and w, drift with the tilted-cell wrap, the skin test (a particle
+  moved more than skin/2 since the reference positions), a rebuild when it fails, the forces
+  of :func:`jamjax.dem.forces.slot_forces` on the occupied slots (history increment,
+  projection, Coulomb cap, same operations in the same order), viscous drag, half kick;
+* rebuild: the candidate list of :func:`jamjax.dem.contacts.build` (pairs j > i within
+  R_i + R_j + skin from a 3 x 3 cell stencil or all pairs, partners sorted ascending, history
+  carried by partner index, ``overflow`` when a particle has more than K candidates, ``lost``
+  when a touching pair still within reach finds no slot);
+* setup: rebuild, then the forces without the history increment (LAMMPS run setup).
+
+Differences from the pure path, none of which changes a result beyond round-off: the force
+sums run in a different order; each sample rebuilds when it needs to (the batched JAX chunk
+rebuilds the whole batch when any sample needs it; a rebuild changes no result bit because the
+slots are sorted); the grid cells have no capacity (``max_cell`` is recorded, never an
+overflow); no flat pair list of fixed length P is used. A sample whose rebuild overflows (or
+loses a contact) stops there with the status bit set: the driver grows the capacities and redoes
+the chunk, as for the JAX path.
+
+This module imports numba; import it only when the numba engine is asked for.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+OVERFLOW = 1
+LOST_CONTACT = 2
+NONFINITE = 4
+
+# indices into the parameter vector
+KN, KT, GN, GT, MU, ETA, DT, SKIN = range(8)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
+    """Rebuild one sample's list in place (partner (N, K), hist (N, K, 2)).
+
+    Returns (max_candidates, max_cell, overflow, lost)."""
+    n, kk = partner.shape
+    old_partner = partner.copy()
+    old_hist = hist.copy() if frictional else hist
+    buf = np.empty(n, np.int32)
+    max_cell = 0
+    if nx > 0:
+        ncell = nx * ny
+        cid = np.empty(n, np.int64)
+        count = np.zeros(ncell + 1, np.int64)
+        for i in range(n):
+            ix = int(math.floor(pos[i, 0] * nx)) if math.isfinite(pos[i, 0]) else 0
+            iy = int(math.floor(pos[i, 1] * ny)) if math.isfinite(pos[i, 1]) else 0
+            ix = min(max(ix, 0), nx - 1)
+            iy = min(max(iy, 0), ny - 1)
+            cid[i] = ix * ny + iy
+            count[cid[i] + 1] += 1
+        for c in range(ncell):
+            if count[c + 1] > max_cell:
+                max_cell = count[c + 1]
+            count[c + 1] += count[c]
+        start = count.copy()
+        order = np.empty(n, np.int64)
+        for i in range(n):  # stable: particles of a cell in increasing index
+            order[start[cid[i]]] = i
+            start[cid[i]] += 1
+    max_cand = 0
+    for i in range(n):
+        m = 0
+        if nx > 0:
+            ix = cid[i] // ny
+            iy = cid[i] - ix * ny
+            for ox in range(-1, 2):
+                jx = (ix + ox) % nx
+                for oy in range(-1, 2):
+                    c = jx * ny + (iy + oy) % ny
+                    for a in range(count[c], count[c + 1]):
+                        j = order[a]
+                        if j > i and _within(pos, i, j, side, tilt, radius, skin):
+                            buf[m] = j
+                            m += 1
+        else:
+            for j in range(i + 1, n):
+                if _within(pos, i, j, side, tilt, radius, skin):
+                    buf[m] = j
+                    m += 1
+        if m > max_cand:
+            max_cand = m
+        # insertion sort of the (few) candidates
+        for a in range(1, m):
+            v = buf[a]
+            b = a - 1
+            while b >= 0 and buf[b] > v:
+                buf[b + 1] = buf[b]
+                b -= 1
+            buf[b + 1] = v
+        for k in range(kk):
+            partner[i, k] = buf[k] if k < m else n
+    lost = False
+    if frictional:
+        for i in range(n):
+            for k in range(kk):
+                j = partner[i, k]
+                h0 = 0.0
+                h1 = 0.0
+                if j < n:
+                    for o in range(kk):
+                        if old_partner[i, o] == j:
+                            h0 = old_hist[i, o, 0]
+                            h1 = old_hist[i, o, 1]
+                            break
+                hist[i, k, 0] = h0
+                hist[i, k, 1] = h1
+            # a touching pair still within reach must have found its slot
+            for o in range(kk):
+                j = old_partner[i, o]
+                if j < n and (old_hist[i, o, 0] != 0.0 or old_hist[i, o, 1] != 0.0):
+                    if _within(pos, i, j, side, tilt, radius, skin):
+                        found = False
+                        for k in range(kk):
+                            if partner[i, k] == j:
+                                found = True
+                                break
+                        if not found:
+                            lost = True
+    return max_cand, max_cell, max_cand > kk, lost
+
+
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _within(pos, i, j, side, tilt, radius, skin):
+    dsx = pos[i, 0] - pos[j, 0]
+    dsy = pos[i, 1] - pos[j, 1]
+    dsx = dsx - np.rint(dsx)
+    dsy = dsy - np.rint(dsy)
+    dx = side * (dsx + tilt * dsy)
+    dy = side * dsy
+    reach = radius[i] + radius[j] + skin
+    return dx * dx + dy * dy < reach * reach
+
+
+@nb.njit(cache=True, fastmath=False)
+def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frictional, update, force, torque):
+    """Forces (contacts + drag) and torques of one sample into ``force``, ``torque``; the new
+    history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
+    kn = prm[KN]
+    kt = prm[KT]
+    gn = prm[GN]
+    gt = prm[GT]
+    mu = prm[MU]
+    eta = prm[ETA]
+    dt = prm[DT]
+    n, kk = partner.shape
+    for i in range(n):
+        force[i, 0] = 0.0
+        force[i, 1] = 0.0
+        if frictional:
+            torque[i] = 0.0
+    for i in range(n):
+        fxi = 0.0
+        fyi = 0.0
+        ti = 0.0
+        radi = radius[i]
+        mi = mass[i]
+        for k in range(kk):
+            j = partner[i, k]
+            if j >= n:  # slots are sorted: the rest are empty
+                break
+            dsx = pos[i, 0] - pos[j, 0]
+            dsy = pos[i, 1] - pos[j, 1]
+            dsx = dsx - np.rint(dsx)
+            dsy = dsy - np.rint(dsy)
+            dx = side * (dsx + tilt * dsy)
+            dy = side * dsy
+            radj = radius[j]
+            radsum = radi + radj
+            rsq = dx * dx + dy * dy
+            if not (rsq < radsum * radsum):
+                if frictional:
+                    hist[i, k, 0] = 0.0
+                    hist[i, k, 1] = 0.0
+                continue
+            r = math.sqrt(rsq)
+            rinv = 1.0 / r
+            rsqinv = 1.0 / rsq
+            mj = mass[j]
+            meff = mi * mj / (mi + mj)
+            vr1 = vel[i, 0] - vel[j, 0]
+            vr2 = vel[i, 1] - vel[j, 1]
+            vnnr = vr1 * dx + vr2 * dy
+            damp = meff * gn * vnnr * rsqinv
+            ccel = kn * (radsum - r) * rinv - damp
+            if not frictional:
+                fx = dx * ccel
+                fy = dy * ccel
+            else:
+                fn_mag = abs(ccel * r)
+                vn1 = dx * vnnr * rsqinv
+                vn2 = dy * vnnr * rsqinv
+                vt1 = vr1 - vn1
+                vt2 = vr2 - vn2
+                wr3 = (radi * omega[i] + radj * omega[j]) * rinv
+                vtr1 = vt1 + dy * wr3
+                vtr2 = vt2 - dx * wr3
+                s1 = hist[i, k, 0]
+                s2 = hist[i, k, 1]
+                if update:
+                    s1 = s1 + vtr1 * dt
+                    s2 = s2 + vtr2 * dt
+                shrmag_pos = (s1 * s1 + s2 * s2) > 0
+                if update:
+                    rsht = (s1 * dx + s2 * dy) * rsqinv
+                    s1 = s1 - rsht * dx
+                    s2 = s2 - rsht * dy
+                gtm = meff * gt
+                fs1 = -(kt * s1 + gtm * vtr1)
+                fs2 = -(kt * s2 + gtm * vtr2)
+                fsq = fs1 * fs1 + fs2 * fs2
+                fs = math.sqrt(fsq) if fsq > 0 else 0.0
+                fn = mu * fn_mag
+                if fs > fn:
+                    if shrmag_pos:
+                        ratio = fn / fs
+                        c1 = gtm * vtr1 / kt
+                        c2 = gtm * vtr2 / kt
+                        s1 = ratio * (s1 + c1) - c1
+                        s2 = ratio * (s2 + c2) - c2
+                        fs1 = fs1 * ratio
+                        fs2 = fs2 * ratio
+                    else:
+                        fs1 = 0.0
+                        fs2 = 0.0
+                hist[i, k, 0] = s1
+                hist[i, k, 1] = s2
+                fx = dx * ccel + fs1
+                fy = dy * ccel + fs2
+                tor3 = rinv * (dx * fs2 - dy * fs1)
+                ti += -(radi * tor3)
+                torque[j] += -(radj * tor3)
+            fxi += fx
+            fyi += fy
+            force[j, 0] -= fx
+            force[j, 1] -= fy
+        force[i, 0] += fxi
+        force[i, 1] += fyi
+        if frictional:
+            torque[i] += ti
+    for i in range(n):
+        force[i, 0] = force[i, 0] - eta * vel[i, 0]
+        force[i, 1] = force[i, 1] - eta * vel[i, 1]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _kick(vel, omega, force, torque, radius, mass, dt, frictional):
+    n = vel.shape[0]
+    h = 0.5 * dt
+    for i in range(n):
+        c = h / mass[i]
+        vel[i, 0] = vel[i, 0] + c * force[i, 0]
+        vel[i, 1] = vel[i, 1] + c * force[i, 1]
+        if frictional:
+            omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _wrap(x):
+    r = np.fmod(x, 1.0)  # jnp.mod: the sign of the divisor
+    if r < 0.0:
+        r = r + 1.0
+    if r >= 1.0:  # a value that rounds up to 1 becomes 0 (cell.displace)
+        r = 0.0
+    return r
+
+
+@nb.njit(cache=True, fastmath=False)
+def _drift_and_test(pos, vel, ref, side, tilt, dt, skin):
+    """Drift (cell.displace of dt v) and the skin test; True when a rebuild is needed (a
+    non-finite displacement never asks for one, as jnp.max of a NaN in the pure path)."""
+    n = pos.shape[0]
+    lim = (0.5 * skin) * (0.5 * skin)
+    big = False
+    nan = False
+    for i in range(n):
+        dsy = (dt * vel[i, 1]) / side
+        dsx = (dt * vel[i, 0]) / side - tilt * dsy
+        sx = _wrap(pos[i, 0] + dsx)
+        sy = _wrap(pos[i, 1] + dsy)
+        pos[i, 0] = sx
+        pos[i, 1] = sy
+        ex = sx - ref[i, 0]
+        ey = sy - ref[i, 1]
+        ex = ex - np.rint(ex)
+        ey = ey - np.rint(ey)
+        dx = side * (ex + tilt * ey)
+        dy = side * ey
+        d2 = dx * dx + dy * dy
+        if d2 > lim:
+            big = True
+        elif not (d2 <= lim):
+            nan = True
+    return big and not nan
+
+
+@nb.njit(cache=True, fastmath=False)
+def _finite(pos, vel, omega, force, frictional):
+    for i in range(pos.shape[0]):
+        for c in range(2):
+            if not (math.isfinite(pos[i, c]) and math.isfinite(vel[i, c]) and math.isfinite(force[i, c])):
+                return False
+        if frictional and not math.isfinite(omega[i]):
+            return False
+    return True
+
+
+@nb.njit(cache=True, fastmath=False)
+def _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
+    mc, mcell, over, lost = _rebuild(
+        pos[b], side[b], tilt[b], radius, prm[SKIN], grid[0], grid[1], partner[b], hist[b], frictional
+    )
+    ref[b, :, :] = pos[b]
+    meta[b, 0] = mc
+    meta[b, 1] = mcell
+    meta[b, 2] = 1 if over else 0
+    meta[b, 3] = 1 if lost else 0
+    meta[b, 4] += 1
+    if over:
+        status[b] |= OVERFLOW
+    if lost:
+        status[b] |= LOST_CONTACT
+    return over or lost
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def run_steps(
+    n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta,
+    status, done,
+):  # fmt: skip
+    """``n_steps`` time steps of every sample of a batch, in place.
+
+    Arrays: pos, vel, ref, force (B, N, 2); omega, torque (B, N) (frictionless: any (B, 1));
+    partner (B, N, K) int32; hist (B, N, K, 2) (frictionless: any (B, 1, 1, 2)); side, tilt (B,);
+    radius, mass (N,); prm (8,) = kn, kt, gn, gt, mu, eta, dt, skin; grid (2,) = nx, ny (0: all
+    pairs); meta (B, 5) int64 = max_candidates, max_cell, overflow, lost, builds (updated at
+    each rebuild); status (B,) int32 (bits or-ed in); done (B,) int64: steps completed. A sample
+    stops at a rebuild that overflows or loses a contact (done < n_steps)."""
+    nb_ = pos.shape[0]
+    dt = prm[DT]
+    for b in nb.prange(nb_):
+        stopped = False
+        for s in range(n_steps):
+            _kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
+            if _drift_and_test(pos[b], vel[b], ref[b], side[b], tilt[b], dt, prm[SKIN]):
+                if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
+                    stopped = True
+                    break
+            _forces(
+                pos[b], vel[b], omega[b], partner[b], hist[b], radius, mass, side[b], tilt[b], prm, frictional, True,
+                force[b], torque[b],
+            )  # fmt: skip
+            _kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
+            done[b] += 1
+        if not stopped and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
+            status[b] |= NONFINITE
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def setup(
+    frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status
+):
+    """Rebuild, then the run-setup forces (no history increment; the Coulomb cap applies) of
+    every sample, in place (arrays as in :func:`run_steps`)."""
+    for b in nb.prange(pos.shape[0]):
+        _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)
+        _forces(
+            pos[b], vel[b], omega[b], partner[b], hist[b], radius, mass, side[b], tilt[b], prm, frictional, False,
+            force[b], torque[b],
+        )  # fmt: skip
+        if not _finite(pos[b], vel[b], omega[b], force[b], frictional):
+            status[b] |= NONFINITE
+
+
+@nb.njit(cache=True, fastmath=False, parallel=True)
+def rebuild_only(frictional, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status):
+    """The rebuild alone (for tests against :func:`jamjax.dem.contacts.build`)."""
+    for b in nb.prange(pos.shape[0]):
+        _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)
+
+
+# ---------------------------------------------------------------------------------------------
+# host side: DEMState batches <-> the kernels' NumPy arrays
+
+
+class Model:
+    """What the kernels need of one simulator: parameters, particle constants, grid."""
+
+    def __init__(self, params, radius, mass, nx: int, ny: int):
+        self.frictional = bool(params.frictional)
+        self.prm = np.array([float(getattr(params, k)) for k in ("kn", "kt", "gn", "gt", "mu", "eta", "dt", "skin")])
+        self.radius = np.ascontiguousarray(radius, np.float64)
+        self.mass = np.ascontiguousarray(mass, np.float64)
+        self.grid = np.array([nx, ny], np.int64)
+
+
+def to_arrays(model: Model, states) -> dict:
+    """Writable NumPy copies of a batch (the input states are left untouched)."""
+    fr = model.frictional
+    b = states.position.shape[0]
+    c = states.contacts
+    cp = lambda x, dt=np.float64: np.array(x, dtype=dt, order="C", copy=True)  # noqa: E731
+    meta = np.stack(
+        [np.asarray(x).astype(np.int64) for x in (c.max_candidates, c.max_cell, c.overflow, c.lost, c.builds)], -1
+    )
+    return dict(
+        pos=cp(states.position),
+        vel=cp(states.velocity),
+        omega=cp(states.omega) if fr else np.zeros((b, 1)),
+        force=cp(states.force),
+        torque=cp(states.torque) if fr else np.zeros((b, 1)),
+        ref=cp(c.reference),
+        partner=cp(c.partner, np.int32),
+        hist=cp(c.history) if fr else np.zeros((b, 1, 1, 2)),
+        side=cp(states.cell.side),
+        tilt=cp(states.cell.tilt),
+        strain=cp(states.cell.strain),
+        meta=np.ascontiguousarray(meta),
+        status=cp(states.status, np.int32),
+        done=np.zeros(b, np.int64),
+    )
+
+
+def from_arrays(model: Model, states, a: dict):
+    """The batch ``states`` with the kernels' results ``a``."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from jamjax.cell import Cell
+
+    fr = model.frictional
+    m = a["meta"]
+    c = dataclasses.replace(
+        states.contacts,
+        partner=jnp.asarray(a["partner"]),
+        history=jnp.asarray(a["hist"]) if fr else None,
+        reference=jnp.asarray(a["ref"]),
+        max_candidates=jnp.asarray(m[:, 0].astype(np.int32)),
+        max_cell=jnp.asarray(m[:, 1].astype(np.int32)),
+        overflow=jnp.asarray(m[:, 2] != 0),
+        lost=jnp.asarray(m[:, 3] != 0),
+        builds=jnp.asarray(m[:, 4].astype(np.int32)),
+    )
+    return dataclasses.replace(
+        states,
+        position=jnp.asarray(a["pos"]),
+        velocity=jnp.asarray(a["vel"]),
+        omega=jnp.asarray(a["omega"]) if fr else None,
+        force=jnp.asarray(a["force"]),
+        torque=jnp.asarray(a["torque"]) if fr else None,
+        cell=Cell(jnp.asarray(a["side"]), jnp.asarray(a["tilt"]), jnp.asarray(a["strain"])),
+        contacts=c,
+        step=jnp.asarray(np.asarray(states.step) + a["done"]),
+        status=jnp.asarray(a["status"]),
+    )
+
+
+def _steps(model: Model, a: dict, n_steps: int) -> None:
+    run_steps(
+        int(n_steps), model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"],
+        a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"],
+        a["status"], a["done"],
+    )  # fmt: skip
+
+
+def _setup(model: Model, a: dict) -> None:
+    setup(
+        model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"], a["partner"], a["hist"],
+        a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"], a["status"],
+    )  # fmt: skip
+
+
+def _affine(a: dict, dg: float) -> None:
+    """cell.shear_cell on the arrays: tilt and strain += dg at fixed s, remapped past 1/2."""
+    tilt = a["tilt"] + dg
+    shift = np.round(tilt)
+    a["tilt"] = tilt - shift
+    a["pos"][..., 0] = np.mod(a["pos"][..., 0] + shift[:, None] * a["pos"][..., 1], 1.0)
+    a["strain"] = a["strain"] + dg
+
+
+def _transient(a: dict) -> bool:
+    return bool(np.any(a["status"] & (OVERFLOW | LOST_CONTACT)))
+
+
+def run(model: Model, states, n_steps: int):
+    """``n_steps`` time steps of a batch (the chunk of the JAX path)."""
+    a = to_arrays(model, states)
+    _steps(model, a, n_steps)
+    return from_arrays(model, states, a)
+
+
+def setup_states(model: Model, states):
+    """Rebuild + setup forces of a batch (``integrate.setup``)."""
+    a = to_arrays(model, states)
+    _setup(model, a)
+    return from_arrays(model, states, a)
+
+
+def affine(model: Model, states, dg: float):
+    """Affine step + rebuild + setup forces of a batch (``integrate.affine``)."""
+    a = to_arrays(model, states)
+    _affine(a, float(dg))
+    _setup(model, a)
+    return from_arrays(model, states, a)
+
+
+def shear(model: Model, states, n_cycles: int, dg: float, n_steps: int):
+    """``n_cycles`` x {affine step dg + setup, ``n_steps`` time steps}; stops at the first
+    overflow (the driver redoes the call with larger capacities)."""
+    a = to_arrays(model, states)
+    for _ in range(int(n_cycles)):
+        _affine(a, float(dg))
+        _setup(model, a)
+        if _transient(a):
+            break
+        _steps(model, a, n_steps)
+        if _transient(a):
+            break
+    return from_arrays(model, states, a)
