@@ -25,12 +25,13 @@ from jamjax.errors import CapacityError, InputError
 _TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
 
 ENGINES = ("jax", "numba")
-DEFAULT_ENGINE = "jax"
 
 
 def default_engine() -> str:
-    """The engine of a simulator built without ``engine=``: ``JAMJAX_DEM_ENGINE`` or :data:`DEFAULT_ENGINE`."""
-    return os.environ.get("JAMJAX_DEM_ENGINE", "") or DEFAULT_ENGINE
+    """The engine of a simulator built without ``engine=``: ``JAMJAX_DEM_ENGINE`` if set, else
+    ``"numba"`` where JAX runs on the CPU (1.1-1.3x LAMMPS per core against 0.4x for the jitted
+    path, docs/performance.md) and ``"jax"`` on an accelerator."""
+    return os.environ.get("JAMJAX_DEM_ENGINE", "") or ("numba" if jax.default_backend() == "cpu" else "jax")
 
 
 class Simulator(NamedTuple):
@@ -90,7 +91,7 @@ def simulator(
     ``engine`` picks what runs the time loop (init, setup, affine, shear, run): ``"jax"`` (the
     jitted pure functions, the reference) or ``"numba"`` (the hand-written CPU kernels of
     :mod:`jamjax.dem.kernel`, the same arithmetic to round-off, samples of a batch in parallel
-    threads); ``None``: ``JAMJAX_DEM_ENGINE`` or :data:`DEFAULT_ENGINE`. ``threads`` (numba
+    threads); ``None``: :func:`default_engine` (numba on a CPU backend). ``threads`` (numba
     engine only): threads for the samples of a batch (default: numba's, ``NUMBA_NUM_THREADS``
     or the number of cores).
     """

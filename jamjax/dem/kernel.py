@@ -46,7 +46,7 @@ NONFINITE = 4
 KN, KT, GN, GT, MU, ETA, DT, SKIN = range(8)
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
     """Rebuild one sample's list in place (partner (N, K), hist (N, K, 2)).
 
@@ -138,7 +138,7 @@ def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
     return max_cand, max_cell, max_cand > kk, lost
 
 
-@nb.njit(cache=True, fastmath=False, inline="always")
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _within(pos, i, j, side, tilt, radius, skin):
     dsx = pos[i, 0] - pos[j, 0]
     dsy = pos[i, 1] - pos[j, 1]
@@ -150,7 +150,7 @@ def _within(pos, i, j, side, tilt, radius, skin):
     return dx * dx + dy * dy < reach * reach
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frictional, update, force, torque):
     """Forces (contacts + drag) and torques of one sample into ``force``, ``torque``; the new
     history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
@@ -261,7 +261,7 @@ def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frict
         force[i, 1] = force[i, 1] - eta * vel[i, 1]
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _kick(vel, omega, force, torque, radius, mass, dt, frictional):
     n = vel.shape[0]
     h = 0.5 * dt
@@ -273,7 +273,7 @@ def _kick(vel, omega, force, torque, radius, mass, dt, frictional):
             omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _wrap(x):
     r = np.fmod(x, 1.0)  # jnp.mod: the sign of the divisor
     if r < 0.0:
@@ -283,7 +283,7 @@ def _wrap(x):
     return r
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _drift_and_test(pos, vel, ref, side, tilt, dt, skin):
     """Drift (cell.displace of dt v) and the skin test; True when a rebuild is needed (a
     non-finite displacement never asks for one, as jnp.max of a NaN in the pure path)."""
@@ -312,7 +312,7 @@ def _drift_and_test(pos, vel, ref, side, tilt, dt, skin):
     return big and not nan
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _finite(pos, vel, omega, force, frictional):
     for i in range(pos.shape[0]):
         for c in range(2):
@@ -323,7 +323,7 @@ def _finite(pos, vel, omega, force, frictional):
     return True
 
 
-@nb.njit(cache=True, fastmath=False)
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
     mc, mcell, over, lost = _rebuild(
         pos[b], side[b], tilt[b], radius, prm[SKIN], grid[0], grid[1], partner[b], hist[b], frictional
@@ -341,7 +341,7 @@ def _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, m
     return over or lost
 
 
-@nb.njit(cache=True, fastmath=False, parallel=True)
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def run_steps(
     n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta,
     status, done,
@@ -374,7 +374,7 @@ def run_steps(
             status[b] |= NONFINITE
 
 
-@nb.njit(cache=True, fastmath=False, parallel=True)
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def setup(
     frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status
 ):
@@ -390,7 +390,7 @@ def setup(
             status[b] |= NONFINITE
 
 
-@nb.njit(cache=True, fastmath=False, parallel=True)
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def rebuild_only(frictional, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status):
     """The rebuild alone (for tests against :func:`jamjax.dem.contacts.build`)."""
     for b in nb.prange(pos.shape[0]):
