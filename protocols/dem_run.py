@@ -44,6 +44,13 @@ SCHEMA = {
         "dt": Field(float, 0.0, lo=0.0, doc="time step; 0 = t_c / 50"),
         "skin": Field(float, 0.3, lo=0.0, lo_open=True, doc="neighbour skin"),
         "frictional": Field(bool, True, doc="carry rotations and tangential history"),
+        "engine": Field(
+            str,
+            "auto",
+            choices=("auto", "numba", "jax"),
+            doc="what runs the time loop: numba kernels (CPU) or the jitted JAX step; auto = numba on a CPU",
+        ),
+        "threads": Field(int, 0, lo=0, doc="numba engine: threads for the samples of a batch (0 = every core)"),
     },
     "protocol": {
         "steps": Field(int, 1000, lo=0, doc="time steps to run"),
@@ -73,9 +80,16 @@ def _params(cfg) -> dem.DEMParams:
     )
 
 
+def engine_options(cfg) -> dict:
+    """``engine`` and ``threads`` arguments of :func:`jamjax.dem.simulator` from ``[mechanics]``."""
+    me = cfg["mechanics"]
+    return dict(engine=None if me["engine"] == "auto" else me["engine"], threads=me["threads"] or None)
+
+
 def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=None, pair_capacity=None):
     """(simulator, batched initial state) of the scene."""
     cfg = scene.config
+    eng = engine_options(cfg)
     samples = cfg["system"]["samples"]
     path = cfg["initial"]["lammps_data"]
     if path:
@@ -86,7 +100,13 @@ def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=No
         d = lammps_io.read_data(f)
         pk = d.packing
         sim = dem.simulator(
-            pk.radii, pk.side, params, capacity=capacity, cell_capacity=cell_capacity, pair_capacity=pair_capacity
+            pk.radii,
+            pk.side,
+            params,
+            capacity=capacity,
+            cell_capacity=cell_capacity,
+            pair_capacity=pair_capacity,
+            **eng,
         )
         st = sim.init(
             pk.positions,
@@ -100,12 +120,12 @@ def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=No
     packs = [packing.random_packing(n, phi, seed=seed + s) for s in range(samples)]
     radii, side = packs[0].radii, packs[0].side
     sim = dem.simulator(
-        radii, side, params, capacity=capacity, cell_capacity=cell_capacity, pair_capacity=pair_capacity
+        radii, side, params, capacity=capacity, cell_capacity=cell_capacity, pair_capacity=pair_capacity, **eng
     )
     relax_steps = cfg["system"]["relax_steps"]
     positions = np.stack([p.positions for p in packs])
     if relax_steps:
-        soft = dem.simulator(radii, side, dataclasses.replace(params, frictional=False))
+        soft = dem.simulator(radii, side, dataclasses.replace(params, frictional=False), **eng)
         relaxed = soft.run(dem.stack([soft.init(s) for s in positions]), relax_steps)
         positions = np.asarray(relaxed.position)
     return sim, dem.stack([sim.init(s) for s in positions])
@@ -254,6 +274,7 @@ class DEMRun(Protocol):
             "samples": int(self.states.step.shape[0]),
             "n": int(self.sim.radii.shape[0]),
             "dt": self.sim.dt,
+            "engine": self.sim.engine,
             "time": self.step * self.sim.dt,
             "status": status,
             "all_ok": all(s == "ok" for s in status),

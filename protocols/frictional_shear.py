@@ -216,6 +216,7 @@ class FrictionalShear(Protocol):
             capacity=capacities.get("capacity"),
             cell_capacity=capacities.get("cell_capacity"),
             pair_capacity=capacities.get("pair_capacity"),
+            **dem_run.engine_options(self.cfg),
         )
         return sim, dem.stack([sim.init(x) for x in np.asarray(s)])
 
@@ -447,6 +448,7 @@ class FrictionalShear(Protocol):
             samples=self.B,
             n=int(self.sim.radii.shape[0]),
             dt=self.sim.dt,
+            engine=self.sim.engine,
             mu=self.params.mu,
             cycles=self.step,
             final_strain=np.asarray(self.states.strain).tolist(),

@@ -216,3 +216,18 @@ def test_stress_from_contacts_is_the_strain_derivative_of_the_elastic_energy():
         e.append(float(sim_v.diagnostics(sim_v.init(p.positions, tilt=0.05)).elastic_energy))
     dv = area * ((1 + h) ** 2 - (1 - h) ** 2)
     assert cols["pressure"] == pytest.approx(-(e[0] - e[1]) / dv, rel=1e-6)
+
+
+def test_the_scene_picks_the_engine_and_both_engines_agree(tmp_path):
+    runs = {}
+    for engine in ("jax", "numba"):
+        s = _run(_scene(RATE, overrides=[f'mechanics.engine="{engine}"']), tmp_path / engine)
+        assert s["engine"] == engine
+        runs[engine] = read_steps(tmp_path / engine / "steps.csv")
+    a, b = runs["jax"], runs["numba"]
+    np.testing.assert_array_equal(a["n_contacts"], b["n_contacts"])
+    np.testing.assert_array_equal(a["largest_cluster"], b["largest_cluster"])
+    for col in ("pressure", "shear_stress", "kinetic_energy"):
+        np.testing.assert_allclose(a[col], b[col], rtol=1e-9, atol=1e-15)
+    with pytest.raises(jamjax.InputError, match="threads = 10000"):
+        _run(_scene(RATE, overrides=['mechanics.engine="numba"', "mechanics.threads=10000"]), tmp_path / "t")

@@ -127,6 +127,11 @@ def simulator(
         if threads is not None:
             import numba
 
+            if threads > numba.config.NUMBA_NUM_THREADS:
+                raise InputError(
+                    f"threads = {threads}: this machine runs at most {numba.config.NUMBA_NUM_THREADS} numba "
+                    "threads (NUMBA_NUM_THREADS); use fewer"
+                )
             numba.set_num_threads(int(threads))
         return kernels
 
