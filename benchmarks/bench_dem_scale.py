@@ -1,0 +1,111 @@
+"""DEM cost and memory against N (numba engine, one core, settling, one sample).
+
+For each N from 256 to 262,144 a fresh process pinned to one core (``NUMBA_NUM_THREADS=1``)
+prepares the start of ``bench_dem.py`` (random disks at phi = 0.81 relaxed by 200 frictionless
+steps, small random velocities and spins), warms the engine up, then times two run lengths
+m1 < m2 and reports the CPU-time difference per particle-step, so that the fixed costs of a
+call (state conversion, the first rebuild) drop out. Memory: the bytes of the DEM state per
+particle and the peak resident set of the process. Writes
+``benchmarks/results/dem_scale.json`` and ``dem_scale.png``.
+Usage: ``python benchmarks/bench_dem_scale.py [--max-n 262144]``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import resource
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+RES = ROOT / "benchmarks" / "results"
+SIZES = (256, 1024, 4096, 16384, 65536, 262144)
+
+
+def child(n: int) -> dict:
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    sys.path.insert(0, str(ROOT))
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import jax
+    import numpy as np
+
+    from bench_dem import PARAMS, start
+    from jamjax import dem
+
+    pk, v, w = start(n)
+    sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
+    st = dem.stack([sim.init(pk.positions, velocity=v, omega=w)])
+    st = jax.block_until_ready(sim.run(st, 100, chunk=100))  # compile, grow capacities
+    m1 = max(100, int(4e6 // n))
+    m2 = 3 * m1
+
+    def cpu(m):
+        c = time.process_time()
+        jax.block_until_ready(sim.run(st, m, chunk=m))
+        return time.process_time() - c
+
+    t = {m: min(cpu(m) for _ in range(2)) for m in (m1, m2)}
+    state_bytes = sum(np.asarray(a).nbytes for a in jax.tree_util.tree_leaves(st))
+    return dict(
+        n=n,
+        steps=[m1, m2],
+        cpu_s=[t[m1], t[m2]],
+        ns_per_particle_step=1e9 * (t[m2] - t[m1]) / ((m2 - m1) * n),
+        ns_per_particle_step_one_call=1e9 * t[m2] / (m2 * n),
+        state_bytes_per_particle=state_bytes / n,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        contact_capacity=int(np.asarray(st.contacts.capacity)),
+    )
+
+
+def main():
+    max_n = int(sys.argv[sys.argv.index("--max-n") + 1]) if "--max-n" in sys.argv else SIZES[-1]
+    env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
+    rows = []
+    for n in (s for s in SIZES if s <= max_n):
+        out = subprocess.run(
+            [sys.executable, __file__, "--child", str(n)], env=env, capture_output=True, text=True, check=True
+        )
+        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        r = rows[-1]
+        print(
+            f"N = {n:7d}: {r['ns_per_particle_step']:6.1f} ns per particle-step (CPU, differenced; "
+            f"{r['ns_per_particle_step_one_call']:.1f} in one call of {r['steps'][1]} steps), "
+            f"state {r['state_bytes_per_particle']:.0f} B per particle, peak RSS {r['peak_rss_mb']:.0f} MB"
+        )
+    low = min(r["ns_per_particle_step"] for r in rows)
+    res = dict(
+        engine="numba",
+        one_core=True,
+        load_average=os.getloadavg(),
+        rows=rows,
+        max_over_min=max(r["ns_per_particle_step"] for r in rows) / low,
+    )
+    print(f"max / min cost per particle-step: {res['max_over_min']:.2f}")
+    RES.mkdir(parents=True, exist_ok=True)
+    (RES / "dem_scale.json").write_text(json.dumps(res, indent=1))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ns = [r["n"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    ax.semilogx(ns, [r["ns_per_particle_step"] for r in rows], "o-", label="numba engine, one core")
+    ax.axhline(1.5 * low, color="k", ls="--", lw=0.8, label="1.5 x minimum")
+    ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="DEM cost against N (phi = 0.81, mu = 1)")
+    ax.set_ylim(0, None)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(RES / "dem_scale.png", dpi=120)
+    print(f"wrote {RES / 'dem_scale.json'} and {RES / 'dem_scale.png'}")
+
+
+if __name__ == "__main__":
+    if "--child" in sys.argv:
+        print(json.dumps(child(int(sys.argv[sys.argv.index("--child") + 1]))))
+    else:
+        main()
