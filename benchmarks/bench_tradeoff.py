@@ -25,16 +25,20 @@ DOC = ROOT / "docs" / "speed-accuracy.md"
 
 PLAN = [
     ("frictionless-aqs-small", "f_tol"),
-    ("frictional-rate-small", "dt"),
-    ("frictional-quasistatic-small", "ke_tol"),
     ("frictionless-aqs-small", "minimizer"),
     ("frictionless-aqs-small", "neighbor"),
     ("frictionless-aqs-small", "samples"),
+    ("frictionless-aqs-small", "samples_aqs_256"),
     ("frictionless-aqs-small", "rigidity"),
+    ("frictional-rate-small", "dt"),
     ("frictional-rate-small", "dg"),
-    ("frictional-rate-small", "frictional"),
     ("frictional-rate-small", "save_every"),
+    ("frictional-rate-small", "samples_rate_256"),
+    ("frictional-rate-small", "frictional"),
+    ("frictional-quasistatic-small", "ke_tol"),
     ("frictional-quasistatic-small", "max_relax_steps"),
+    ("frictional-quasistatic-small", "qs_dg"),
+    ("frictional-quasistatic-small", "check_every"),
 ]
 
 # a value is "accurate enough" when every measured error is within these (the AQS strain step

@@ -64,13 +64,13 @@ BENCH = {
         "outputs.checkpoint_every=1000",
         "outputs.plot=false",
     ],
-    "quasi-static": [
+    "quasi-static": [  # the small scene's phi, dg and check_every
         "system.n=64",
         "system.samples=1",
-        "system.phi=0.84",
-        "protocol.dg=5e-3",
-        "protocol.gamma_max=0.1",
-        "protocol.check_every=250",
+        "system.phi=0.81",
+        "protocol.dg=2e-3",
+        "protocol.gamma_max=0.05",
+        "protocol.check_every=500",
         "outputs.save_every=1",
         "outputs.checkpoint_every=1000",
         "outputs.plot=false",
@@ -87,14 +87,17 @@ class Knob:
     values: list  # default values (strings as on the command line)
     reference: str  # the tight reference value
     label: str  # column title
+    bench: tuple = ()  # overrides of this knob's bench on top of BENCH (e.g. a larger N)
 
 
 KNOBS = {
     "dt": Knob(
         "finite-rate",
-        "DEM time step as a fraction of the contact time t_c ('limit' = 0.99 dt_limit); "
-        "dg adjusted to a whole number of steps per cycle so that the rate stays exact",
-        ["0.01", "0.02", "0.05", "0.1", "limit"],
+        "DEM time step as a fraction of the contact time t_c; every row shears at the same rate "
+        "gdot = 1e-3 with the same dg = gdot T, T = 27 t_c / 50 (27 steps of the default t_c / 50 a cycle), "
+        "and dt = T / n with n whole ('limit' = the largest such dt below 0.99 dt_limit), so that rows "
+        "differ in dt alone",
+        ["0.01", "0.02", "limit", "0.05", "0.1"],
         "0.005",
         "dt / t_c",
     ),
@@ -122,17 +125,31 @@ KNOBS = {
     ),
     "ke_tol": Knob(
         "quasi-static",
-        "kinetic-energy threshold of a quasi-static relaxation (max_relax_steps = 3e4)",
+        "kinetic-energy threshold of a quasi-static relaxation, at the small scene's cap max_relax_steps = 2e4",
         ["1e-8", "1e-10", "1e-12"],
         "1e-14",
         "ke_tol",
     ),
     "max_relax_steps": Knob(
         "quasi-static",
-        "step cap of a quasi-static relaxation (ke_tol = 1e-14)",
-        ["1000", "3000", "10000"],
-        "30000",
+        "step cap of a quasi-static relaxation, at the small scene's ke_tol = 1e-12",
+        ["2000", "5000", "10000", "20000"],
+        "60000",
         "max_relax_steps",
+    ),
+    "qs_dg": Knob(
+        "quasi-static",
+        "strain step of a quasi-static cycle, at the small scene's ke_tol = 1e-12 and max_relax_steps = 2e4",
+        ["1e-3", "2e-3", "5e-3"],
+        "5e-4",
+        "dg",
+    ),
+    "check_every": Knob(
+        "quasi-static",
+        "DEM steps between checks of the relaxation criteria (ke_tol = 1e-12, max_relax_steps = 2e4)",
+        ["500", "2000"],
+        "100",
+        "check_every",
     ),
     "samples": Knob(
         "aqs",
@@ -140,6 +157,22 @@ KNOBS = {
         ["1", "2", "4", "8"],
         "1@1e-13",
         "samples",
+    ),
+    "samples_aqs_256": Knob(
+        "aqs",
+        "samples per batch at N = 256 (throughput and peak RSS; every sample starts alike; strain 0.03)",
+        ["2", "4", "8"],
+        "1",
+        "samples (N = 256)",
+        bench=("system.n=256", "protocol.gamma_max=0.03"),
+    ),
+    "samples_rate_256": Knob(
+        "finite-rate",
+        "samples per batch at N = 256 (throughput and peak RSS; strain 0.05, one analysed step every 5e-3)",
+        ["2", "4", "8"],
+        "1",
+        "samples (N = 256)",
+        bench=("system.n=256", "protocol.gamma_max=0.05"),
     ),
     "frictional": Knob(
         "finite-rate",
@@ -153,9 +186,11 @@ KNOBS = {
     ),
     "save_every": Knob(
         "finite-rate",
-        "cycles between analysed steps (contacts, rattlers, pebble game)",
-        ["1", "5", "20"],
-        "5",
+        "cycles between analysed steps (contacts, rattlers, pebble game); the bench's dg = 1e-3, so "
+        "save_every = k analyses every k x 1e-3 of strain (the small scene's 50 x 1e-4 = 5e-3 is the row 5, "
+        "the paper scene's 20 x 1e-4 = 2e-3 the row 2)",
+        ["2", "5", "20"],
+        "1",
         "save_every",
     ),
 }
@@ -183,10 +218,14 @@ def overrides_for(knob: str, value: str, radii=None) -> list[str]:
             f"outputs.save_every={max(1, round(5e-3 / float(value)))}",
         ]
     if knob == "ke_tol":
-        return [f"protocol.ke_tol={value}", "protocol.max_relax_steps=30000"]
+        return [f"protocol.ke_tol={value}", "protocol.max_relax_steps=20000"]
     if knob == "max_relax_steps":
-        return ["protocol.ke_tol=1e-14", f"protocol.max_relax_steps={value}"]
-    if knob == "samples":
+        return ["protocol.ke_tol=1e-12", f"protocol.max_relax_steps={value}"]
+    if knob == "qs_dg":
+        return [f"protocol.dg={value}", "protocol.ke_tol=1e-12", "protocol.max_relax_steps=20000"]
+    if knob == "check_every":
+        return [f"protocol.check_every={value}", "protocol.ke_tol=1e-12", "protocol.max_relax_steps=20000"]
+    if knob in ("samples", "samples_aqs_256", "samples_rate_256"):
         return [f"system.samples={value}"]
     if knob == "frictional":
         return ["mechanics.mu=0.0", f"mechanics.frictional={value}"]
@@ -204,12 +243,20 @@ def _dt_limits():
     return dem.time_step_limits(bidisperse_radii(128, 1.4), dem.DEMParams())
 
 
+DT_RATE = 1e-3  # the dt knob's shear rate
+DT_CYCLE = 27  # its cycle lasts 27 default steps t_c / 50
+
+
 def _dt_overrides(value: str) -> list[str]:
+    """dt = T / n (n whole) for a cycle of fixed length T = 27 t_c / 50 at the fixed rate: every row
+    has the same dg and rate, and differs from the others in dt alone."""
     lim = _dt_limits()
-    dt = 0.99 * lim["dt_limit"] if value == "limit" else float(value) * lim["contact_time"]
-    gdot, dg0 = 1e-3, 1e-3
-    n = max(1, round(dg0 / (gdot * dt)))
-    return [f"mechanics.dt={dt!r}", f"protocol.dg={gdot * dt * n!r}"]
+    period = DT_CYCLE * lim["contact_time"] / 50.0
+    if value == "limit":
+        n = math.ceil(period / (0.99 * lim["dt_limit"]))
+    else:
+        n = max(1, round(period / (float(value) * lim["contact_time"])))
+    return [f"mechanics.dt={period / n!r}", f"protocol.dg={DT_RATE * period!r}"]
 
 
 # -- one run, in a child interpreter -------------------------------------------------------------
@@ -372,11 +419,13 @@ def compare(run: dict, ref: dict, kind: str) -> dict:
 
 
 # -- a knob ----------------------------------------------------------------------------------------
-def aqs_start(work: pathlib.Path, scene: str, cache: dict) -> str:
-    """The prepared AQS start shared by every run (a LAMMPS data file in ``work``)."""
-    path = work / "aqs_start.data"
+def aqs_start(work: pathlib.Path, scene: str, cache: dict, extra=()) -> str:
+    """The prepared AQS start shared by every run (a LAMMPS data file in ``work``); ``extra``:
+    bench overrides of the knob (another N gets its own start)."""
+    tag = "".join(c if c.isalnum() else "_" for c in "_".join(o for o in extra if o.startswith("system.")))
+    path = work / (f"aqs_start{('_' + tag) if tag else ''}.data")
     if not path.exists():
-        res = run_one(scene, BENCH["aqs"] + AQS_PREPARE, work, cache)
+        res = run_one(scene, BENCH["aqs"] + list(extra) + AQS_PREPARE, work, cache)
         if "error" in res:
             raise InputError(f"preparing the AQS bench start failed: {res['error']}")
         src = work / f"run{len(cache) - 1}" / "final_sample0.data"
@@ -404,9 +453,9 @@ def run_knob(
     work = pathlib.Path(work or tempfile.mkdtemp(prefix="jamjax-bench-"))
     work.mkdir(parents=True, exist_ok=True)
     cache = {} if cache is None else cache
-    base = list(BENCH[kind])
+    base = list(BENCH[kind]) + list(kb.bench)
     if kind == "aqs":
-        base.append(f'initial.lammps_data="{aqs_start(work, scene, cache)}"')
+        base.append(f'initial.lammps_data="{aqs_start(work, scene, cache, kb.bench)}"')
     values = list(values or kb.values)
     ref = run_one(scene, base + overrides_for(knob, kb.reference), work, cache)
     if "error" in ref:
@@ -429,6 +478,10 @@ def run_knob(
             n_rows = len(res["steps"]["sample"])
             row["samples"] = int(len(np.unique(res["steps"]["sample"])))
             row["sample_steps_per_s"] = n_rows / res["wall_s"]
+            if res.get("work"):
+                row["work_per_s"] = res["work"] / res["wall_s"]
+            if res.get("dt"):
+                row["dt"] = res["dt"]
             row.update(compare(res, ref, kind))
             if res.get("timing"):
                 row["analysis_s"] = res["timing"].get("analysis_s")
@@ -460,6 +513,7 @@ def format_table(res: dict) -> str:
         ("work", "work (iterations or DEM steps)", "{:.3g}"),
         ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
         ("sample_steps_per_s", "sample-steps/s", "{:.3g}"),
+        ("work_per_s", "work/s (sample-iterations or sample-DEM-steps)", "{:.3g}"),
         ("err_pressure", "err P (rel)", "{:.1e}"),
         ("err_shear_stress", "err sigma (rel)", "{:.1e}"),
         ("err_z_nr", "err Z_NR", "{:.2g}"),
