@@ -30,6 +30,7 @@ PLAN = [
     ("frictionless-aqs-small", "samples"),
     ("frictionless-aqs-small", "samples_aqs_256"),
     ("frictionless-aqs-small", "rigidity"),
+    ("frictionless-aqs-small", "aqs_dg"),
     ("frictional-rate-small", "dt"),
     ("frictional-rate-small", "dg"),
     ("frictional-rate-small", "save_every"),
@@ -63,25 +64,68 @@ SECTION = {  # hand-written reading of each table: what to use, per bundled scen
     "comes one step early and the paths part. Compare the work column (FIRE iterations), not the wall "
     "times, which the shared machine's load dominated. float32 stays refused: its reachable force "
     "tolerance is about 10 eps_32 ~ 1e-6, the row that misses the jamming strain by 0.09 and Z_NR by 4.",
-    "minimizer": "FIRE stays the default: L-BFGS converges per sample to the same tolerance but each iteration "
-    "costs a line search (several energy and gradient evaluations).",
-    "neighbor": "`auto` (all pairs below N = 256, a cell list above, docs/benchmarks-aqs.md and "
-    "benchmarks/results/neighbors.json) stays; the skin changes only the cost.",
-    "samples": "Throughput (sample-steps/s) against batch size and peak RSS: batch as many samples as fit.",
-    "rigidity": "The pebble game of every AQS step: turn `outputs.rigidity = false` off when only stresses "
-    "and Z are wanted (the rigidity of saved frames is still available from `jamjax rigidity`).",
+    "minimizer": "Reading: FIRE at f_tol = 1e-12 matches the reference (sigma 5e-9, events exact) with 7.12e4 "
+    "iterations in 24.6 s. optax L-BFGS at the same f_tol needs 3.82e4 iterations (0.54x) but 44.4 s (1.8x: "
+    "each iteration is a line search of several energy and gradient evaluations), and it leaves the "
+    "reference's path: sigma 0.58, Z_NR 4, cluster 0.94, a plastic event 0.012 early (it settles into "
+    "another minimum). FIRE stays the minimizer of every AQS scene.",
+    "neighbor": "Reading: the pair search changes only the cost, never the answer: all pairs and cell lists of "
+    "skin 0.4 and 0.8 give the same errors (sigma 4-5e-9, events exact). At N = 64 all pairs is the "
+    "cheapest (16.7 s against 28.2 s for skin 0.4 and 26.6 s for 0.8; 649 against 937 MB); skin 0.2 is "
+    "refused (FIRE's max_step 0.1 must stay below skin / 2). `auto` (all pairs below N = 256, a cell list "
+    "above) stays for the small scenes; the paper scene's N = 16384 needs the cell list: "
+    "benchmarks/results/neighbors.json has all pairs at 8.6 ms an iteration against 1.2 ms for the cell "
+    "list at N = 512 (batch 4), and docs/benchmarks-aqs.md 49 ms against 0.115 ms at N = 2000.",
+    "samples": "Reading: at N = 64 batching is nearly free: 1 -> 8 samples takes 24.6 -> 42.0 s, so the throughput "
+    "goes from 3.29 to 15.4 sample-steps/s (4.7x) at a flat peak RSS (687 -> 692 MB), and every sample of "
+    "the batch has the same errors (3.6e-9). The larger-N tables below (N = 256) back the scenes' choices.",
+    "rigidity": "Reading: the (2,2) pebble game of every step is 39 % of the wall time at N = 64 (24.6 s against "
+    "15.0 s without; the same 7.12e4 FIRE iterations and bit-identical stresses; 687 against 642 MB). It "
+    "stays on in the AQS scenes, whose point is rigidity against strain (largest_cluster_vs_z.png); "
+    "`outputs.rigidity = false` when only stresses and Z are wanted (`jamjax rigidity` still analyses "
+    "saved frames).",
     "dt": "Reading (run of this commit): t_c = 1.86, dt_limit = 0.0596 = t_c / 31, so t_c / 20 and t_c / 10 are "
     "refused (as they should be). From t_c / 100 up to 0.99 dt_limit the errors against t_c / 200 do not "
     "change (stress 3-4e-3, Z 0.03-0.05, events exact): they are set by the slightly different dg of each "
     "row, not by dt. Keep the default t_c / 50 for frictional-rate-small/-paper and dem-run-small (a "
     "margin of 1.6 below the dense limit); 0.99 dt_limit measured as accurate with 1.6x fewer steps than "
     "t_c / 50, but with no margin.",
-    "dg": "Finite rate: the affine step of a cycle at a fixed rate.",
-    "frictional": "mu = 0: the frictionless DEM model (`mechanics.frictional = false`) gives the same physics "
-    "without rotations and history.",
+    "dg": "Reading: at a fixed rate (gdot = 1e-3, dt = 0.025, the same 1e4 DEM steps in every row) the "
+    "affine step changes the answer at the few-percent level: against dg = 2.5e-5 (one DEM step a "
+    "cycle), dg = 1e-4 (4 steps a cycle; the paper's and the finite-rate scenes' value) is off by 3.9e-2 in "
+    "sigma, 4.8e-3 in P, 0.10 in Z_NR and 0.13 in Z_mu, with the events exact and the mean stress after "
+    "jamming within 1.0e-2; dg = 1e-3 by 4.6e-2 (Z_NR 0.13), 1e-2 by 9.8e-2 (Z_NR 0.18). No row is "
+    "within the 1e-3 stress tolerance, and the reference costs only 1.25x the wall of dg = 1e-4 here "
+    "(32.4 s against 26.0 s: one contact-list rebuild a cycle). dg = 1e-4 stays because it is the "
+    "paper's (comparisons with the paper need its protocol); runs that want the continuous-shear "
+    "limit should lower it (2.5e-5).",
+    "frictional": "Reading: at mu = 0 both contact laws give the same dynamics to round-off (sigma 1.2e-14, P "
+    "4.2e-15, Z_NR and Z_mu exact); the frictionless model is 0.79x the wall (20.1 s against 25.3 s) and "
+    "0.90x the memory (832 against 922 MB). The cluster fraction (error 0.98, jamming `never`) differs "
+    "because the analysis does: frictional = false runs the (2,2) pebble game of frictionless disks, "
+    "frictional = true the (3,2) game with every mu = 0 contact mobilized. Use frictional = false for "
+    "mu = 0; every bundled frictional scene has mu = 1, which needs the frictional law (a model "
+    "choice, not a trade-off).",
     "save_every": "Analysis (contacts, rattlers, pebble game) only at saved steps.",
-    "ke_tol": "Quasi-static: the kinetic-energy threshold.",
-    "max_relax_steps": "Quasi-static: the step cap of a relaxation.",
+    "ke_tol": "Reading: the bench (phi = 0.81, the small scene's dg = 2e-3 and check_every = 500) jams in its "
+    "first step, and every relaxation is capped at the scene's 2e4 steps. ke_tol = 1e-12 (the small "
+    "scene's) matches the 1e-14 reference in the events (jamming and first plastic strain exact) and the "
+    "mean stress after jamming (1.4e-3), with sigma 2.0e-2, P 1.6e-2, Z_mu 0.11 and cluster 0.016 along the "
+    "path, at 0.93x the reference's DEM steps (4.65e5 against 4.98e5: most relaxations end at the cap "
+    "either way). 1e-10 misses the first plastic event (`never`, sigma 6.3e-2) and 1e-8 the jamming step "
+    "(gamma_J 0.002, cluster 0.72, sigma 0.17). No row is within the path tolerances, but the error of "
+    "1e-12 against 1e-14 is 10x smaller than that of the step cap (the next table: sigma 0.20 between caps "
+    "of 2e4 and 6e4), so ke_tol below 1e-12 buys nothing while the cap binds; keep 1e-12. The paper's "
+    "1e-19 goes with its 2e9-step cap (frictional-quasistatic-paper).",
+    "max_relax_steps": "Reading: at ke_tol = 1e-12, against a cap of 6e4 steps (where 4 of 25 relaxations still end "
+    "at the cap: an unjammed or marginal frictional packing creeps, docs/frictional-shear.md). Caps of 2000 "
+    "and 5000 miss the jamming step (gamma_J 0.002, cluster 0.72); from 1e4 the jamming strain is exact and "
+    "the mean stress after jamming within 3.6e-3 (1e4) and 7.9e-3 (2e4), while the path errors (sigma "
+    "0.18-0.20, Z 0.09-0.13, a plastic event 0.004-0.008 early) do not shrink from 1e4 to 2e4: they measure "
+    "where the capped path parts from the longer-relaxed one, not a convergence. The cost is linear in the "
+    "cap (2.48e5 and 4.65e5 DEM steps against 7.5e5). The small scene keeps 2e4: 1e4 is the smallest cap "
+    "that catches the jamming step at N = 64, and at the scene's N = 128 the jammed states needed 1e4-2e4 "
+    "steps to reach ke_tol (docs/frictional-shear.md); a converged quasi-static path needs the paper's cap.",
 }
 
 
@@ -89,6 +133,93 @@ def within(row):
     return not row.get("error") and all(
         row.get(k) is None or (isinstance(row[k], float) and math.isnan(row[k])) or row[k] <= t for k, t in TOL.items()
     )
+
+
+ERR_SHORT = [
+    ("err_shear_stress", "sigma"),
+    ("err_pressure", "P"),
+    ("err_z_nr", "Z_NR"),
+    ("err_z_mu", "Z_mu"),
+    ("err_largest_cluster_fraction", "cluster"),
+    ("err_mean_shear_stress", "mean sigma"),
+    ("err_jamming_strain", "gamma_J"),
+    ("err_first_plastic", "gamma_pl"),
+]
+
+
+def slug(res):
+    """The GitHub anchor of a knob's section heading."""
+    head = f"{res['knob']} ({res['scene']}, {res['kind']})"
+    return "".join(c for c in head.lower() if c.isalnum() or c in " -_").replace(" ", "-")
+
+
+def find_row(res, value):
+    rows = res["rows"]
+    return next((r for r in rows[1:] if r["value"] == value), rows[0] if rows[0]["value"] == value else None)
+
+
+def row_summary(res, value):
+    """Error and cost numbers of one row, for the recommendations table."""
+    r, ref = find_row(res, value), res["rows"][0]
+    if r is None:
+        return f"row {value} not in the saved table"
+    if r.get("error"):
+        return "refused: " + r["error"].split(": ", 1)[-1][:80]
+    if r is ref:
+        head = "the reference row"
+    else:
+        errs = []
+        for k, short in ERR_SHORT:
+            v = r.get(k)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                continue
+            errs.append(f"{short} {'never' if v == math.inf else f'{v:.1g}'}")
+        bad = [short for k, short in ERR_SHORT if r.get(k) is not None and not r[k] <= TOL[k]]
+        tol = "within tolerance" if within(r) else "outside tolerance in " + ", ".join(bad)
+        head = f"errors {', '.join(errs)} ({tol})"
+    cost = f"{r['wall_s']:.1f} s against {ref['wall_s']:.1f} s"
+    if r.get("work") and ref.get("work"):
+        cost += f", work {r['work']:.3g} ({r['work'] / ref['work']:.2f}x the reference)"
+    if res["knob"].startswith("samples"):
+        one = find_row(res, "1") or ref
+        cost += (
+            f"; {r.get('work_per_s', 0):.3g} work/s ({r.get('work_per_s', 0) / one.get('work_per_s', 1):.1f}x one "
+            f"sample), peak RSS {r['peak_rss_mb']:.0f} MB ({one['peak_rss_mb']:.0f} MB for one)"
+        )
+    if res["kind"] == "quasi-static" and r.get("analysis_s") is not None:
+        cost += f"; analysis {r['analysis_s']:.1f} s of it"
+    return head + "; " + cost
+
+
+def recommendations(by_knob):
+    """The section "Recommended defaults per bundled scene", from tradeoff.RECOMMENDED."""
+    from protocols import tradeoff
+
+    lines = [
+        "## Recommended defaults per bundled scene",
+        "",
+        "One line per bundled scene and per default key the harness measures (the list is "
+        "`protocols/tradeoff.py` `RECOMMENDED`; tests/test_tradeoff.py fails when a scene's value "
+        "drifts from it). *Basis*: `tables` = the tables recommend this value; `paper` = the paper's "
+        "value, the row says what it costs; `model` = set by the physics; `output` = output cadence "
+        "only, no effect on the measured series; `not measured` = no knob covers it. The numbers are "
+        "the row's, against its table's reference (bench size, N = 64 unless the table says otherwise).",
+        "",
+        "| scene | key | value | table, row | basis | the row | why |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for d in tradeoff.RECOMMENDED:
+        res = by_knob.get(d.knob) if d.knob else None
+        if d.knob and res:
+            where = f"[`{d.knob}`](#{slug(res)}), row {d.row}"
+            nums = row_summary(res, d.row)
+        elif d.knob:
+            where, nums = f"`{d.knob}`, row {d.row}", "not measured in the last run"
+        else:
+            where, nums = "-", "-"
+        val = d.value if not isinstance(d.value, bool) else str(d.value).lower()
+        lines.append(f"| {d.scene} | `{d.key}` | {val} | {where} | {d.basis} | {nums} | {d.why} |")
+    return lines + [""]
 
 
 def write_doc(results, load):
@@ -145,6 +276,7 @@ def write_doc(results, load):
         else:
             lines.append("No row is within tolerance of the reference.")
         lines += ["", SECTION.get(res["knob"], ""), ""]
+    lines += recommendations({r["knob"]: r for r in results})
     done = {r["knob"] for r in results}
     missing = [f"`{k}` ({sc})" for sc, k in PLAN if k not in done]
     if missing:

@@ -68,7 +68,7 @@ BENCH = {
         "system.n=64",
         "system.samples=1",
         "system.phi=0.81",
-        "protocol.dg=2e-3",
+        "protocol.dg=1e-3",
         "protocol.gamma_max=0.05",
         "protocol.check_every=500",
         "outputs.save_every=1",
@@ -88,6 +88,7 @@ class Knob:
     reference: str  # the tight reference value
     label: str  # column title
     bench: tuple = ()  # overrides of this knob's bench on top of BENCH (e.g. a larger N)
+    common: bool = False  # compare the series only at the strains both runs have (a strain-step knob)
 
 
 KNOBS = {
@@ -116,12 +117,21 @@ KNOBS = {
         "all-pairs@1e-13",
         "pair search",
     ),
+    "aqs_dg": Knob(
+        "aqs",
+        "AQS strain step (f_tol = 1e-12); the reference is the paper's dg = 5e-4",
+        ["1e-3", "2e-3", "5e-3"],
+        "5e-4",
+        "dg",
+        common=True,
+    ),
     "dg": Knob(
         "finite-rate",
         "affine strain step of a cycle at a fixed rate (dt = 0.025: whole steps per cycle)",
-        ["1e-4", "1e-3", "5e-3", "1e-2"],
+        ["5e-5", "1e-4", "1e-3", "5e-3", "1e-2"],
         "2.5e-5",
         "dg",
+        common=True,
     ),
     "ke_tol": Knob(
         "quasi-static",
@@ -143,6 +153,7 @@ KNOBS = {
         ["1e-3", "2e-3", "5e-3"],
         "5e-4",
         "dg",
+        common=True,
     ),
     "check_every": Knob(
         "quasi-static",
@@ -196,6 +207,290 @@ KNOBS = {
 }
 
 
+# -- the bundled scenes' defaults and the rows that back them --------------------------------------
+@dataclasses.dataclass(frozen=True)
+class Default:
+    """One default of a bundled scene and the table row that justifies it.
+
+    ``key`` is ``section.key`` as :func:`protocols.scene.load` resolves it; ``value`` the scene's
+    value (tests/test_tradeoff.py fails when the scene drifts from it); ``knob``/``row`` the table
+    and its row (None where no knob measures the key); ``basis``: ``tables`` (the tables recommend
+    this value), ``paper`` (the paper's value; the row says what it costs), ``model`` (set by the
+    physics, not a trade-off), ``output`` (output cadence only: no effect on the measured series),
+    ``not measured``.
+    """
+
+    scene: str
+    key: str
+    value: object
+    knob: str | None
+    row: str | None
+    basis: str
+    why: str
+
+
+BASES = ("tables", "paper", "model", "output", "not measured")
+
+# the scene keys the harness measures, per protocol kind (each bundled scene has a Default for each)
+MEASURED_KEYS = {
+    "aqs": [
+        "mechanics.f_tol",
+        "mechanics.contact_tol",
+        "mechanics.minimizer",
+        "mechanics.neighbor",
+        "protocol.dg",
+        "system.samples",
+        "outputs.rigidity",
+        "outputs.save_every",
+    ],
+    "finite-rate": ["mechanics.dt", "protocol.dg", "outputs.save_every", "system.samples", "mechanics.frictional"],
+    "quasi-static": [
+        "mechanics.dt",
+        "protocol.dg",
+        "protocol.ke_tol",
+        "protocol.max_relax_steps",
+        "protocol.check_every",
+        "outputs.save_every",
+        "system.samples",
+        "mechanics.frictional",
+    ],
+    "dem-run": ["mechanics.dt", "outputs.save_every", "system.samples", "mechanics.frictional"],
+}
+
+_FTOL = "the loosest f_tol whose row is within every tolerance; 1e-10 already moves a plastic event"
+_CTOL = "goes with f_tol (contact_tol = max(1e-11, 10 f_tol)): the 1e-8 row, contact_tol 1e-7, loses the rigid cluster"
+_FIRE = "L-BFGS needs fewer iterations but 1.8x the wall (a line search each) and leaves the reference's path"
+_DT = (
+    "dt = 0 means t_c / 50 (= 0.0373), the row 0.02; the t_c / 100 and 0.94 dt_limit rows bracket it; "
+    "t_c / 50 keeps a margin of 1.6 below the dense-packing limit dt_limit = t_c / 31"
+)
+_MU = "mu = 1 needs the frictional law (rotations, tangential history); the table (mu = 0) gives its cost"
+_AQS_FRAMES = "trajectory frames only: steps.csv and the pebble game cover every AQS step whatever save_every"
+_QS_SAVE = "every cycle analysed: a quasi-static cycle is 1e3-2e4 DEM steps, so the analysis is a few % of the wall"
+
+# every bundled scene's default of every key the harness measures, and the row that justifies it
+RECOMMENDED: list[Default] = [
+    # frictionless AQS, laptop scale
+    Default("frictionless-aqs-small", "mechanics.f_tol", 1e-12, "f_tol", "1e-12", "tables", _FTOL),
+    Default("frictionless-aqs-small", "mechanics.contact_tol", 1e-11, "f_tol", "1e-12", "tables", _CTOL),
+    Default("frictionless-aqs-small", "mechanics.minimizer", "fire", "minimizer", "fire", "tables", _FIRE),
+    Default(
+        "frictionless-aqs-small",
+        "mechanics.neighbor",
+        "auto",
+        "neighbor",
+        "all-pairs",
+        "tables",
+        "auto = all pairs below N = 256, so all pairs at N = 128: the cell list gives the same answer at "
+        "1.7x the wall at N = 64 (neighbors.json: parity at N = 128)",
+    ),
+    Default(
+        "frictionless-aqs-small",
+        "protocol.dg",
+        2e-3,
+        "aqs_dg",
+        "2e-3",
+        "tables",
+        "AQS_DG_SMALL",
+    ),
+    Default(
+        "frictionless-aqs-small",
+        "system.samples",
+        4,
+        "samples_aqs_256",
+        "4",
+        "tables",
+        "SAMPLES_AQS",
+    ),
+    Default(
+        "frictionless-aqs-small",
+        "outputs.rigidity",
+        True,
+        "rigidity",
+        "true",
+        "tables",
+        "rigidity against strain is the scene's point (largest_cluster_vs_z.png); the row false gives its cost",
+    ),
+    Default("frictionless-aqs-small", "outputs.save_every", 5, None, None, "output", _AQS_FRAMES),
+    # frictionless AQS, the paper's setting
+    Default("frictionless-aqs-paper", "mechanics.f_tol", 1e-12, "f_tol", "1e-12", "tables", _FTOL),
+    Default("frictionless-aqs-paper", "mechanics.contact_tol", 1e-11, "f_tol", "1e-12", "tables", _CTOL),
+    Default("frictionless-aqs-paper", "mechanics.minimizer", "fire", "minimizer", "fire", "tables", _FIRE),
+    Default(
+        "frictionless-aqs-paper",
+        "mechanics.neighbor",
+        "cell-list",
+        "neighbor",
+        "cell-list:0.4",
+        "tables",
+        "the same answer as all pairs; at N = 16384 all pairs is out of reach (neighbors.json: 7x slower "
+        "than the cell list already at N = 512; 49 ms against 0.115 ms an iteration at N = 2000)",
+    ),
+    Default(
+        "frictionless-aqs-paper",
+        "mechanics.skin",
+        0.4,
+        "neighbor",
+        "cell-list:0.4",
+        "tables",
+        "skin 0.2 is refused (FIRE's max_step 0.1 must stay below skin / 2); 0.4 and 0.8 give the same answer",
+    ),
+    Default("frictionless-aqs-paper", "protocol.dg", 5e-4, "aqs_dg", "5e-4", "paper", "AQS_DG_PAPER"),
+    Default(
+        "frictionless-aqs-paper",
+        "system.samples",
+        3,
+        "samples_aqs_256",
+        "4",
+        "paper",
+        "the paper's 3 samples (the row 4 is the nearest measured batch); the batch gain shrinks with N",
+    ),
+    Default(
+        "frictionless-aqs-paper",
+        "outputs.rigidity",
+        True,
+        "rigidity",
+        "true",
+        "tables",
+        "the paper's observable; the row false gives its cost",
+    ),
+    Default("frictionless-aqs-paper", "outputs.save_every", 20, None, None, "output", _AQS_FRAMES),
+    # frictional DEM run
+    Default("dem-run-small", "mechanics.dt", 0.0, "dt", "0.02", "tables", _DT),
+    Default(
+        "dem-run-small",
+        "outputs.save_every",
+        500,
+        None,
+        None,
+        "output",
+        "frames and steps.csv rows of a plain DEM run: no analysis, no effect on the dynamics",
+    ),
+    Default("dem-run-small", "system.samples", 3, "samples_rate_256", "4", "tables", "SAMPLES_RATE"),
+    Default("dem-run-small", "mechanics.frictional", True, "frictional", "true", "model", _MU),
+    # frictional finite rate
+    Default("frictional-rate-small", "mechanics.dt", 0.0, "dt", "0.02", "tables", _DT),
+    Default(
+        "frictional-rate-small",
+        "protocol.dg",
+        1e-4,
+        "dg",
+        "1e-4",
+        "paper",
+        "DG_RATE",
+    ),
+    Default(
+        "frictional-rate-small",
+        "outputs.save_every",
+        50,
+        "save_every",
+        "5",
+        "tables",
+        "SAVE_SMALL",
+    ),
+    Default("frictional-rate-small", "system.samples", 3, "samples_rate_256", "4", "tables", "SAMPLES_RATE"),
+    Default("frictional-rate-small", "mechanics.frictional", True, "frictional", "true", "model", _MU),
+    Default("frictional-rate-paper", "mechanics.dt", 0.0, "dt", "0.02", "tables", _DT),
+    Default("frictional-rate-paper", "protocol.dg", 1e-4, "dg", "1e-4", "paper", "DG_RATE"),
+    Default(
+        "frictional-rate-paper",
+        "outputs.save_every",
+        20,
+        "save_every",
+        "2",
+        "paper",
+        "SAVE_PAPER",
+    ),
+    Default(
+        "frictional-rate-paper",
+        "system.samples",
+        1,
+        "samples_rate_256",
+        "1",
+        "paper",
+        "the paper's one sample a rate: at N = 16384 one sample fills the cores (a batch buys little)",
+    ),
+    Default("frictional-rate-paper", "mechanics.frictional", True, "frictional", "true", "model", _MU),
+    # frictional quasi-static
+    Default(
+        "frictional-quasistatic-small",
+        "mechanics.dt",
+        0.0,
+        "dt",
+        "0.02",
+        "tables",
+        _DT + " (the same integrator and contact law as the finite-rate table)",
+    ),
+    Default("frictional-quasistatic-small", "protocol.dg", 1e-3, "qs_dg", "1e-3", "tables", "QS_DG_SMALL"),
+    Default("frictional-quasistatic-small", "protocol.ke_tol", 1e-12, "ke_tol", "1e-12", "tables", "KE_SMALL"),
+    Default(
+        "frictional-quasistatic-small",
+        "protocol.max_relax_steps",
+        20000,
+        "max_relax_steps",
+        "20000",
+        "tables",
+        "CAP_SMALL",
+    ),
+    Default("frictional-quasistatic-small", "protocol.check_every", 500, "check_every", "500", "tables", "CHECK_SMALL"),
+    Default(
+        "frictional-quasistatic-small",
+        "protocol.force_tol",
+        1e-11,
+        None,
+        None,
+        "not measured",
+        "the paper's force criterion; in the bench runs the kinetic criterion or the cap ended almost every relaxation",
+    ),
+    Default("frictional-quasistatic-small", "outputs.save_every", 1, "ke_tol", "1e-12", "tables", _QS_SAVE),
+    Default(
+        "frictional-quasistatic-small",
+        "system.samples",
+        2,
+        "samples_rate_256",
+        "2",
+        "tables",
+        "the DEM kernel's batch throughput (finite-rate table, the same kernel; not measured quasi-statically, "
+        "where a relaxed sample waits for the others); 2 samples keep the scene at tens of minutes",
+    ),
+    Default("frictional-quasistatic-small", "mechanics.frictional", True, "frictional", "true", "model", _MU),
+    Default(
+        "frictional-quasistatic-paper",
+        "mechanics.dt",
+        0.0,
+        "dt",
+        "0.02",
+        "tables",
+        _DT + " (the same integrator and contact law as the finite-rate table)",
+    ),
+    Default("frictional-quasistatic-paper", "protocol.dg", 1e-3, "qs_dg", "1e-3", "paper", "QS_DG_PAPER"),
+    Default("frictional-quasistatic-paper", "protocol.ke_tol", 1e-19, "ke_tol", "1e-14", "paper", "KE_PAPER"),
+    Default(
+        "frictional-quasistatic-paper",
+        "protocol.max_relax_steps",
+        2000000000,
+        "max_relax_steps",
+        "60000",
+        "paper",
+        "CAP_PAPER",
+    ),
+    Default(
+        "frictional-quasistatic-paper", "protocol.check_every", 1000, "check_every", "2000", "tables", "CHECK_PAPER"
+    ),
+    Default("frictional-quasistatic-paper", "outputs.save_every", 1, "ke_tol", "1e-14", "tables", _QS_SAVE),
+    Default(
+        "frictional-quasistatic-paper",
+        "system.samples",
+        1,
+        "samples_rate_256",
+        "1",
+        "paper",
+        "the paper's one sample: at N = 16384 one sample fills the cores",
+    ),
+    Default("frictional-quasistatic-paper", "mechanics.frictional", True, "frictional", "true", "model", _MU),
+]
+
+
 def overrides_for(knob: str, value: str, radii=None) -> list[str]:
     """The scene overrides of one knob value (on top of :data:`BENCH`)."""
     if knob == "dt":
@@ -221,6 +516,8 @@ def overrides_for(knob: str, value: str, radii=None) -> list[str]:
         return [f"protocol.ke_tol={value}", "protocol.max_relax_steps=20000"]
     if knob == "max_relax_steps":
         return ["protocol.ke_tol=1e-12", f"protocol.max_relax_steps={value}"]
+    if knob == "aqs_dg":
+        return [f"protocol.dg={value}", "mechanics.f_tol=1e-12", "mechanics.contact_tol=1e-11"]
     if knob == "qs_dg":
         return [f"protocol.dg={value}", "protocol.ke_tol=1e-12", "protocol.max_relax_steps=20000"]
     if knob == "check_every":
@@ -358,8 +655,11 @@ SERIES = [
 ]
 
 
-def compare(run: dict, ref: dict, kind: str) -> dict:
-    """Errors of ``run`` against ``ref`` (see the module docstring); NaN where not measurable."""
+def compare(run: dict, ref: dict, kind: str, common: bool = False) -> dict:
+    """Errors of ``run`` against ``ref`` (see the module docstring); NaN where not measurable.
+    ``common``: the series only at the reference strains the run has too (a knob that changes the
+    strain step: interpolating a coarser run across a jump, e.g. the jamming step, is no error of
+    the step)."""
     out = {}
     if "error" in run or "error" in ref:
         return out
@@ -383,6 +683,8 @@ def compare(run: dict, ref: dict, kind: str) -> dict:
             g, x = _per_sample(ss, int(b), col)
             lo, hi = max(g.min(), gr.min()), min(g.max(), gr.max())
             k = (gr >= lo - 1e-12) & (gr <= hi + 1e-12)
+            if common:
+                k &= np.min(np.abs(gr[:, None] - g[None, :]), axis=1) < 1e-9
             d = np.abs(np.interp(gr[k], g, x) - xr[k])
             scale = np.max(np.abs(xr)) if how == "rel" else 1.0
             errs.append(float(np.max(d) / scale) if d.size and scale > 0 else math.nan)
@@ -482,7 +784,7 @@ def run_knob(
                 row["work_per_s"] = res["work"] / res["wall_s"]
             if res.get("dt"):
                 row["dt"] = res["dt"]
-            row.update(compare(res, ref, kind))
+            row.update(compare(res, ref, kind, common=kb.common))
             if res.get("timing"):
                 row["analysis_s"] = res["timing"].get("analysis_s")
         rows.append(row)

@@ -80,3 +80,41 @@ def test_cli_has_the_bench_subcommand(capsys):
         cli.main(["bench", "--help"])
     assert "--knob" in capsys.readouterr().out
     assert cli.main(["bench", "frictionless-aqs-small", "--knob", "dt"]) == 2
+
+
+def _scene_value(sc, key):
+    sec, k = key.split(".")
+    return sc[sec][k]
+
+
+def test_bundled_scene_defaults_match_the_recommendations_table():
+    """docs/speed-accuracy.md "Recommended defaults per bundled scene" is tradeoff.RECOMMENDED:
+    a scene whose default drifts from the value stated there (or a key the harness measures left
+    without a line) fails here, so the doc cannot go stale silently."""
+    import json
+    import pathlib
+
+    results = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+    seen = set()
+    for d in tradeoff.RECOMMENDED:
+        assert d.scene in scene.bundled_scenes(), d
+        assert d.basis in tradeoff.BASES, d
+        got = _scene_value(scene.load(d.scene), d.key)
+        if isinstance(d.value, float) and not isinstance(got, bool):
+            assert got == pytest.approx(d.value, rel=1e-12), f"{d.scene} {d.key} = {got!r}, the table says {d.value!r}"
+        else:
+            assert got == d.value, f"{d.scene} {d.key} = {got!r}, the table says {d.value!r}"
+        assert (d.scene, d.key) not in seen, f"two lines for {d.scene} {d.key}"
+        seen.add((d.scene, d.key))
+        if d.knob is None:
+            assert d.row is None and d.basis in ("output", "not measured", "model", "paper"), d
+            continue
+        kb = tradeoff.KNOBS[d.knob]
+        assert d.row in [kb.reference] + kb.values, f"{d.knob} has no row {d.row!r}"
+        saved = results / f"tradeoff_{d.knob}.json"
+        assert saved.exists(), f"{saved} missing: run benchmarks/bench_tradeoff.py --knobs {d.knob}"
+        assert d.row in [r["value"] for r in json.loads(saved.read_text())["rows"]], (d.knob, d.row)
+    for name in scene.bundled_scenes():
+        kind = scene.load(name).kind
+        missing = [k for k in tradeoff.MEASURED_KEYS[kind] if (name, k) not in seen]
+        assert not missing, f"{name}: no recommendation line for {missing}"
