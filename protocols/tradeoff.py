@@ -171,19 +171,19 @@ KNOBS = {
     ),
     "samples_aqs_256": Knob(
         "aqs",
-        "samples per batch at N = 256 (throughput and peak RSS; every sample starts alike; strain 0.03)",
+        "samples per batch at N = 256 (throughput and peak RSS; every sample starts alike; strain 0.1)",
         ["2", "4", "8"],
         "1",
         "samples (N = 256)",
-        bench=("system.n=256", "protocol.gamma_max=0.03"),
+        bench=("system.n=256", "protocol.gamma_max=0.1"),
     ),
     "samples_rate_256": Knob(
         "finite-rate",
-        "samples per batch at N = 256 (throughput and peak RSS; strain 0.05, one analysed step every 5e-3)",
+        "samples per batch at N = 256 (throughput and peak RSS; the bench's strain 0.25, analysed every 5e-3)",
         ["2", "4", "8"],
         "1",
         "samples (N = 256)",
-        bench=("system.n=256", "protocol.gamma_max=0.05"),
+        bench=("system.n=256",),
     ),
     "frictional": Knob(
         "finite-rate",
@@ -782,11 +782,14 @@ def run_knob(
             row["sample_steps_per_s"] = n_rows / res["wall_s"]
             if res.get("work"):
                 row["work_per_s"] = res["work"] / res["wall_s"]
+                if (res.get("timing") or {}).get("dynamics_s"):
+                    row["work_per_dynamics_s"] = res["work"] / res["timing"]["dynamics_s"]
             if res.get("dt"):
                 row["dt"] = res["dt"]
             row.update(compare(res, ref, kind, common=kb.common))
             if res.get("timing"):
                 row["analysis_s"] = res["timing"].get("analysis_s")
+                row["dynamics_s"] = res["timing"].get("dynamics_s")
         rows.append(row)
         log(
             f"{knob} = {v:>14s}: "
@@ -812,10 +815,13 @@ def run_knob(
 def format_table(res: dict) -> str:
     cols = [
         ("wall_s", "wall s", "{:.2f}"),
+        ("dynamics_s", "of it dynamics s", "{:.2f}"),
+        ("analysis_s", "of it analysis s", "{:.2f}"),
         ("work", "work (iterations or DEM steps)", "{:.3g}"),
         ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
         ("sample_steps_per_s", "sample-steps/s", "{:.3g}"),
         ("work_per_s", "work/s (sample-iterations or sample-DEM-steps)", "{:.3g}"),
+        ("work_per_dynamics_s", "work per dynamics s", "{:.3g}"),
         ("err_pressure", "err P (rel)", "{:.1e}"),
         ("err_shear_stress", "err sigma (rel)", "{:.1e}"),
         ("err_z_nr", "err Z_NR", "{:.2g}"),
