@@ -623,6 +623,15 @@ def work_of(res: dict) -> float | None:
     return None
 
 
+def relaxed_share(steps: dict) -> dict:
+    """Quasi-static: the share of the relaxations (every cycle saved) that a criterion ended
+    (force or kinetic energy) rather than the step cap; {} for other protocols."""
+    if "relax_criterion" not in steps:
+        return {}
+    c = np.asarray(steps["relax_criterion"])[np.asarray(steps["step"]) > 0]
+    return {"relaxed_share": float(np.mean((c == 1) | (c == 2))) if c.size else math.nan}
+
+
 # -- errors against the reference ----------------------------------------------------------------
 def _per_sample(steps: dict, b: int, col: str):
     s = np.asarray(steps["sample"])
@@ -786,6 +795,7 @@ def run_knob(
                     row["work_per_dynamics_s"] = res["work"] / res["timing"]["dynamics_s"]
             if res.get("dt"):
                 row["dt"] = res["dt"]
+            row.update(relaxed_share(res["steps"]))
             row.update(compare(res, ref, kind, common=kb.common))
             if res.get("timing"):
                 row["analysis_s"] = res["timing"].get("analysis_s")
@@ -819,6 +829,7 @@ def format_table(res: dict) -> str:
         ("analysis_s", "of it analysis s", "{:.2f}"),
         ("work", "work (iterations or DEM steps)", "{:.3g}"),
         ("peak_rss_mb", "peak RSS MB", "{:.0f}"),
+        ("relaxed_share", "relaxations ended by force_tol or ke_tol (not the cap)", "{:.0%}"),
         ("sample_steps_per_s", "sample-steps/s", "{:.3g}"),
         ("work_per_s", "work/s (sample-iterations or sample-DEM-steps)", "{:.3g}"),
         ("work_per_dynamics_s", "work per dynamics s", "{:.3g}"),
