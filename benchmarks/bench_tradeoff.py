@@ -96,15 +96,19 @@ SECTION = {  # hand-written reading of each table: what to use, per bundled scen
     "would double the cost to shrink an error that is not the largest; and it keeps a margin of 1.6 "
     "below the dense-packing limit, which 0.94 dt_limit does not. The wall times here are compile and "
     "start-up (dynamics 2-3 s of about 32 s): compare the work column.",
-    "dg": "Reading: at a fixed rate (gdot = 1e-3, dt = 0.025, the same 1e4 DEM steps in every row) the "
-    "affine step changes the answer at the few-percent level: against dg = 2.5e-5 (one DEM step a "
-    "cycle), dg = 1e-4 (4 steps a cycle; the paper's and the finite-rate scenes' value) is off by 3.9e-2 in "
-    "sigma, 4.8e-3 in P, 0.10 in Z_NR and 0.13 in Z_mu, with the events exact and the mean stress after "
-    "jamming within 1.0e-2; dg = 1e-3 by 4.6e-2 (Z_NR 0.13), 1e-2 by 9.8e-2 (Z_NR 0.18). No row is "
-    "within the 1e-3 stress tolerance, and the reference costs only 1.25x the wall of dg = 1e-4 here "
-    "(32.4 s against 26.0 s: one contact-list rebuild a cycle). dg = 1e-4 stays because it is the "
-    "paper's (comparisons with the paper need its protocol); runs that want the continuous-shear "
-    "limit should lower it (2.5e-5).",
+    "dg": "Reading: at a fixed rate (gdot = 1e-3, dt = 0.025, the same 1e4 DEM steps in every row, compared "
+    "at common strains) the affine step changes the path at the few-percent level: against dg = 2.5e-5 "
+    "(one DEM step a cycle), dg = 5e-5 (2 steps) is off by 3.1e-2 in sigma, dg = 1e-4 (4 steps; the "
+    "paper's and the finite-rate scenes' value) by 3.9e-2 in sigma, 4.8e-3 in P, 0.10 in Z_NR and 0.13 in "
+    "Z_mu, with the mean stress after jamming within 1.0e-2; 1e-3 by 4.6e-2, 1e-2 by 9.8e-2 (mean stress "
+    "4.7e-2). This is not a clean convergence: the same runs compared with each other put 1e-4 only 1.6e-2 "
+    "from 5e-5 in sigma (Z_NR 0.033, mean stress 3.6e-3), half the distance from 5e-5 to the one-step "
+    "reference, so the table bounds the dg effect rather than measuring a limit. No row is within the "
+    "1e-3 stress tolerance. The DEM work is the same in every row; a smaller dg costs one contact-list "
+    "rebuild and setup evaluation a cycle (dynamics 3.1 s at 1e-4 against 6.1 s at 2.5e-5 here). dg = "
+    "1e-4 stays in frictional-rate-small and -paper because it is the paper's: comparisons with the paper "
+    "need its protocol; its error is 25x that of dt = t_c / 50 (table `dt`), so a run after the "
+    "continuous-shear limit should lower dg before dt.",
     "frictional": "Reading: at mu = 0 both contact laws give the same dynamics to round-off (sigma 1.2e-14, P "
     "4.2e-15, Z_NR and Z_mu exact); the frictionless model is 0.79x the wall (20.1 s against 25.3 s) and "
     "0.90x the memory (832 against 922 MB). The cluster fraction (error 0.98, jamming `never`) differs "
@@ -164,6 +168,17 @@ SECTION = {  # hand-written reading of each table: what to use, per bundled scen
     "7.1e-4, 8.5e5 steps). A check is not free: the dynamics took 81.6 s at 100 against 35.2 s at 500 "
     "for the same steps (a check ends a compiled loop and reads the criteria back). 500 is the fastest "
     "row within tolerance and stays; the paper scene's 1000 lies between the two rows within tolerance.",
+    "aqs_dg": "Reading: compared at the strains both runs have, the AQS path does not depend on the strain step "
+    "until the first plastic event: against dg = 5e-4 (the paper's), dg = 1e-3 and 2e-3 (the small scene's) "
+    "agree to 1e-8 in stress at every common strain up to 0.106, the jamming strain is exact (0.098) and "
+    "Z_NR too. Their one stress error (0.12, and P 4.4e-2) is the single point 0.108, where the coarser "
+    "path has already been through the avalanche that the 5e-4 path meets at 0.1085; both rejoin it at 0.110, "
+    "and their first plastic event is seen 0.0035 late (at 0.112, within the 5e-3 tolerance). The mean "
+    "stress after jamming is within 1.8e-3 (1e-3) and 9.6e-3 (2e-3). dg = 5e-3 misses the jamming strain "
+    "by 0.009, Z_NR by 4 and the cluster by 0.94. Cost: 2e-3 needs 0.35x the FIRE iterations of 5e-4 "
+    "(7.12e4 against 2.04e5), 1e-3 0.57x. The small scene's 2e-3 is the coarsest row with both events "
+    "within 5e-3 and the mean stress within tolerance; the paper scene keeps the paper's 5e-4 (the "
+    "reference: events resolved 4x finer, 2.9x the iterations of 2e-3).",
 }
 
 
@@ -215,9 +230,9 @@ def row_summary(res, value):
         bad = [short for k, short in ERR_SHORT if r.get(k) is not None and not r[k] <= TOL[k]]
         tol = "within tolerance" if within(r) else "outside tolerance in " + ", ".join(bad)
         head = f"errors {', '.join(errs)} ({tol})"
-    cost = f"{r['wall_s']:.1f} s against {ref['wall_s']:.1f} s"
+    cost = f"wall {r['wall_s']:.1f} s against {ref['wall_s']:.1f} s"
     if r.get("work") and ref.get("work"):
-        cost += f", work {r['work']:.3g} ({r['work'] / ref['work']:.2f}x the reference)"
+        cost = f"work {r['work']:.3g} ({r['work'] / ref['work']:.2f}x the reference), " + cost
     if res["knob"].startswith("samples"):
         one = find_row(res, "1") or ref
         cost += (
@@ -271,7 +286,7 @@ def write_doc(results, load):
         "Do not edit by hand.",
         "",
         "Method (protocols/tradeoff.py): every knob runs a bench-sized copy of a bundled scene (N = 64, one "
-        "sample unless the knob is the batch size) once at a tight reference setting and once per value, "
+        "sample, unless the knob is the batch size; the `samples_*_256` tables run N = 256) once at a tight reference setting and once per value, "
         "each in a fresh interpreter: wall time is `runner.run` with compilation (JAX import excluded), "
         "peak RSS the child's. Errors are against the reference, on the reference's strains: pressure and "
         "shear stress relative to the reference's largest value, Z_NR, Z_mu and the largest-cluster "
@@ -279,7 +294,13 @@ def write_doc(results, load):
         "in any round-off follow different avalanches, so only statistics compare: the mean shear stress "
         "after jamming); jamming strain (AQS: first E/N > e_tol; frictional: first largest-cluster "
         "fraction > 1/2) and first plastic event (first stress drop > 1 % of the largest stress after "
-        "jamming) as |gamma - gamma_ref|; `never` = the event happened in one run only.",
+        "jamming) as |gamma - gamma_ref|; `never` = the event happened in one run only. Knobs that change "
+        "the strain step (`aqs_dg`, `dg`, `qs_dg`) compare the series at the strains both runs have. The "
+        "finite-rate bench (phi = 0.84, mu = 1) is rigid from its first step and has no stress drop within its "
+        "strain: its event columns are 0 by construction and its series compare over the whole strain. "
+        "Wall times include compilation and start-up, and the machine is shared: the *work* column "
+        "(FIRE iterations, DEM steps, summed over samples) is the cost to compare; `dynamics s` and "
+        "`analysis s` split the run where the protocol reports it.",
         "",
         f"Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs; load average "
         f"{load}. Timings are noisy (compare rows within one table, run back to back).",
@@ -305,11 +326,19 @@ def write_doc(results, load):
             "",
         ]
         ok = [r for r in res["rows"][1:] if within(r)]
-        if ok:
+        ref = res["rows"][0]
+        if ok and all(r.get("work") for r in ok + [ref]):
+            best = min(ok, key=lambda r: (r["work"], r["wall_s"]))
+            lines.append(
+                f"Cheapest row within tolerance, by work (the load-independent cost): **{best['value']}** "
+                f"(work {best['work']:.3g} against {ref['work']:.3g} for the reference; {best['wall_s']:.2f} s "
+                f"against {ref['wall_s']:.2f} s)."
+            )
+        elif ok:
             best = min(ok, key=lambda r: r["wall_s"])
             lines.append(
                 f"Fastest row within tolerance: **{best['value']}** ({best['wall_s']:.2f} s against "
-                f"{res['rows'][0]['wall_s']:.2f} s for the reference)."
+                f"{ref['wall_s']:.2f} s for the reference)."
             )
         else:
             lines.append("No row is within tolerance of the reference.")
