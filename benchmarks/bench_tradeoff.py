@@ -78,7 +78,8 @@ SECTION = {  # hand-written reading of each table: what to use, per bundled scen
     "list at N = 512 (batch 4), and docs/benchmarks-aqs.md 49 ms against 0.115 ms at N = 2000.",
     "samples": "Reading: at N = 64 batching is nearly free: 1 -> 8 samples takes 24.6 -> 42.0 s, so the throughput "
     "goes from 3.29 to 15.4 sample-steps/s (4.7x) at a flat peak RSS (687 -> 692 MB), and every sample of "
-    "the batch has the same errors (3.6e-9). The larger-N tables below (N = 256) back the scenes' choices.",
+    "the batch has the same errors (3.6e-9: every sample starts from the same state). The N = 256 tables "
+    "below back the scenes' choices.",
     "rigidity": "Reading: the (2,2) pebble game of every step is 39 % of the wall time at N = 64 (24.6 s against "
     "15.0 s without; the same 7.12e4 FIRE iterations and bit-identical stresses; 687 against 642 MB). It "
     "stays on in the AQS scenes, whose point is rigidity against strain (largest_cluster_vs_z.png); "
@@ -179,7 +180,28 @@ SECTION = {  # hand-written reading of each table: what to use, per bundled scen
     "(7.12e4 against 2.04e5), 1e-3 0.57x. The small scene's 2e-3 is the coarsest row with both events "
     "within 5e-3 and the mean stress within tolerance; the paper scene keeps the paper's 5e-4 (the "
     "reference: events resolved 4x finer, 2.9x the iterations of 2e-3).",
+    "samples_aqs_256": "Reading: at N = 256 (cell list) the AQS batch still pays: 1, 2, 4 and 8 samples give 1.91e3, "
+    "4.37e3, 5.87e3 and 9.94e3 FIRE sample-iterations a second (2.3x, 3.1x and 5.2x one sample) for a "
+    "flat peak RSS (909 -> 929 MB); 8 samples took 56 s against 36 s for one. Part of the gain is the "
+    "compile and start-up shared by the batch (the wall includes them), part the vmapped FIRE. Every "
+    "sample starts alike, so the errors are 0. frictionless-aqs-small keeps 4 samples (3.1x the "
+    "throughput of one): 8 would be cheaper per sample still, but the demo's wall time (its AQS part is "
+    "80 % of 3.0 minutes) and its figures do not need them; the paper scene keeps the paper's 3.",
+    "samples_rate_256": "Reading: each sample of a frictional scene has its own seeded start, so the errors here compare "
+    "different samples (they say how much two samples differ, not an error of the batch). The DEM kernel "
+    "gains little from the batch on these 2 cores: 3.56e3, 3.60e3, 4.24e3 and 4.51e3 sample-DEM-steps per "
+    "second of dynamics for 1, 2, 4 and 8 samples (1.0x, 1.2x, 1.3x); the wall throughput grows more "
+    "(185, 321, 472, 520 a second: 2.8x at 8) because the batch shares the compile and the FIRE "
+    "preparation of the starts, which dominate this short bench (dynamics 1.9 s of 36.5 s for one "
+    "sample). Peak RSS 1152, 1246, 1274, 1409 MB. frictional-rate-small keeps 3 samples and dem-run-small "
+    "3: the samples are for statistics (the sandwich errors of the fits), and a batch of 3 costs about 3 "
+    "runs of one in dynamics but one start-up; the paper scenes keep the paper's single sample (at "
+    "N = 16384 one sample already fills the cores).",
 }
+
+
+# knobs that change the cost of a unit of work (an iteration, a DEM step): rank their rows by wall time
+BY_WALL = {"minimizer", "neighbor", "rigidity", "frictional", "save_every", "check_every"}
 
 
 def within(row):
@@ -220,6 +242,8 @@ def row_summary(res, value):
         return "refused: " + r["error"].split(": ", 1)[-1][:80]
     if r is ref:
         head = "the reference row"
+    elif res["knob"].startswith("samples") and res["kind"] != "aqs":
+        head = "errors against one sample not comparable (each sample has its own start)"
     else:
         errs = []
         for k, short in ERR_SHORT:
@@ -235,6 +259,11 @@ def row_summary(res, value):
         cost = f"work {r['work']:.3g} ({r['work'] / ref['work']:.2f}x the reference), " + cost
     if res["knob"].startswith("samples"):
         one = find_row(res, "1") or ref
+        if r.get("work_per_dynamics_s") and one.get("work_per_dynamics_s"):
+            cost += (
+                f"; {r['work_per_dynamics_s']:.3g} work per dynamics s "
+                f"({r['work_per_dynamics_s'] / one['work_per_dynamics_s']:.2f}x one sample)"
+            )
         cost += (
             f"; {r.get('work_per_s', 0):.3g} work/s ({r.get('work_per_s', 0) / one.get('work_per_s', 1):.1f}x one "
             f"sample), peak RSS {r['peak_rss_mb']:.0f} MB ({one['peak_rss_mb']:.0f} MB for one)"
@@ -285,6 +314,9 @@ def write_doc(results, load):
         "`benchmarks/results/tradeoff_<knob>.png`); one knob: `jamjax bench SCENE --knob NAME [--values ...]`. "
         "Do not edit by hand.",
         "",
+        "The defaults of every bundled scene and the rows that back them: "
+        "[Recommended defaults per bundled scene](#recommended-defaults-per-bundled-scene), after the tables.",
+        "",
         "Method (protocols/tradeoff.py): every knob runs a bench-sized copy of a bundled scene (N = 64, one "
         "sample, unless the knob is the batch size; the `samples_*_256` tables run N = 256) once at a tight reference setting and once per value, "
         "each in a fresh interpreter: wall time is `runner.run` with compilation (JAX import excluded), "
@@ -327,7 +359,9 @@ def write_doc(results, load):
         ]
         ok = [r for r in res["rows"][1:] if within(r)]
         ref = res["rows"][0]
-        if ok and all(r.get("work") for r in ok + [ref]):
+        if res["knob"].startswith("samples"):
+            lines.append("Every row is the same physics (the batch size changes the cost only): read the throughput.")
+        elif ok and res["knob"] not in BY_WALL and all(r.get("work") for r in ok + [ref]):
             best = min(ok, key=lambda r: (r["work"], r["wall_s"]))
             lines.append(
                 f"Cheapest row within tolerance, by work (the load-independent cost): **{best['value']}** "

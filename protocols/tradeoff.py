@@ -261,10 +261,14 @@ _FTOL = "the loosest f_tol whose row is within every tolerance; 1e-10 already mo
 _CTOL = "goes with f_tol (contact_tol = max(1e-11, 10 f_tol)): the 1e-8 row, contact_tol 1e-7, loses the rigid cluster"
 _FIRE = "L-BFGS needs fewer iterations but 1.8x the wall (a line search each) and leaves the reference's path"
 _DT = (
-    "dt = 0 means t_c / 50 (= 0.0373), the row 0.02; the t_c / 100 and 0.94 dt_limit rows bracket it; "
-    "t_c / 50 keeps a margin of 1.6 below the dense-packing limit dt_limit = t_c / 31"
+    "dt = 0 means t_c / 50 (= 0.0373), the row 0.02: 1.6x outside the stress tolerance, but 25x below the "
+    "error of the scenes' dg = 1e-4 (table dg), so t_c / 100 would double the steps for an error that is not "
+    "the largest; a margin of 1.6 below the dense-packing limit dt_limit = t_c / 31"
 )
-_MU = "mu = 1 needs the frictional law (rotations, tangential history); the table (mu = 0) gives its cost"
+_MU = (
+    "mu = 1 needs the frictional law (rotations, tangential history); at mu = 0 (the table) the frictionless "
+    "law gives the same dynamics at 0.79x the wall, so it is the choice only there"
+)
 _AQS_FRAMES = "trajectory frames only: steps.csv and the pebble game cover every AQS step whatever save_every"
 _QS_SAVE = "every cycle analysed: a quasi-static cycle is 1e3-2e4 DEM steps, so the analysis is a few % of the wall"
 
@@ -300,7 +304,7 @@ RECOMMENDED: list[Default] = [
         "samples_aqs_256",
         "4",
         "tables",
-        "SAMPLES_AQS",
+        "the scene is N = 128 (between the N = 64 and N = 256 tables): 4 samples give 3.1x the throughput of one at N = 256 for +2 % memory; 8 would give 5.2x, not taken because the demo's wall time and figures do not need them (a cost choice, not an accuracy one)",
     ),
     Default(
         "frictionless-aqs-small",
@@ -374,7 +378,15 @@ RECOMMENDED: list[Default] = [
         "output",
         "frames and steps.csv rows of a plain DEM run: no analysis, no effect on the dynamics",
     ),
-    Default("dem-run-small", "system.samples", 3, "samples_rate_256", "4", "tables", "SAMPLES_RATE"),
+    Default(
+        "dem-run-small",
+        "system.samples",
+        3,
+        "samples_rate_256",
+        "4",
+        "tables",
+        "the samples are for statistics (sandwich errors of the fits); the DEM kernel gains only 1.2x from a batch of 4 on 2 cores, but the batch shares compile and preparation (2.6x the wall throughput at 4); RSS +11 % at 4",
+    ),
     Default("dem-run-small", "mechanics.frictional", True, "frictional", "true", "model", _MU),
     # frictional finite rate
     Default("frictional-rate-small", "mechanics.dt", 0.0, "dt", "0.02", "tables", _DT),
@@ -396,7 +408,15 @@ RECOMMENDED: list[Default] = [
         "tables",
         "every 5e-3 of strain (50 x 1e-4): the row 5, the bench's dg being 1e-3. The errors are the fluctuations between saved points (the dynamics are the same); every 2e-3 would raise the analysis share at N = 256 from 9 % to about 20 %",
     ),
-    Default("frictional-rate-small", "system.samples", 3, "samples_rate_256", "4", "tables", "SAMPLES_RATE"),
+    Default(
+        "frictional-rate-small",
+        "system.samples",
+        3,
+        "samples_rate_256",
+        "4",
+        "tables",
+        "the samples are for statistics (sandwich errors of the fits); the DEM kernel gains only 1.2x from a batch of 4 on 2 cores, but the batch shares compile and preparation (2.6x the wall throughput at 4); RSS +11 % at 4",
+    ),
     Default("frictional-rate-small", "mechanics.frictional", True, "frictional", "true", "model", _MU),
     Default("frictional-rate-paper", "mechanics.dt", 0.0, "dt", "0.02", "tables", _DT),
     Default(
@@ -480,7 +500,8 @@ RECOMMENDED: list[Default] = [
         None,
         None,
         "not measured",
-        "the paper's force criterion; in the bench runs the kinetic criterion or the cap ended almost every relaxation",
+        "the paper's force criterion, not varied: it ended 0-12 % of the bench's relaxations (the kinetic "
+        "criterion and the cap the rest)",
     ),
     Default("frictional-quasistatic-small", "outputs.save_every", 1, "ke_tol", "1e-12", "tables", _QS_SAVE),
     Default(
@@ -510,7 +531,8 @@ RECOMMENDED: list[Default] = [
         "qs_dg",
         "1e-3",
         "paper",
-        "the paper's dg; at the small scene's cap the row is 0.10 from dg = 5e-4 in sigma (not converged in dg there); with the paper's cap the relaxations converge and dg only sets the resolution",
+        "the paper's dg; at the small scene's cap the row is 0.10 from dg = 5e-4 in stress, a dependence the "
+        "paper's cap (relaxations that end by the criterion) should remove; not measured at that cap",
     ),
     Default(
         "frictional-quasistatic-paper",
@@ -519,7 +541,9 @@ RECOMMENDED: list[Default] = [
         "ke_tol",
         "1e-14",
         "paper",
-        "the paper's 1e-19 with its 2e9-step cap; the row 1e-14 is the tightest measured, and tighter costs little while relaxations end by the criterion",
+        "the paper's, with its 2e9-step cap; the row 1e-14 (the table's reference) is the tightest measured: "
+        "from 1e-12 to 1e-14 the path moved by 2.7e-3 in stress, so 1e-19 is well inside the converged range; "
+        "its cost (relaxations run to the criterion) the bench cannot extrapolate",
     ),
     Default(
         "frictional-quasistatic-paper",
