@@ -14,10 +14,13 @@ every run is compared with the reference:
   and the first plastic event (first strain after jamming where the shear stress drops by more
   than 1 % of the reference's largest stress), as |gamma - gamma_ref|.
 
-Every sample of the bench starts from the same state (AQS: one prepared LAMMPS data file, shared
-by all runs; frictional: the scene's own seeded, FIRE-prepared start), so the differences are the
-knob's. ``run_knob`` returns the rows; ``benchmarks/bench_tradeoff.py`` runs every knob and writes
-``docs/speed-accuracy.md``.
+Knobs that change the strain step (``Knob.common``) compare the series only at the strains both
+runs have. Every run of a knob starts from the same state (AQS: one prepared LAMMPS data file,
+shared by all runs; frictional: the scene's own seeded, FIRE-prepared start, one per sample), so the
+differences are the knob's. ``run_knob`` returns the rows; ``benchmarks/bench_tradeoff.py`` runs
+every knob and writes ``docs/speed-accuracy.md``, whose last section renders :data:`RECOMMENDED`:
+each bundled scene's default of each key the harness measures (:data:`MEASURED_KEYS`) with the
+table row that justifies it (tests/test_tradeoff.py fails when a scene drifts from it).
 """
 
 from __future__ import annotations

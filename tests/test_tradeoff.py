@@ -118,3 +118,33 @@ def test_bundled_scene_defaults_match_the_recommendations_table():
         kind = scene.load(name).kind
         missing = [k for k in tradeoff.MEASURED_KEYS[kind] if (name, k) not in seen]
         assert not missing, f"{name}: no recommendation line for {missing}"
+
+
+def test_dt_rows_differ_in_dt_alone_and_include_the_default():
+    """Every dt row shears with the same dg and rate (dt = T / n), and the row 0.02 is the scenes'
+    default t_c / 50 exactly, so the row of the default is judged on dt alone."""
+    kb = tradeoff.KNOBS["dt"]
+    ovs = [dict(o.split("=") for o in tradeoff.overrides_for("dt", v)) for v in [kb.reference] + kb.values]
+    assert len({o["protocol.dg"] for o in ovs}) == 1
+    for o in ovs:
+        n = float(o["protocol.dg"]) / (tradeoff.DT_RATE * float(o["mechanics.dt"]))
+        assert abs(n - round(n)) < 1e-9
+    lim = tradeoff._dt_limits()
+    dt_default = float(dict(o.split("=") for o in tradeoff.overrides_for("dt", "0.02"))["mechanics.dt"])
+    assert dt_default == pytest.approx(lim["dt_default"], rel=1e-12)
+    dt_lim = float(dict(o.split("=") for o in tradeoff.overrides_for("dt", "limit"))["mechanics.dt"])
+    assert 0.9 * lim["dt_limit"] < dt_lim < 0.99 * lim["dt_limit"]
+
+
+def test_common_strain_comparison_ignores_interpolation_across_a_jump():
+    fine = np.arange(11) * 0.001
+    coarse = fine[::2]
+    z = lambda g: np.where(g >= 0.001 - 1e-12, 4.0, 0.0)  # noqa: E731  (jams at the first fine step)
+    ref = _steps(fine, fine, (z(fine) > 0).astype(int))
+    ref["z_nr"] = list(z(fine))
+    run = _steps(coarse, coarse, (z(coarse) > 0).astype(int))
+    run["z_nr"] = list(z(coarse))
+    interp = tradeoff.compare({"steps": run}, {"steps": ref}, "aqs")
+    common = tradeoff.compare({"steps": run}, {"steps": ref}, "aqs", common=True)
+    assert interp["err_z_nr"] == pytest.approx(2.0)  # the coarse run interpolated at 0.001
+    assert common["err_z_nr"] == 0.0 and common["err_shear_stress"] == 0.0
