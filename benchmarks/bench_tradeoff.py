@@ -332,10 +332,12 @@ def write_doc(results, load):
         "strain: its event columns are 0 by construction and its series compare over the whole strain. "
         "Wall times include compilation and start-up, and the machine is shared: the *work* column "
         "(FIRE iterations, DEM steps, summed over samples) is the cost to compare; `dynamics s` and "
-        "`analysis s` split the run where the protocol reports it.",
+        "`analysis s` split the run where the protocol reports it. Each reference differs from its rows in "
+        "the knob alone, except the AQS references written `value@1e-13`: the knob's default value at a "
+        "tighter f_tol than the rows' 1e-12, whose own error is 5e-9 in stress (table `f_tol`).",
         "",
-        f"Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs; load average "
-        f"{load}. Timings are noisy (compare rows within one table, run back to back).",
+        f"Machine: {platform.machine()}, {os.cpu_count()} cores shared with other jobs (each table gives the "
+        "load average it ran under). Timings are noisy (compare rows within one table, run back to back).",
         "",
         "A row is *within tolerance* when " + ", ".join(f"{k[4:]} <= {v:g}" for k, v in TOL.items()) + ".",
         "",
@@ -350,7 +352,7 @@ def write_doc(results, load):
             + " ".join(o for o in res["bench_overrides"] if "lammps_data" not in o)
             + "`"
             + (" and a shared prepared start (LAMMPS data file)" if res["kind"] == "aqs" else "")
-            + ".",
+            + f". Load average (1, 5, 15 min) when this table was run: {res.get('load_average', '?').strip()}.",
             "",
             tradeoff.format_table(res),
             "",
