@@ -666,6 +666,7 @@ def _child(scene: str, out: str, overrides: list[str]) -> None:
         first_jamming_strain=summary.get("first_jamming_strain"),
         dt=summary.get("dt"),
         timing=summary.get("timing"),
+        engine=summary.get("engine"),
     )
     (pathlib.Path(out) / "bench.json").write_text(json.dumps(res))
 
@@ -873,6 +874,7 @@ def run_knob(
             work=res.get("work"),
             error=res.get("error"),
             failed=res.get("failed"),
+            engine=res.get("engine"),
         )
         if "steps" in res:
             n_rows = len(res["steps"]["sample"])
