@@ -31,8 +31,8 @@ def child(n: int) -> dict:
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import jax
     import numpy as np
-
     from bench_dem import PARAMS, start
+
     from jamjax import dem
 
     pk, v, w = start(n)
