@@ -44,6 +44,10 @@ class Minimizer:
       neighbors: a :class:`NeighborManager` (default: ``auto`` mode).
       method: ``"fire"`` (default) or ``"lbfgs"`` (optax L-BFGS, :mod:`jamjax.lbfgs`, same result
         and per-sample convergence).
+      engine: FIRE's engine: ``"jax"`` (default; :mod:`jamjax.fire`, jitted and vmapped) or
+        ``"numba"`` (:mod:`jamjax.fire_kernel`: the same iterations as a compiled CPU loop over the
+        half list, samples in parallel threads; same contract, agrees to round-off).
+      variant: ``"fire"`` (Bitzek 2006, default) or ``"fire2"`` (FIRE 2.0, numba engine only).
     """
 
     def __init__(
@@ -54,6 +58,8 @@ class Minimizer:
         neighbors: NeighborManager | None = None,
         dt_max: float = 0.4,
         method: str = "fire",
+        engine: str = "jax",
+        variant: str = "fire",
     ):
         self.radii = jnp.asarray(radii, jnp.float64)
         self.f_tol = check_tolerance("f_tol", f_tol)
@@ -64,6 +70,21 @@ class Minimizer:
         if method not in ("fire", "lbfgs"):
             raise InputError(f"minimizer = {method!r}: use 'fire' or 'lbfgs'")
         self.method = method
+        if engine not in ("jax", "numba"):
+            raise InputError(f"engine = {engine!r}: use 'jax' or 'numba'")
+        if variant not in ("fire", "fire2"):
+            raise InputError(f"variant = {variant!r}: use 'fire' or 'fire2'")
+        if variant != "fire" and engine != "numba":
+            raise InputError(f"variant = {variant!r} needs engine = 'numba'")
+        self.engine = engine if method == "fire" else "jax"
+        self.variant = variant
+        self._kernel = None
+        if self.engine == "numba":
+            from jamjax.fire_kernel import FireKernel
+
+            self._kernel = FireKernel(self.f_tol, skin=self.neighbors.skin, dt_max=dt_max, variant=variant)
+            self._radii_np = np.asarray(radii, np.float64)
+            self._all_pairs = {}
         self._lbfgs = None
         if method == "lbfgs":
             from jamjax.lbfgs import LBFGS
@@ -83,6 +104,8 @@ class Minimizer:
     def minimize(self, x, sides, tilts) -> MinimizeResult:
         if self._lbfgs is not None:
             return self._lbfgs.minimize(x, sides, tilts)
+        if self._kernel is not None:
+            return self._minimize_numba(x, sides, tilts)
         x = jnp.asarray(x, jnp.float64)
         sides = jnp.asarray(sides, jnp.float64)
         tilts = jnp.asarray(tilts, jnp.float64)
@@ -98,3 +121,31 @@ class Minimizer:
         conv = np.asarray(self._conv(st))
         fmax = np.asarray(jax.vmap(FireState.max_force)(st))
         return MinimizeResult(st.x, idx, fmax, np.asarray(st.it), conv)
+
+    def _pairs_np(self, idx, batch: int) -> np.ndarray:
+        if idx is not None:
+            return np.asarray(idx)
+        if batch not in self._all_pairs:
+            from jamjax.fire_kernel import all_pairs
+
+            self._all_pairs[batch] = all_pairs(self._radii_np.shape[0], batch)
+        return self._all_pairs[batch]
+
+    def _minimize_numba(self, x, sides, tilts) -> MinimizeResult:
+        """The same host loop with :mod:`jamjax.fire_kernel` doing the iterations."""
+        k, radii = self._kernel, self._radii_np
+        x = np.asarray(x, np.float64)
+        sides = np.asarray(sides, np.float64)
+        tilts = np.asarray(tilts, np.float64)
+        boxes = np.asarray(box_matrix(sides, tilts))
+        idx = self.neighbors.build(x, sides, tilts)
+        st = k.init(x, self._pairs_np(idx, x.shape[0]), boxes, radii)
+        while True:
+            st = k.apply(st, self.max_iterations, self._pairs_np(idx, x.shape[0]), boxes, radii)
+            if not st.stale.any():
+                break
+            idx = self.neighbors.build(st.x, sides, tilts)
+            st = k.rebase(st)
+        f2 = np.max(np.sum(st.f * st.f, -1), -1)
+        conv = f2 < self.f_tol * self.f_tol
+        return MinimizeResult(jnp.asarray(st.x), idx, np.sqrt(f2), st.it.astype(np.int32), conv)

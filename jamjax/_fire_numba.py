@@ -1,0 +1,239 @@
+"""numba kernels of :mod:`jamjax.fire_kernel` (imported lazily there: importing numba costs a second).
+
+Module-level functions so that numba's on-disk cache (``cache=True``) holds across processes.
+"""
+
+import numba
+import numpy as np
+from numba import prange
+
+njit = numba.njit(cache=True, nogil=True)
+
+
+@njit
+def forces_one(x, pairs, side, tilt, radii, epsilon, out):
+    """out = F(x) on the half list ``pairs`` (2, P), padded with N (soft_disks.forces)."""
+    n = x.shape[0]
+    for i in range(n):
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+    for p in range(pairs.shape[1]):
+        a = pairs[0, p]
+        b = pairs[1, p]
+        if a >= n:
+            continue
+        d0 = x[a, 0] - x[b, 0]
+        d1 = x[a, 1] - x[b, 1]
+        sy = d1 / side
+        sx = d0 / side - tilt * sy
+        sy = sy - np.rint(sy)
+        sx = sx - np.rint(sx)
+        dr0 = side * (sx + tilt * sy)
+        dr1 = side * sy
+        sigma = radii[a] + radii[b]
+        r2 = dr0 * dr0 + dr1 * dr1
+        if r2 < sigma * sigma:
+            r = np.sqrt(r2)
+            mag = epsilon / sigma * (1.0 - r / sigma) / r
+            f0 = mag * dr0
+            f1 = mag * dr1
+            out[a, 0] += f0
+            out[a, 1] += f1
+            out[b, 0] -= f0
+            out[b, 1] -= f1
+
+
+@njit
+def max_f2(f):
+    m = 0.0
+    for i in range(f.shape[0]):
+        s = f[i, 0] * f[i, 0] + f[i, 1] * f[i, 1]
+        if s > m:
+            m = s
+    return m
+
+
+@njit
+def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_iterations):
+    """Bitzek FIRE (jamjax.fire.step) on one sample. st_f = [dt, alpha], st_i = [n_pos, it, stale]."""
+    f_tol_sq, half_skin_sq, max_step, dt_max, f_inc = prm[0], prm[1], prm[2], prm[3], prm[4]
+    f_dec, alpha_start, f_alpha, epsilon = prm[5], prm[6], prm[7], prm[8]
+    n_min = int(prm[9])
+    n = x.shape[0]
+    dt, alpha = st_f[0], st_f[1]
+    n_pos, it = st_i[0], st_i[1]
+    stale = False
+    fmax2 = max_f2(f)
+    while fmax2 >= f_tol_sq and it < max_iterations:
+        h = 0.5 * (dt * dt)
+        big = 0.0
+        for i in range(n):
+            dx0 = dt * v[i, 0] + h * f[i, 0]
+            dx1 = dt * v[i, 1] + h * f[i, 1]
+            s = dx0 * dx0 + dx1 * dx1
+            if s > big:
+                big = s
+        scale = min(1.0, max_step / max(np.sqrt(big), 1e-300))
+        moved = 0.0
+        for i in range(n):
+            dx0 = dt * v[i, 0] + h * f[i, 0]
+            dx1 = dt * v[i, 1] + h * f[i, 1]
+            e0 = x[i, 0] + dx0 * scale - x_ref[i, 0]
+            e1 = x[i, 1] + dx1 * scale - x_ref[i, 1]
+            s = e0 * e0 + e1 * e1
+            if s > moved:
+                moved = s
+        if moved > half_skin_sq:
+            stale = True  # the trial step is not taken; the host rebuilds at x
+            break
+        for i in range(n):
+            x[i, 0] = x[i, 0] + (dt * v[i, 0] + h * f[i, 0]) * scale
+            x[i, 1] = x[i, 1] + (dt * v[i, 1] + h * f[i, 1]) * scale
+        forces_one(x, pairs, side, tilt, radii, epsilon, fn)
+        hdt = 0.5 * dt
+        power = 0.0
+        vv = 0.0
+        ff = 0.0
+        for i in range(n):
+            v0 = v[i, 0] + hdt * (f[i, 0] + fn[i, 0])
+            v1 = v[i, 1] + hdt * (f[i, 1] + fn[i, 1])
+            v[i, 0] = v0
+            v[i, 1] = v1
+            power += fn[i, 0] * v0 + fn[i, 1] * v1
+            vv += v0 * v0 + v1 * v1
+            ff += fn[i, 0] * fn[i, 0] + fn[i, 1] * fn[i, 1]
+        fmax2 = max_f2(fn)
+        if power > 0:
+            vnorm = np.sqrt(vv)
+            fnorm = np.sqrt(ff)
+            if not fnorm > 0:
+                fnorm = 1.0
+            c = 1.0 - alpha
+            for i in range(n):
+                v[i, 0] = c * v[i, 0] + alpha * fn[i, 0] * vnorm / fnorm
+                v[i, 1] = c * v[i, 1] + alpha * fn[i, 1] * vnorm / fnorm
+            if n_pos > n_min:
+                dt = min(dt * f_inc, dt_max)
+                alpha = alpha * f_alpha
+            n_pos += 1
+        else:
+            for i in range(n):
+                v[i, 0] = 0.0
+                v[i, 1] = 0.0
+            dt = dt * f_dec
+            alpha = alpha_start
+            n_pos = 0
+        for i in range(n):
+            f[i, 0] = fn[i, 0]
+            f[i, 1] = fn[i, 1]
+        it += 1
+    st_f[0], st_f[1] = dt, alpha
+    st_i[0], st_i[1], st_i[2] = n_pos, it, stale
+
+
+@njit
+def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_iterations):
+    """FIRE 2.0 (Guenole et al. 2020, algorithm 2, semi-implicit Euler) on one sample.
+
+    The power P = F.v decides dt/alpha/v before the Euler step. The whole iteration is a trial: if it would leave skin/2 from
+    x_ref nothing is changed. prm[10] = dt_min, prm[11] = 1 for the initial delay.
+    """
+    f_tol_sq, half_skin_sq, max_step, dt_max, f_inc = prm[0], prm[1], prm[2], prm[3], prm[4]
+    f_dec, alpha_start, f_alpha, epsilon = prm[5], prm[6], prm[7], prm[8]
+    n_delay = int(prm[9])
+    dt_min = prm[10]
+    initial_delay = prm[11] > 0
+    n = x.shape[0]
+    dt, alpha = st_f[0], st_f[1]
+    n_pos, it = st_i[0], st_i[1]
+    stale = False
+    fmax2 = max_f2(f)
+    while fmax2 >= f_tol_sq and it < max_iterations:
+        power = 0.0
+        for i in range(n):
+            power += f[i, 0] * v[i, 0] + f[i, 1] * v[i, 1]
+        if power > 0:
+            new_pos = n_pos + 1
+            new_dt, new_alpha = dt, alpha
+            if new_pos > n_delay:
+                new_dt = min(dt * f_inc, dt_max)
+                new_alpha = alpha * f_alpha
+            back = 0.0
+            keep_v = 1.0
+        else:
+            new_pos = 0
+            new_dt, new_alpha = dt, alpha
+            if not (initial_delay and it < n_delay):
+                if dt * f_dec >= dt_min:
+                    new_dt = dt * f_dec
+                new_alpha = alpha_start
+            back = 0.5 * new_dt  # half a step back along the old velocity
+            keep_v = 0.0
+        # trial velocities u = keep_v v + dt F, mixed: w = (1 - a) u + a |u| / |F| F
+        uu = 0.0
+        ff = 0.0
+        for i in range(n):
+            u0 = keep_v * v[i, 0] + new_dt * f[i, 0]
+            u1 = keep_v * v[i, 1] + new_dt * f[i, 1]
+            uu += u0 * u0 + u1 * u1
+            ff += f[i, 0] * f[i, 0] + f[i, 1] * f[i, 1]
+        mix = new_alpha * np.sqrt(uu) / np.sqrt(ff) if ff > 0 else 0.0
+        c = 1.0 - new_alpha
+        big = 0.0
+        for i in range(n):
+            w0 = c * (keep_v * v[i, 0] + new_dt * f[i, 0]) + mix * f[i, 0]
+            w1 = c * (keep_v * v[i, 1] + new_dt * f[i, 1]) + mix * f[i, 1]
+            d0 = new_dt * w0 - back * v[i, 0]
+            d1 = new_dt * w1 - back * v[i, 1]
+            s = d0 * d0 + d1 * d1
+            if s > big:
+                big = s
+        scale = min(1.0, max_step / max(np.sqrt(big), 1e-300))
+        moved = 0.0
+        for i in range(n):
+            w0 = c * (keep_v * v[i, 0] + new_dt * f[i, 0]) + mix * f[i, 0]
+            w1 = c * (keep_v * v[i, 1] + new_dt * f[i, 1]) + mix * f[i, 1]
+            e0 = x[i, 0] + (new_dt * w0 - back * v[i, 0]) * scale - x_ref[i, 0]
+            e1 = x[i, 1] + (new_dt * w1 - back * v[i, 1]) * scale - x_ref[i, 1]
+            s = e0 * e0 + e1 * e1
+            if s > moved:
+                moved = s
+        if moved > half_skin_sq:
+            stale = True
+            break
+        for i in range(n):
+            w0 = c * (keep_v * v[i, 0] + new_dt * f[i, 0]) + mix * f[i, 0]
+            w1 = c * (keep_v * v[i, 1] + new_dt * f[i, 1]) + mix * f[i, 1]
+            x[i, 0] = x[i, 0] + (new_dt * w0 - back * v[i, 0]) * scale
+            x[i, 1] = x[i, 1] + (new_dt * w1 - back * v[i, 1]) * scale
+            v[i, 0] = w0 * scale
+            v[i, 1] = w1 * scale
+        forces_one(x, pairs, side, tilt, radii, epsilon, f)
+        fmax2 = max_f2(f)
+        dt, alpha, n_pos = new_dt, new_alpha, new_pos
+        it += 1
+    st_f[0], st_f[1] = dt, alpha
+    st_i[0], st_i[1], st_i[2] = n_pos, it, stale
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def run_batch(x, v, f, st_f, st_i, x_ref, pairs, boxes, radii, prm, max_iterations, variant):
+    nb = x.shape[0]
+    for b in prange(nb):
+        side = boxes[b, 0, 0]
+        tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
+        fn = np.empty_like(f[b])
+        if variant == 0:
+            fire_one(x[b], v[b], f[b], fn, st_f[b], st_i[b], x_ref[b], pairs[b], side, tilt, radii, prm, max_iterations)
+        else:
+            fire2_one(
+                x[b], v[b], f[b], fn, st_f[b], st_i[b], x_ref[b], pairs[b], side, tilt, radii, prm, max_iterations
+            )
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def forces_batch(x, pairs, boxes, radii, epsilon, out):
+    for b in prange(x.shape[0]):
+        side = boxes[b, 0, 0]
+        tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
+        forces_one(x[b], pairs[b], side, tilt, radii, epsilon, out[b])

@@ -1,0 +1,163 @@
+"""FIRE on harmonic soft disks as a numba kernel: the CPU engine of :class:`jamjax.minimize.Minimizer`.
+
+``run_fire(state, pairs, boxes, radii, ...)`` advances a batch of FIRE states in place with exactly
+the contract of :func:`jamjax.fire.fire`'s ``apply_fn``: per sample, iterate until
+``max_i |F_i| < f_tol``, until ``it`` reaches ``max_iterations``, or until a trial step would move
+some particle more than ``skin / 2`` from ``x_ref`` (then the step is not taken and ``stale`` is
+set; the host rebuilds the list and calls again). Samples run in parallel (``numba.prange``), each
+one sequentially, so results do not depend on the batch size or the thread count.
+
+The arithmetic is that of :mod:`jamjax.fire` (Bitzek et al. 2006, velocity Verlet) and of
+:func:`jamjax.soft_disks.forces` (minimum image of the tilted cell, analytic pair forces on the
+half list), operation by operation; only the order of the per-particle and global sums differs,
+so the two engines agree to round-off over the first iterations and reach the same minimum.
+
+``variant = "fire2"`` is FIRE 2.0 (Guenole et al., Comput. Mater. Sci. 175, 109584, 2020):
+semi-implicit Euler, mixing after the velocity update, ``n_min`` = N_delay steps before dt grows,
+no dt/alpha change during the first N_delay steps, half a step back when the power turns negative.
+
+numba is imported when the kernel is first built, so ``import jamjax`` stays cheap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+VARIANTS = ("fire", "fire2")
+
+
+@dataclasses.dataclass
+class KernelState:
+    """FIRE state of a batch, as contiguous NumPy arrays (the fields of :class:`jamjax.fire.FireState`)."""
+
+    x: np.ndarray  # (B, N, 2)
+    v: np.ndarray  # (B, N, 2)
+    f: np.ndarray  # (B, N, 2)
+    dt: np.ndarray  # (B,)
+    alpha: np.ndarray  # (B,)
+    n_pos: np.ndarray  # (B,) int64
+    it: np.ndarray  # (B,) int64
+    x_ref: np.ndarray  # (B, N, 2)
+    stale: np.ndarray  # (B,) bool
+
+
+def _build():
+    from jamjax import _fire_numba
+
+    return _fire_numba.run_batch, _fire_numba.forces_batch
+
+
+def all_pairs(n: int, batch: int) -> np.ndarray:
+    """Every pair i < j once, as a (batch, 2, n (n - 1) / 2) half list (the all-pairs mode)."""
+    a, b = np.triu_indices(n, 1)
+    return np.ascontiguousarray(np.broadcast_to(np.stack([a, b]).astype(np.int64), (batch, 2, a.size)))
+
+
+def forces(x, pairs, boxes, radii, epsilon: float = 1.0) -> np.ndarray:
+    """F (B, N, 2) for positions x (B, N, 2) on half lists (B, 2, P) in boxes (B, 2, 2)."""
+    _, forces_batch = _build()
+    x = np.ascontiguousarray(x, np.float64)
+    out = np.empty_like(x)
+    forces_batch(x, np.ascontiguousarray(pairs), np.ascontiguousarray(boxes, np.float64), radii, float(epsilon), out)
+    return out
+
+
+class FireKernel:
+    """The FIRE parameters of :func:`jamjax.fire.fire` (same defaults), bound to the numba kernel.
+
+    ``variant = "fire2"`` uses FIRE 2.0's defaults where the arguments are left out: ``n_min``
+    (N_delay) 20, ``alpha_start`` 0.25, ``dt_min`` 0.02 ``dt_start``, initial delay on.
+    """
+
+    def __init__(
+        self,
+        f_tol: float = 1e-12,
+        skin: float = np.inf,
+        dt_start: float = 0.1,
+        dt_max: float = 0.4,
+        n_min: int | None = None,
+        f_inc: float = 1.1,
+        f_dec: float = 0.5,
+        alpha_start: float | None = None,
+        f_alpha: float = 0.99,
+        max_step: float = 0.1,
+        variant: str = "fire",
+        dt_min: float | None = None,
+        initial_delay: bool = True,
+        epsilon: float = 1.0,
+    ):
+        if variant not in VARIANTS:
+            raise ValueError(f"variant {variant!r}: use one of {VARIANTS}")
+        if not max_step < 0.5 * skin:
+            raise ValueError(f"max_step = {max_step} must be below skin / 2 = {0.5 * skin}")
+        two = variant == "fire2"
+        n_min = (20 if two else 5) if n_min is None else n_min
+        alpha_start = (0.25 if two else 0.1) if alpha_start is None else alpha_start
+        dt_min = 0.02 * dt_start if dt_min is None else dt_min
+        self.variant = variant
+        self.dt_start, self.alpha_start, self.epsilon = float(dt_start), float(alpha_start), float(epsilon)
+        self.prm = np.array(
+            [
+                f_tol * f_tol,
+                (0.5 * skin) ** 2,
+                max_step,
+                dt_max,
+                f_inc,
+                f_dec,
+                alpha_start,
+                f_alpha,
+                epsilon,
+                n_min,
+                dt_min,
+                1.0 if initial_delay else 0.0,
+            ],
+            np.float64,
+        )
+
+    def init(self, x, pairs, boxes, radii) -> KernelState:
+        """A fresh state at x (B, N, 2): zero velocities, forces at x, x_ref = x."""
+        x = np.array(x, np.float64, order="C")
+        b = x.shape[0]
+        f = forces(x, pairs, boxes, radii, self.epsilon)
+        return KernelState(
+            x,
+            np.zeros_like(x),
+            f,
+            np.full(b, self.dt_start),
+            np.full(b, self.alpha_start),
+            np.zeros(b, np.int64),
+            np.zeros(b, np.int64),
+            x.copy(),
+            np.zeros(b, bool),
+        )
+
+    def apply(self, st: KernelState, max_iterations: int, pairs, boxes, radii) -> KernelState:
+        """Iterate in place (see the module docstring for when each sample stops); returns ``st``."""
+        run_batch, _ = _build()
+        st_f = np.stack([st.dt, st.alpha], 1)
+        st_i = np.stack([st.n_pos, st.it, st.stale.astype(np.int64)], 1)
+        run_batch(
+            st.x,
+            st.v,
+            st.f,
+            st_f,
+            st_i,
+            st.x_ref,
+            np.ascontiguousarray(pairs),
+            np.ascontiguousarray(boxes, np.float64),
+            np.ascontiguousarray(radii, np.float64),
+            self.prm,
+            int(max_iterations),
+            VARIANTS.index(self.variant),
+        )
+        st.dt, st.alpha = st_f[:, 0].copy(), st_f[:, 1].copy()
+        st.n_pos, st.it, st.stale = st_i[:, 0].copy(), st_i[:, 1].copy(), st_i[:, 2].astype(bool)
+        return st
+
+    @staticmethod
+    def rebase(st: KernelState) -> KernelState:
+        st.x_ref[...] = st.x
+        st.stale[...] = False
+        return st

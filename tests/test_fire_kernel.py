@@ -1,0 +1,136 @@
+"""The numba FIRE engine (jamjax.fire_kernel) against the JAX FIRE of jamjax.fire."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jamjax
+from jamjax import fire_kernel, soft_disks
+from jamjax.cell import box_matrix
+from jamjax.minimize import Minimizer
+from jamjax.neighbors import NeighborManager
+
+
+def _batch(phis, n=64, seed=0, tilts=None):
+    ps = [jamjax.random_packing(n, phi, seed=seed + b) for b, phi in enumerate(phis)]
+    x = jnp.stack([jnp.asarray(p.cartesian()) for p in ps])
+    tilts = jnp.zeros(len(phis)) if tilts is None else jnp.asarray(tilts)
+    return ps[0].radii, x, jnp.array([p.side for p in ps]), tilts
+
+
+def _energies(r, radii, sides, tilts):
+    return np.array(
+        [
+            float(
+                soft_disks.energy(
+                    r.x[b], jnp.asarray(radii), box_matrix(sides[b], tilts[b]), None if r.idx is None else r.idx[b]
+                )
+            )
+            for b in range(r.x.shape[0])
+        ]
+    )
+
+
+def test_forces_match_soft_disks_on_a_half_list():
+    radii, x, sides, tilts = _batch([0.9, 0.9], tilts=[0.0, 0.37])
+    nm = NeighborManager(radii, mode="cell-list")
+    idx = nm.build(x, sides, tilts)
+    boxes = box_matrix(sides, tilts)
+    fk = fire_kernel.forces(np.asarray(x), np.asarray(idx), np.asarray(boxes), np.asarray(radii))
+    for b in range(2):
+        fj = np.asarray(soft_disks.forces(x[b], jnp.asarray(radii), boxes[b], idx[b]))
+        assert np.abs(fj).max() > 0.1
+        np.testing.assert_allclose(fk[b], fj, rtol=0, atol=1e-14)
+
+
+def test_same_iterations_as_jax_fire_to_roundoff():
+    # all-pairs: no rebuilds; 300 iterations of two different samples (one in a tilted cell)
+    radii, x, sides, tilts = _batch([0.88, 0.9], tilts=[0.0, 0.2])
+    out = {
+        e: Minimizer(radii, 1e-12, 300, NeighborManager(radii, mode="all-pairs"), engine=e).minimize(x, sides, tilts)
+        for e in ("jax", "numba")
+    }
+    assert out["jax"].iterations.tolist() == out["numba"].iterations.tolist() == [300, 300]
+    moved = np.abs(np.asarray(out["jax"].x) - np.asarray(x)).max()
+    assert moved > 0.1  # the packings really relaxed a lot in those 300 iterations
+    np.testing.assert_allclose(np.asarray(out["numba"].x), np.asarray(out["jax"].x), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out["numba"].max_force, out["jax"].max_force, rtol=1e-9)
+
+
+def test_same_minimum_as_jax_fire_with_rebuilds():
+    radii, x, sides, tilts = _batch([0.88, 0.9], tilts=[0.0, 0.1])
+    out, builds = {}, {}
+    nm = NeighborManager(radii, mode="cell-list")
+    for e in ("jax", "numba"):
+        b0 = nm.stats.builds
+        out[e] = Minimizer(radii, 1e-12, 100_000, nm, engine=e).minimize(x, sides, tilts)
+        builds[e] = nm.stats.builds - b0
+    assert out["numba"].converged.all() and out["jax"].converged.all()
+    assert np.all(out["numba"].max_force < 1e-12)
+    assert builds["numba"] > 5  # the trial steps left the skin many times: stale steps were handled
+    # iteration counts agree closely (round-off grows over ~1000 iterations), the minimum exactly
+    np.testing.assert_allclose(out["numba"].iterations, out["jax"].iterations, rtol=0.05)
+    e_j, e_n = _energies(out["jax"], radii, sides, tilts), _energies(out["numba"], radii, sides, tilts)
+    assert np.all(e_j > 1e-4)
+    np.testing.assert_allclose(e_n, e_j, rtol=1e-11)
+    np.testing.assert_allclose(np.asarray(out["numba"].x), np.asarray(out["jax"].x), rtol=0, atol=1e-8)
+
+
+def test_a_stale_trial_step_is_not_taken():
+    radii, x, sides, tilts = _batch([0.9, 0.88])
+    nm = NeighborManager(radii, mode="cell-list")
+    mz = Minimizer(radii, 1e-12, 1000, nm)
+    idx = nm.build(x, sides, tilts)
+    boxes = box_matrix(sides, tilts)
+    st = mz._apply(mz._init(x, idx, boxes), 1000, idx, boxes)
+    k = fire_kernel.FireKernel(1e-12, skin=nm.skin)
+    args = (np.asarray(idx), np.asarray(boxes), np.asarray(radii))
+    ks = k.apply(k.init(np.asarray(x), *args), 1000, *args)
+    assert np.asarray(st.stale).all() and ks.stale.all()
+    assert ks.it.tolist() == np.asarray(st.it).tolist() and ks.it.max() < 1000
+    np.testing.assert_allclose(ks.x, np.asarray(st.x), rtol=0, atol=1e-13)
+    np.testing.assert_allclose(ks.v, np.asarray(st.v), rtol=0, atol=1e-13)
+    # the positions kept are inside the skin; no further call moves a stale sample
+    assert np.max(np.sum((ks.x - ks.x_ref) ** 2, -1)) <= (0.5 * nm.skin) ** 2
+    before = ks.x.copy()
+    ks = k.apply(ks, 1000, *args)
+    assert np.array_equal(ks.x, before)
+
+
+def test_iteration_cap_per_sample_and_batch_independence():
+    radii, x, sides, tilts = _batch([0.5, 0.9])
+    r = Minimizer(radii, 1e-12, 300, engine="numba").minimize(x, sides, tilts)
+    assert r.converged.tolist() == [True, False]
+    assert r.iterations[1] == 300 and r.iterations[0] < 300
+    # each sample runs on its own: alone it gives the same bits
+    alone = Minimizer(radii, 1e-12, 300, engine="numba").minimize(x[1:], sides[1:], tilts[1:])
+    assert alone.iterations[0] == 300
+    assert np.array_equal(np.asarray(alone.x[0]), np.asarray(r.x[1]))
+
+
+def test_fire2_reaches_the_same_minimum_after_a_small_strain_step():
+    radii, x, sides, tilts = _batch([0.9])
+    nm = NeighborManager(radii, mode="cell-list")  # one manager for all three (compiled once)
+    relaxed = Minimizer(radii, 1e-12, 100_000, nm, engine="numba").minimize(x, sides, tilts)
+    s = jnp.einsum("ij,bnj->bni", jnp.linalg.inv(box_matrix(sides[0], 0.0)), relaxed.x)
+    tilts = tilts + 1e-4
+    xs = jnp.einsum("bij,bnj->bni", box_matrix(sides, tilts), s)
+    out = {
+        v: Minimizer(
+            radii, 1e-12, 100_000, NeighborManager(radii, mode="cell-list"), engine="numba", variant=v
+        ).minimize(xs, sides, tilts)
+        for v in ("fire", "fire2")
+    }
+    assert all(o.converged.all() for o in out.values())
+    e = {v: _energies(o, radii, sides, tilts) for v, o in out.items()}
+    e0 = _energies(relaxed, radii, sides, tilts * 0)
+    assert abs(e["fire"][0] - e0[0]) > 1e-8  # the step did change the minimum
+    np.testing.assert_allclose(e["fire2"], e["fire"], rtol=1e-11)
+
+
+def test_engine_and_variant_are_checked():
+    radii = jamjax.bidisperse_radii(8)
+    with pytest.raises(jamjax.InputError, match="engine"):
+        Minimizer(radii, engine="cuda")
+    with pytest.raises(jamjax.InputError, match="numba"):
+        Minimizer(radii, variant="fire2")
