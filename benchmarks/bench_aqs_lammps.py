@@ -22,16 +22,24 @@ Usage: ``python benchmarks/bench_aqs_lammps.py [--steps 20] [--quick]``.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
 import os
 import pathlib
 import platform
+import subprocess
 import sys
 import tempfile
 import time
 
-CORE = int(os.environ.get("BENCH_CORE", sorted(os.sched_getaffinity(0))[0]))
-os.sched_setaffinity(0, {CORE})
+ALL_CORES = sorted(os.sched_getaffinity(0))
+if os.environ.get("BENCH_CORE") == "all":  # the batch part: the cores the parent was started with
+    ALL_CORES = sorted(int(c) for c in os.environ["BENCH_CORES"].split(","))
+    os.sched_setaffinity(0, ALL_CORES)
+    CORE = None
+else:
+    CORE = int(os.environ.get("BENCH_CORE", ALL_CORES[0]))
+    os.sched_setaffinity(0, {CORE})
 os.environ.setdefault("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1")
 
 import jax  # noqa: E402
@@ -50,12 +58,18 @@ from jamjax.observables import batched_observables  # noqa: E402
 
 MAX_IT = 2_000_000
 LMP_FIRE = dict(timestep=0.1, tmax=4.0, dmax=0.1)
+# the jamjax engines compared (Minimizer keyword arguments)
+ENGINES = {
+    "jax": dict(engine="jax"),
+    "numba": dict(engine="numba"),
+    "numba-fire2": dict(engine="numba", variant="fire2"),
+}
 
 
-def make_minimizer(radii, f_tol, mode="cell-list"):
+def make_minimizer(radii, f_tol, mode="cell-list", **engine):
     """A jamjax minimiser whose neighbour builds are timed (``bt[0]`` accumulates seconds)."""
     nm = NeighborManager(radii, mode=mode)
-    mz = Minimizer(radii, f_tol, MAX_IT, nm)
+    mz = Minimizer(radii, f_tol, MAX_IT, nm, **engine)
     bt = [0.0]
     orig_build = nm.build
 
@@ -73,18 +87,19 @@ def make_minimizer(radii, f_tol, mode="cell-list"):
 def aqs_step(mz, nm, bt, x, L, g, dg, k, label="jamjax"):
     """One jamjax AQS step (B = 1); the wall time covers affine step + minimisation."""
     b0, bt0, r0 = nm.stats.builds, bt[0], nm.stats.reallocations
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     s = to_fractional(x, L, g)
     g = g + dg
     x = to_cartesian(s, L, g)
     res = mz.minimize(x, [L], [g])
     jax.block_until_ready(res.x)
-    wall = time.perf_counter() - t
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     x = res.x
     r = {
         "step": k + 1,
         "tilt": g,
         "wall_s": wall,
+        "cpu_s": cpu,
         "iterations": int(res.iterations[0]),
         "converged": bool(res.converged[0]),
         "builds": nm.stats.builds - b0,
@@ -150,10 +165,10 @@ def observe(x, radii, side, tilt, idx):
     return {k: float(np.asarray(v)[0]) for k, v in o.items()}
 
 
-def per_iteration(pk, dg, mode, iterations):
+def per_iteration(pk, dg, mode, iterations, engine="jax"):
     """Seconds per FIRE iteration (after compiling), from a capped minimisation of the first step."""
     nm = NeighborManager(pk.radii, mode=mode)
-    mz = Minimizer(pk.radii, 1e-12, iterations, nm)
+    mz = Minimizer(pk.radii, 1e-12, iterations, nm, engine=engine)
     L = pk.side
     g = pk.tilt + dg
     x = to_cartesian(jnp.asarray(pk.positions)[None], L, g)
@@ -166,6 +181,7 @@ def per_iteration(pk, dg, mode, iterations):
     it = int(res.iterations[0])
     return {
         "mode": mode,
+        "engine": engine,
         "iterations": it,
         "wall_s": wall,
         "s_per_iteration": wall / it,
@@ -212,10 +228,10 @@ class LammpsAQS:
     def step(self, dg, k):
         lmp = self.lmp
         t0 = int(lmp.extract_global("ntimestep"))
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         lmp.command(f"change_box all xy delta {dg * self.side!r} remap units box")
         lmp.command(f"minimize 0.0 {self.f_tol!r} {MAX_IT} {MAX_IT}")
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         it = int(lmp.extract_global("ntimestep")) - t0
         self.tilt += dg
         st = lammps_state(lmp, self.n)
@@ -223,6 +239,7 @@ class LammpsAQS:
             "step": k + 1,
             "tilt": self.tilt,
             "wall_s": wall,
+            "cpu_s": cpu,
             "iterations": it,
             "converged": st["max_force"] < self.f_tol,
             **st,
@@ -256,8 +273,17 @@ def force_profile(pk, minimizer, repeats=500):
     jax.block_until_ready(loop(x))
     wall = time.perf_counter() - t
     n_pairs = int(soft_disks.count_contacts(soft_disks.contacts(x, r, box, idx, 0.0), idx))
+    from jamjax import fire_kernel
+
+    xb, ib, bb, rn = np.asarray(x)[None], np.asarray(idx)[None], np.asarray(box)[None], np.asarray(r)
+    fire_kernel.forces(xb, ib, bb, rn)
+    t = time.perf_counter()
+    for _ in range(repeats):
+        fire_kernel.forces(xb, ib, bb, rn)
+    wall_nb = time.perf_counter() - t
     return {
         "force_eval_s": wall / repeats,
+        "numba_force_eval_s_incl_call": wall_nb / repeats,
         "half_list_capacity_P": int(idx.shape[1]),
         "candidate_pairs": int(np.sum(np.asarray(idx[0]) < x.shape[0])),
         "overlapping_pairs": n_pairs,
@@ -266,6 +292,184 @@ def force_profile(pk, minimizer, repeats=500):
 
 def rel_diff(a, b):
     return float(abs(a - b) / max(abs(b), 1e-300))
+
+
+def summarize(rows, ref):
+    """Per-engine summary against the LAMMPS rows ``ref`` (same steps)."""
+    wall = float(np.mean([r["wall_s"] for r in rows]))
+    l_wall = float(np.mean([r["wall_s"] for r in ref]))
+    cpu = float(np.mean([r["cpu_s"] for r in rows]))
+    l_cpu = float(np.mean([r["cpu_s"] for r in ref]))
+    keys = ("energy_per_particle", "pressure", "shear_stress")
+    comparison = [{k: rel_diff(rj[k], rl[k]) for k in keys} for rj, rl in zip(rows, ref)]
+    # the codes follow the same branch of minima until a plastic event that each minimiser's
+    # dynamics resolves into a different minimum; after that the states are different samples
+    same = 0
+    while same < len(comparison) and comparison[same]["energy_per_particle"] < 1e-9:
+        same += 1
+    its = sum(r["iterations"] for r in rows)
+    out = {
+        "s_per_step": wall,
+        "cpu_s_per_step": cpu,
+        "over_lammps": wall / l_wall,
+        "cpu_over_lammps": cpu / l_cpu,
+        "iterations_per_step": float(np.mean([r["iterations"] for r in rows])),
+        "s_per_iteration": sum(r["wall_s"] for r in rows) / max(its, 1),
+        "all_converged": bool(all(r["converged"] for r in rows)),
+        "steps_on_same_branch_as_lammps": same,
+        "max_rel_diff_on_same_branch": {k: max((c[k] for c in comparison[:same]), default=None) for k in keys},
+        "max_rel_diff_all_steps": {k: max(c[k] for c in comparison) for k in keys},
+    }
+    if "builds" in rows[0]:
+        out["neighbor_builds_per_step"] = float(np.mean([r["builds"] for r in rows]))
+        out["neighbor_build_fraction"] = sum(r["build_s"] for r in rows) / sum(r["wall_s"] for r in rows)
+        out["reallocations_in_timed_steps"] = int(sum(r["reallocations"] for r in rows))
+        out["energy_drops_at_steps"] = [
+            r["step"] for r, prev in zip(rows[1:], rows) if r["energy_per_particle"] < prev["energy_per_particle"]
+        ]
+    return out
+
+
+def print_table(summary, lammps):
+    print(f"{'':14s} {'s/step':>8s} {'cpu s/step':>10s} {'it/step':>8s} {'us/it':>7s} {'/LAMMPS':>8s} {'branch':>6s}")
+    for name, r in summary.items():
+        print(
+            f"{name:14s} {r['s_per_step']:8.4f} {r['cpu_s_per_step']:10.4f} {r['iterations_per_step']:8.0f} "
+            f"{r['s_per_iteration'] * 1e6:7.1f} {r['over_lammps']:8.3f} {r['steps_on_same_branch_as_lammps']:6d}"
+        )
+    print(
+        f"{'LAMMPS':14s} {lammps['s_per_step']:8.4f} {lammps['cpu_s_per_step']:10.4f} "
+        f"{lammps['iterations_per_step']:8.0f} {lammps['s_per_iteration'] * 1e6:7.1f} {1.0:8.3f}"
+    )
+
+
+def lammps_summary(rows):
+    return {
+        "s_per_step": float(np.mean([r["wall_s"] for r in rows])),
+        "cpu_s_per_step": float(np.mean([r["cpu_s"] for r in rows])),
+        "iterations_per_step": float(np.mean([r["iterations"] for r in rows])),
+        "s_per_iteration": sum(r["wall_s"] for r in rows) / max(sum(r["iterations"] for r in rows), 1),
+        "all_converged": bool(all(r["converged"] for r in rows)),
+    }
+
+
+# -- batch of B samples: jamjax (numba, B samples in one call, all cores) against B LAMMPS runs ------------
+
+
+def _lammps_worker(data_file, pk_n, side, tilt, f_tol, steps, dg, workdir):
+    """One LAMMPS AQS run in its own process: per-step rows."""
+    from jamjax import lammps_decks
+
+    lmp = lammps_decks.load_lammps()(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
+    for line in lammps_io.harmonic_deck(data_file, np.load(pathlib.Path(workdir) / "radii.npy"), **LMP_FIRE):
+        lmp.command(line)
+    lmp.command("run 0")
+    rows = []
+    t0 = time.perf_counter()
+    for k in range(steps):
+        n0 = int(lmp.extract_global("ntimestep"))
+        t, c = time.perf_counter(), time.process_time()
+        lmp.command(f"change_box all xy delta {dg * side!r} remap units box")
+        lmp.command(f"minimize 0.0 {f_tol!r} {MAX_IT} {MAX_IT}")
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        tilt += dg
+        st = lammps_state(lmp, pk_n)
+        it = int(lmp.extract_global("ntimestep")) - n0
+        rows.append(
+            {"step": k + 1, "wall_s": wall, "cpu_s": cpu, "iterations": it, "converged": st["max_force"] < f_tol, **st}
+        )
+    total = time.perf_counter() - t0
+    lmp.close()
+    return {"rows": rows, "steps_wall_s": total}
+
+
+def batch_part(a):
+    """B samples (seeds seed..seed+B-1): prepared with the numba engine, then timed (this process is not pinned)."""
+    import multiprocessing
+
+    B = a.batch
+    ps = [packing.random_packing(a.n, a.phi, seed=a.seed + b) for b in range(B)]
+    radii, side = ps[0].radii, ps[0].side
+    mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES["numba"])
+    x = jnp.stack([jnp.asarray(p.cartesian()) for p in ps])
+    sides = np.full(B, side)
+    t = time.perf_counter()
+    res = mz.minimize(x, sides, np.zeros(B))
+    print(f"batch: quench of {B} samples {time.perf_counter() - t:.1f} s, iterations {res.iterations}", flush=True)
+    g = 0.0
+    x = res.x
+    for k in range(a.preshear):
+        s = to_fractional(x, side, g)
+        g = g + a.dg
+        x = mz.minimize(to_cartesian(s, side, g), sides, np.full(B, g)).x
+    # timed: jamjax, B samples in one call (numba threads over the samples)
+    rows = []
+    x0, g0 = x, g
+    for k in range(a.steps):
+        t, c = time.perf_counter(), time.process_time()
+        s = to_fractional(x, side, g)
+        g = g + a.dg
+        res = mz.minimize(to_cartesian(s, side, g), sides, np.full(B, g))
+        x = res.x
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        obs = batched_observables(x, mz.radii, box_matrix(jnp.asarray(sides), jnp.full(B, g)), res.idx, 1e-11)
+        rows.append(
+            {
+                "step": k + 1,
+                "wall_s": wall,
+                "cpu_s": cpu,
+                "iterations": res.iterations.tolist(),
+                "converged": bool(res.converged.all()),
+                "energy_per_particle": np.asarray(obs["energy_per_particle"]).tolist(),
+            }
+        )
+        print(f"  jamjax batch step {k + 1}: {wall:.3f} s, it {res.iterations.tolist()}", flush=True)
+    j_total = sum(r["wall_s"] for r in rows)
+    # LAMMPS: the same B starts, one run per sample, as many at a time as there are cores
+    with tempfile.TemporaryDirectory() as d:
+        np.save(pathlib.Path(d) / "radii.npy", np.asarray(radii))
+        files = []
+        for b in range(B):
+            pk = packing.Packing.from_cartesian(radii, side, np.asarray(x0[b]), tilt=g0, strain=g0)
+            f = pathlib.Path(d) / f"start{b}.data"
+            lammps_io.write_data(f, pk)
+            files.append(f)
+        ctx = multiprocessing.get_context("spawn")
+        t = time.perf_counter()
+        with concurrent.futures.ProcessPoolExecutor(len(ALL_CORES), mp_context=ctx) as pool:
+            futs = [pool.submit(_lammps_worker, str(f), a.n, side, g0, a.ftol, a.steps, a.dg, d) for f in files]
+            lres = [fu.result() for fu in futs]
+        l_makespan = time.perf_counter() - t
+    # LAMMPS' batch time: the runs' timed steps packed onto the cores (what running them two at a time costs,
+    # without process start-up and deck reading)
+    l_busy = sum(r["steps_wall_s"] for r in lres) / len(ALL_CORES)
+    same = []
+    for b in range(B):
+        n = 0
+        while (
+            n < a.steps
+            and rel_diff(rows[n]["energy_per_particle"][b], lres[b]["rows"][n]["energy_per_particle"]) < 1e-9
+        ):
+            n += 1
+        same.append(n)
+    summary = {
+        "samples": B,
+        "cores": len(ALL_CORES),
+        "numba_threads": int(__import__("numba").get_num_threads()),
+        "jamjax_numba_s_per_step": j_total / a.steps,
+        "jamjax_numba_cpu_s_per_step": float(np.mean([r["cpu_s"] for r in rows])),
+        "jamjax_iterations_per_step_per_sample": float(np.mean([np.mean(r["iterations"]) for r in rows])),
+        "lammps_s_per_step": l_busy / a.steps,
+        "lammps_cpu_s_per_step": sum(sum(r["cpu_s"] for r in lr["rows"]) for lr in lres) / a.steps,
+        "lammps_makespan_incl_startup_s": l_makespan,
+        "lammps_iterations_per_step_per_sample": float(np.mean([r["iterations"] for lr in lres for r in lr["rows"]])),
+        "over_lammps": (j_total / a.steps) / (l_busy / a.steps),
+        "all_converged": bool(all(r["converged"] for r in rows))
+        and all(r["converged"] for lr in lres for r in lr["rows"]),
+        "steps_on_same_branch_per_sample": same,
+    }
+    print(json.dumps(summary, indent=2), flush=True)
+    return {"summary": summary, "jamjax": rows, "lammps": [lr["rows"] for lr in lres]}
 
 
 def main():
@@ -277,10 +481,18 @@ def main():
     ap.add_argument("--dg", type=float, default=1e-3)
     ap.add_argument("--ftol", type=float, default=1e-12)
     ap.add_argument("--preshear", type=int, default=10, help="jamjax AQS steps before the data file is written")
-    ap.add_argument("--quick", action="store_true", help="N = 256, 3 steps, results not written")
+    ap.add_argument("--engines", default=",".join(ENGINES), help="jamjax engines to time, comma separated")
+    ap.add_argument("--batch", type=int, default=4, help="samples of the batch row (0: no batch row)")
+    ap.add_argument("--batch-part", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=None, help="results file (default benchmarks/results/aqs_lammps.json)")
+    ap.add_argument("--quick", action="store_true", help="N = 256, 5 steps, results not written")
     a = ap.parse_args()
     if a.quick:
         a.n, a.steps, a.preshear = 256, 5, 10
+    if a.batch_part:  # run by main() in a fresh, unpinned process
+        print("BATCH_JSON " + json.dumps(batch_part(a)), flush=True)
+        return
+    engines = a.engines.split(",")
     print(f"preparing N={a.n} phi={a.phi}", flush=True)
     t = time.perf_counter()
     pk, prep, mini = prepare(a.n, a.phi, a.seed, a.ftol, a.preshear, a.dg)
@@ -291,75 +503,70 @@ def main():
         f"({time.perf_counter() - t:.1f} s incl. compile)",
         flush=True,
     )
-    # the same steps, interleaved (jamjax step k, then LAMMPS step k), so that load from other
-    # processes on the shared machine hits both codes alike
-    mz, nm, bt = mini
-    x = jnp.asarray(pk.cartesian())[None]
-    res = mz.minimize(x, [pk.side], [pk.tilt])  # already relaxed (0 iterations expected)
-    jax.block_until_ready(res.x)
-    warm_it = int(res.iterations[0])
-    x, g = res.x, pk.tilt
-    js, ls = [], []
+    # one minimiser per engine, each warmed up (compiled) on the relaxed state (0 iterations expected)
+    runs = {}
+    for e in engines:
+        mz, nm, bt = mini if e == "jax" else make_minimizer(pk.radii, a.ftol, **ENGINES[e])
+        x = jnp.asarray(pk.cartesian())[None]
+        t = time.perf_counter()
+        res = mz.minimize(x, [pk.side], [pk.tilt])
+        jax.block_until_ready(res.x)
+        runs[e] = {
+            "mz": (mz, nm, bt),
+            "x": res.x,
+            "g": pk.tilt,
+            "rows": [],
+            "warm_up_s": time.perf_counter() - t,
+            "restart_iterations": int(res.iterations[0]),
+        }
+    # the same steps, interleaved (each engine's step k, then LAMMPS step k), so that load from
+    # other processes on the shared machine hits all codes alike
+    ls = []
     with tempfile.TemporaryDirectory() as d:
         lmp = LammpsAQS(pk, a.ftol, d)
         for k in range(a.steps):
-            r, x, g = aqs_step(mz, nm, bt, x, pk.side, g, a.dg, k)
-            js.append(r)
+            for e, run in runs.items():
+                r, run["x"], run["g"] = aqs_step(*run["mz"], run["x"], pk.side, run["g"], a.dg, k, label=e)
+                run["rows"].append(r)
             ls.append(lmp.step(a.dg, k))
         lmp.close()
-    jj = {"mode": nm.mode, "restart_iterations": warm_it, "steps": js}
-    lm = {"version": lmp.version, "start": lmp.start, "fire": LMP_FIRE, "steps": ls}
     print("profile: force evaluation; per-iteration cost, all-pairs vs cell-list", flush=True)
     prof = force_profile(pk, mini)
     print(f"  {prof}", flush=True)
     per_it = [per_iteration(pk, a.dg, "cell-list", 2000), per_iteration(pk, a.dg, "all-pairs", 100)]
+    per_it.append(per_iteration(pk, a.dg, "cell-list", 2000, engine="numba"))
     for r in per_it:
-        print(f"  {r['mode']}: {r['s_per_iteration'] * 1e3:.3f} ms/iteration ({r['iterations']} it)", flush=True)
+        print(f"  {r['engine']} {r['mode']}: {r['s_per_iteration'] * 1e6:.1f} us/iteration ({r['iterations']} it)")
 
-    js, ls = jj["steps"], lm["steps"]
-    j_wall = float(np.mean([r["wall_s"] for r in js]))
-    l_wall = float(np.mean([r["wall_s"] for r in ls]))
-    j_it = float(np.mean([r["iterations"] for r in js]))
-    l_it = float(np.mean([r["iterations"] for r in ls]))
-    comparison = []
-    for rj, rl in zip(js, ls):
-        comparison.append(
-            {
-                "step": rj["step"],
-                **{
-                    f"rel_diff_{k}": rel_diff(rj[k], rl[k]) for k in ("energy_per_particle", "pressure", "shear_stress")
-                },
-            }
+    summary = {e: summarize(run["rows"], ls) for e, run in runs.items()}
+    lsum = lammps_summary(ls)
+    if "jax" in runs:  # the numba engines against the JAX one, same steps
+        for e in runs:
+            if e != "jax":
+                d = [
+                    rel_diff(rn["energy_per_particle"], rj["energy_per_particle"])
+                    for rn, rj in zip(runs[e]["rows"], runs["jax"]["rows"])
+                ]
+                summary[e]["max_rel_diff_energy_vs_jax_first_3_steps"] = max(d[:3])
+    batch = None
+    if a.batch > 0:
+        cmd = [sys.executable, __file__, "--batch-part", "--n", str(a.n), "--phi", str(a.phi), "--seed", str(a.seed)]
+        cmd += ["--steps", str(a.steps), "--dg", str(a.dg), "--ftol", str(a.ftol), "--preshear", str(a.preshear)]
+        cmd += ["--batch", str(a.batch)]
+        env = {**os.environ, "BENCH_CORE": "all", "BENCH_CORES": ",".join(map(str, ALL_CORES))}
+        env.pop("XLA_FLAGS", None)
+        print(f"batch of {a.batch}: {' '.join(cmd)}", flush=True)
+        out = subprocess.run(cmd, env=env, capture_output=True, text=True)
+        print(out.stdout[-3000:], out.stderr[-3000:] if out.returncode else "", flush=True)
+        line = [ln for ln in out.stdout.splitlines() if ln.startswith("BATCH_JSON ")]
+        batch = json.loads(line[-1][len("BATCH_JSON ") :]) if line else {"error": out.stderr[-2000:]}
+    print_table(summary, lsum)
+    if batch and "summary" in batch:
+        bs = batch["summary"]
+        print(
+            f"batch of {bs['samples']} on {bs['cores']} cores: jamjax-numba {bs['jamjax_numba_s_per_step']:.4f} s/step, "
+            f"LAMMPS {bs['lammps_s_per_step']:.4f} s/step, ratio {bs['over_lammps']:.3f}"
         )
-    keys = ("energy_per_particle", "pressure", "shear_stress")
-    maxdiff = {k: max(c[f"rel_diff_{k}"] for c in comparison) for k in keys}
-    # the codes follow the same branch of minima until a plastic event that each minimiser's
-    # dynamics resolves into a different minimum; after that the states are different samples
-    same = 0
-    while same < len(comparison) and comparison[same]["rel_diff_energy_per_particle"] < 1e-9:
-        same += 1
-    maxdiff_same = {k: max((c[f"rel_diff_{k}"] for c in comparison[:same]), default=None) for k in keys}
-    drops = [r["step"] for r, prev in zip(js[1:], js) if r["energy_per_particle"] < prev["energy_per_particle"]]
-    build_s = sum(r["build_s"] for r in js)
-    summary = {
-        "jamjax_s_per_step": j_wall,
-        "lammps_s_per_step": l_wall,
-        "jamjax_over_lammps": j_wall / l_wall,
-        "lammps_over_jamjax": l_wall / j_wall,
-        "jamjax_iterations_per_step": j_it,
-        "lammps_iterations_per_step": l_it,
-        "jamjax_s_per_iteration": sum(r["wall_s"] for r in js) / sum(r["iterations"] for r in js),
-        "lammps_s_per_iteration": sum(r["wall_s"] for r in ls) / max(sum(r["iterations"] for r in ls), 1),
-        "jamjax_neighbor_builds_per_step": float(np.mean([r["builds"] for r in js])),
-        "jamjax_neighbor_build_fraction": build_s / sum(r["wall_s"] for r in js),
-        "jamjax_compile_s": prep["compile_s"],
-        "jamjax_reallocations_in_timed_steps": int(sum(r["reallocations"] for r in js)),
-        "all_converged": bool(all(r["converged"] for r in js) and all(r["converged"] for r in ls)),
-        "steps_on_same_branch": same,
-        "max_rel_diff_on_same_branch": maxdiff_same,
-        "max_rel_diff_all_steps": maxdiff,
-        "jamjax_energy_drops_at_steps": drops,
-    }
     results = {
         "machine": platform.processor() or platform.machine(),
         "cores_used": 1,
@@ -372,20 +579,26 @@ def main():
         "dg": a.dg,
         "steps": a.steps,
         "f_tol": a.ftol,
-        "lammps_version": lm["version"],
-        "summary": summary,
+        "lammps_version": lmp.version,
+        "summary": {
+            "engines": summary,
+            "lammps": lsum,
+            "batch": batch["summary"] if batch and "summary" in batch else batch,
+        },
         "preparation": prep,
         "force_profile": prof,
         "per_iteration": per_it,
-        "jamjax": jj,
-        "lammps": lm,
-        "comparison": comparison,
+        "jamjax": {e: {k: v for k, v in run.items() if k not in ("mz", "x")} for e, run in runs.items()},
+        "lammps": {"version": lmp.version, "start": lmp.start, "fire": LMP_FIRE, "steps": ls},
+        "batch": batch,
     }
-    print(json.dumps(summary, indent=2))
+    for run in results["jamjax"].values():
+        run["g"] = float(run["g"])
+    print(json.dumps(results["summary"], indent=2, default=float))
     if not a.quick:
-        out = ROOT / "benchmarks" / "results" / "aqs_lammps.json"
+        out = pathlib.Path(a.out) if a.out else ROOT / "benchmarks" / "results" / "aqs_lammps.json"
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(results, indent=2) + "\n")
+        out.write_text(json.dumps(results, indent=2, default=float) + "\n")
         print(f"wrote {out}")
 
 

@@ -11,36 +11,72 @@ njit = numba.njit(cache=True, nogil=True)
 
 
 @njit
-def forces_one(x, pairs, side, tilt, radii, epsilon, out):
-    """out = F(x) on the half list ``pairs`` (2, P), padded with N (soft_disks.forces)."""
+def pair_table(pairs, radii):
+    """(nv, q, s2): the number of real pairs (the padding with N comes last), 1 / sigma and sigma^2 per pair."""
+    n = radii.shape[0]
+    P = pairs.shape[1]
+    nv = 0
+    while nv < P and pairs[0, nv] < n:
+        nv += 1
+    q = np.empty(nv)
+    s2 = np.empty(nv)
+    for p in range(nv):
+        sigma = radii[pairs[0, p]] + radii[pairs[1, p]]
+        q[p] = 1.0 / sigma
+        s2[p] = sigma * sigma
+    return nv, q, s2
+
+
+@njit
+def forces_one(x, pairs, nv, q, s2, side, tilt, epsilon, out):
+    """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
+    (soft_disks.forces: minimum image of the tilted cell, f_ab = (eps/s)(1 - r/s) r_hat_ab).
+
+    Per pair: 1 / sigma comes from the table ``q``; the first end's sum is kept in registers while
+    it stays the same particle (the list is sorted by it), which breaks the store-to-load chain.
+    """
     n = x.shape[0]
+    inv_side = 1.0 / side
     for i in range(n):
         out[i, 0] = 0.0
         out[i, 1] = 0.0
-    for p in range(pairs.shape[1]):
+    if nv == 0:
+        return
+    cur = pairs[0, 0]
+    acc0 = 0.0
+    acc1 = 0.0
+    xa0 = x[cur, 0]
+    xa1 = x[cur, 1]
+    for p in range(nv):
         a = pairs[0, p]
         b = pairs[1, p]
-        if a >= n:
-            continue
-        d0 = x[a, 0] - x[b, 0]
-        d1 = x[a, 1] - x[b, 1]
-        sy = d1 / side
-        sx = d0 / side - tilt * sy
+        if a != cur:
+            out[cur, 0] += acc0
+            out[cur, 1] += acc1
+            acc0 = 0.0
+            acc1 = 0.0
+            cur = a
+            xa0 = x[a, 0]
+            xa1 = x[a, 1]
+        sy = (xa1 - x[b, 1]) * inv_side
+        sx = (xa0 - x[b, 0]) * inv_side - tilt * sy
         sy = sy - np.rint(sy)
         sx = sx - np.rint(sx)
         dr0 = side * (sx + tilt * sy)
         dr1 = side * sy
-        sigma = radii[a] + radii[b]
         r2 = dr0 * dr0 + dr1 * dr1
-        if r2 < sigma * sigma:
+        if r2 < s2[p]:
+            qp = q[p]
             r = np.sqrt(r2)
-            mag = epsilon / sigma * (1.0 - r / sigma) / r
+            mag = epsilon * qp * (1.0 - r * qp) / r
             f0 = mag * dr0
             f1 = mag * dr1
-            out[a, 0] += f0
-            out[a, 1] += f1
+            acc0 += f0
+            acc1 += f1
             out[b, 0] -= f0
             out[b, 1] -= f1
+    out[cur, 0] += acc0
+    out[cur, 1] += acc1
 
 
 @njit
@@ -63,6 +99,7 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
+    nv, q, s2 = pair_table(pairs, radii)
     fmax2 = max_f2(f)
     while fmax2 >= f_tol_sq and it < max_iterations:
         h = 0.5 * (dt * dt)
@@ -89,11 +126,12 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
         for i in range(n):
             x[i, 0] = x[i, 0] + (dt * v[i, 0] + h * f[i, 0]) * scale
             x[i, 1] = x[i, 1] + (dt * v[i, 1] + h * f[i, 1]) * scale
-        forces_one(x, pairs, side, tilt, radii, epsilon, fn)
+        forces_one(x, pairs, nv, q, s2, side, tilt, epsilon, fn)
         hdt = 0.5 * dt
         power = 0.0
         vv = 0.0
         ff = 0.0
+        fmax2 = 0.0
         for i in range(n):
             v0 = v[i, 0] + hdt * (f[i, 0] + fn[i, 0])
             v1 = v[i, 1] + hdt * (f[i, 1] + fn[i, 1])
@@ -101,17 +139,21 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
             v[i, 1] = v1
             power += fn[i, 0] * v0 + fn[i, 1] * v1
             vv += v0 * v0 + v1 * v1
-            ff += fn[i, 0] * fn[i, 0] + fn[i, 1] * fn[i, 1]
-        fmax2 = max_f2(fn)
+            fi = fn[i, 0] * fn[i, 0] + fn[i, 1] * fn[i, 1]
+            ff += fi
+            if fi > fmax2:
+                fmax2 = fi
         if power > 0:
-            vnorm = np.sqrt(vv)
             fnorm = np.sqrt(ff)
             if not fnorm > 0:
                 fnorm = 1.0
             c = 1.0 - alpha
+            k = alpha * (np.sqrt(vv) / fnorm)
             for i in range(n):
-                v[i, 0] = c * v[i, 0] + alpha * fn[i, 0] * vnorm / fnorm
-                v[i, 1] = c * v[i, 1] + alpha * fn[i, 1] * vnorm / fnorm
+                v[i, 0] = c * v[i, 0] + k * fn[i, 0]
+                v[i, 1] = c * v[i, 1] + k * fn[i, 1]
+                f[i, 0] = fn[i, 0]
+                f[i, 1] = fn[i, 1]
             if n_pos > n_min:
                 dt = min(dt * f_inc, dt_max)
                 alpha = alpha * f_alpha
@@ -120,12 +162,11 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
             for i in range(n):
                 v[i, 0] = 0.0
                 v[i, 1] = 0.0
+                f[i, 0] = fn[i, 0]
+                f[i, 1] = fn[i, 1]
             dt = dt * f_dec
             alpha = alpha_start
             n_pos = 0
-        for i in range(n):
-            f[i, 0] = fn[i, 0]
-            f[i, 1] = fn[i, 1]
         it += 1
     st_f[0], st_f[1] = dt, alpha
     st_i[0], st_i[1], st_i[2] = n_pos, it, stale
@@ -147,6 +188,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
+    nv, q, s2 = pair_table(pairs, radii)
     fmax2 = max_f2(f)
     while fmax2 >= f_tol_sq and it < max_iterations:
         power = 0.0
@@ -208,7 +250,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
             x[i, 1] = x[i, 1] + (new_dt * w1 - back * v[i, 1]) * scale
             v[i, 0] = w0 * scale
             v[i, 1] = w1 * scale
-        forces_one(x, pairs, side, tilt, radii, epsilon, f)
+        forces_one(x, pairs, nv, q, s2, side, tilt, epsilon, f)
         fmax2 = max_f2(f)
         dt, alpha, n_pos = new_dt, new_alpha, new_pos
         it += 1
@@ -236,4 +278,5 @@ def forces_batch(x, pairs, boxes, radii, epsilon, out):
     for b in prange(x.shape[0]):
         side = boxes[b, 0, 0]
         tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
-        forces_one(x[b], pairs[b], side, tilt, radii, epsilon, out[b])
+        nv, q, s2 = pair_table(pairs[b], radii)
+        forces_one(x[b], pairs[b], nv, q, s2, side, tilt, epsilon, out[b])

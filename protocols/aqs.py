@@ -65,6 +65,15 @@ SCHEMA = {
         "neighbor": Field(str, "auto", choices=("auto", "all-pairs", "cell-list"), doc="pair search"),
         "skin": Field(float, 0.4, **_pos, doc="neighbour-list skin (cell-list mode)"),
         "minimizer": Field(str, "fire", choices=("fire", "lbfgs"), doc="FIRE or optax L-BFGS (jamjax.lbfgs)"),
+        "engine": Field(
+            str,
+            "jax",
+            choices=("jax", "numba"),
+            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, ~3x cheaper)",
+        ),
+        "fire_variant": Field(
+            str, "fire", choices=("fire", "fire2"), doc="fire (Bitzek 2006) or fire2 (FIRE 2.0; engine = numba only)"
+        ),
     },
     "protocol": {
         "dg": Field(float, 1e-3, **_pos, doc="strain step"),
@@ -130,6 +139,11 @@ def _check(cfg):
         raise InputError(
             f"mechanics.skin = {m['skin']:g}: FIRE moves a particle by at most 0.1 per step, which must "
             "stay below half the skin; use mechanics.skin > 0.2 (default 0.4)"
+        )
+    if m["fire_variant"] != "fire" and (m["engine"] != "numba" or m["minimizer"] != "fire"):
+        raise InputError(
+            f"mechanics.fire_variant = {m['fire_variant']!r} needs mechanics.minimizer = 'fire' and "
+            f"mechanics.engine = 'numba' (got {m['minimizer']!r}, {m['engine']!r})"
         )
     if m["contact_tol"] < 10 * m["f_tol"]:
         raise InputError(
@@ -261,7 +275,13 @@ class AQS(Protocol):
         _check_box(self.cfg, self.radii)
         self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"])
         self.minimizer = Minimizer(
-            self.radii, me["f_tol"], me["max_iterations"], self.neighbors, method=me["minimizer"]
+            self.radii,
+            me["f_tol"],
+            me["max_iterations"],
+            self.neighbors,
+            method=me["minimizer"],
+            engine=me["engine"],
+            variant=me["fire_variant"],
         )
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
         self.n_failed = np.zeros(self.B, int)
