@@ -87,8 +87,10 @@ def test_resume_after_a_kill_gives_bit_identical_results(tmp_path, monkeypatch):
             np.testing.assert_array_equal(a[name][:], b[name][:])
 
 
-def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch):
+@pytest.mark.parametrize("engine", ["jax", "numba"])
+def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch, engine):
     opts = [
+        f'mechanics.engine="{engine}"',
         "system.n=200",
         "system.samples=1",
         'mechanics.neighbor="cell-list"',
@@ -130,11 +132,17 @@ def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch):
         ("system.n=true", "system.n"),
         ("outputs.plot=1", "outputs.plot"),
         ('mechanics.neighbor="octree"', "mechanics.neighbor"),
+        ('mechanics.engine="cuda"', "mechanics.engine"),
     ],
 )
 def test_impossible_scene_values_are_refused_naming_the_key(override, key):
     with pytest.raises(jamjax.InputError, match=key.replace(".", r"\.")):
         scene.load("frictionless-aqs-small", [override])
+
+
+def test_fire2_needs_the_numba_engine(tmp_path):
+    with pytest.raises(jamjax.InputError, match=r"mechanics\.fire_variant"):
+        _run(tmp_path, ['mechanics.fire_variant="fire2"'])
 
 
 def test_unknown_section_and_scene_are_refused(tmp_path):
