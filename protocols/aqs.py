@@ -69,7 +69,7 @@ SCHEMA = {
             str,
             "jax",
             choices=("jax", "numba"),
-            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, ~3x cheaper)",
+            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, ~1.7x faster at N = 2000)",
         ),
         "fire_variant": Field(
             str, "fire", choices=("fire", "fire2"), doc="fire (Bitzek 2006) or fire2 (FIRE 2.0; engine = numba only)"
