@@ -67,9 +67,10 @@ SCHEMA = {
         "minimizer": Field(str, "fire", choices=("fire", "lbfgs"), doc="FIRE or optax L-BFGS (jamjax.lbfgs)"),
         "engine": Field(
             str,
-            "jax",
-            choices=("jax", "numba"),
-            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, ~1.7x faster at N = 2000)",
+            "auto",
+            choices=("auto", "jax", "numba"),
+            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, "
+            "~1.7x faster at N = 2000); auto = numba on a CPU",
         ),
         "fire_variant": Field(
             str, "fire", choices=("fire", "fire2"), doc="fire (Bitzek 2006) or fire2 (FIRE 2.0; engine = numba only)"
@@ -140,7 +141,7 @@ def _check(cfg):
             f"mechanics.skin = {m['skin']:g}: FIRE moves a particle by at most 0.1 per step, which must "
             "stay below half the skin; use mechanics.skin > 0.2 (default 0.4)"
         )
-    if m["fire_variant"] != "fire" and (m["engine"] != "numba" or m["minimizer"] != "fire"):
+    if m["fire_variant"] != "fire" and (fire_engine(m) != "numba" or m["minimizer"] != "fire"):
         raise InputError(
             f"mechanics.fire_variant = {m['fire_variant']!r} needs mechanics.minimizer = 'fire' and "
             f"mechanics.engine = 'numba' (got {m['minimizer']!r}, {m['engine']!r})"
@@ -150,6 +151,16 @@ def _check(cfg):
             f"mechanics.contact_tol = {m['contact_tol']:g} is within 10x of mechanics.f_tol = {m['f_tol']:g}: "
             "residual overlaps of unjammed states (~f_tol) would count as contacts; raise contact_tol or lower f_tol"
         )
+
+
+def fire_engine(mechanics) -> str:
+    """The FIRE engine of ``mechanics.engine``: ``auto`` is numba where JAX runs on the CPU."""
+    e = mechanics["engine"]
+    if e == "auto":
+        import jax
+
+        e = "numba" if jax.default_backend() == "cpu" else "jax"
+    return e
 
 
 def _check_box(cfg, radii) -> None:
@@ -280,7 +291,7 @@ class AQS(Protocol):
             me["max_iterations"],
             self.neighbors,
             method=me["minimizer"],
-            engine=me["engine"],
+            engine=fire_engine(me),
             variant=me["fire_variant"],
         )
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
@@ -425,6 +436,7 @@ class AQS(Protocol):
             first_jamming_strain=nan_none(self.first_jam),
             jammed_since_strain=nan_none(self.jam_strain),
             unconverged_minimisations_this_session=self.n_failed.tolist(),
+            engine=self.minimizer.engine,
             neighbor_mode=self.neighbors.mode,
             neighbor_builds=self.neighbors.stats.builds,
             neighbor_reallocations=self.neighbors.stats.reallocations,

@@ -142,7 +142,7 @@ def test_impossible_scene_values_are_refused_naming_the_key(override, key):
 
 def test_fire2_needs_the_numba_engine(tmp_path):
     with pytest.raises(jamjax.InputError, match=r"mechanics\.fire_variant"):
-        _run(tmp_path, ['mechanics.fire_variant="fire2"'])
+        _run(tmp_path, ['mechanics.fire_variant="fire2"', 'mechanics.engine="jax"'])
 
 
 def test_unknown_section_and_scene_are_refused(tmp_path):
