@@ -57,7 +57,7 @@ ENGINES = ("numba",) if "--no-jax" in sys.argv else ("jax", "numba")
 
 
 def start(n, seed=0):
-    p = packing.random_packing(n, 0.81, seed=seed)
+    p = packing.ordered(packing.random_packing(n, 0.81, seed=seed))  # as the DEM protocols start
     soft = dem.simulator(p.radii, p.side, dem.DEMParams(frictional=False))
     s = np.asarray(soft.run(dem.stack([soft.init(p.positions)]), 200).position[0])
     rng = np.random.default_rng(seed)

@@ -122,3 +122,33 @@ def random_packing(n: int, phi: float, seed: int = 0, ratio: float = SIZE_RATIO)
     side = box_side(radii, phi)
     rng = np.random.default_rng(seed)
     return Packing(radii, side, rng.random((radii.shape[0], 2)))
+
+
+SORT_MIN_N = 4096  # from this N on, random DEM starts are spatially ordered (see spatial_order)
+
+
+def spatial_order(positions, radii) -> np.ndarray:
+    """A permutation (N,) that puts the particles of each radius in Morton (Z-curve) order of
+    their fractional ``positions`` (N, 2) in [0, 1), keeping every radius at its index
+    (``radii[order] == radii``): neighbours in space become neighbours in memory, so the DEM's
+    partner reads stay in cache at large N (as LAMMPS ``atom_modify sort``)."""
+    s = np.mod(np.asarray(positions, np.float64), 1.0)
+    r = np.asarray(radii)
+    bits = max(1, int(np.ceil(np.log2(max(2.0, np.sqrt(len(r)))))))  # about one cell per particle
+    c = np.minimum((s * (1 << bits)).astype(np.int64), (1 << bits) - 1)
+    code = np.zeros(len(r), np.int64)
+    for b in range(bits):
+        code |= ((c[:, 0] >> b) & 1) << (2 * b) | ((c[:, 1] >> b) & 1) << (2 * b + 1)
+    order = np.arange(len(r))
+    for value in np.unique(r):
+        idx = np.flatnonzero(r == value)
+        order[idx] = idx[np.argsort(code[idx], kind="stable")]
+    return order
+
+
+def ordered(p: Packing, min_n: int = SORT_MIN_N) -> Packing:
+    """``p`` with its particles in :func:`spatial_order` when N >= ``min_n`` (else ``p``)."""
+    if p.n < min_n:
+        return p
+    o = spatial_order(p.positions, p.radii)
+    return dataclasses.replace(p, positions=p.positions[o])

@@ -117,7 +117,7 @@ def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=No
         )
         return sim, dem.stack([st] * samples)
     n, phi, seed = cfg["system"]["n"], cfg["system"]["phi"], cfg["system"]["seed"]
-    packs = [packing.random_packing(n, phi, seed=seed + s) for s in range(samples)]
+    packs = [packing.ordered(packing.random_packing(n, phi, seed=seed + s)) for s in range(samples)]
     radii, side = packs[0].radii, packs[0].side
     sim = dem.simulator(
         radii, side, params, capacity=capacity, cell_capacity=cell_capacity, pair_capacity=pair_capacity, **eng

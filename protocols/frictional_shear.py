@@ -194,11 +194,11 @@ class FrictionalShear(Protocol):
             return dem_run.initial_states(self.scene, self.params, **capacities)
         from jamjax.minimize import Minimizer
         from jamjax.neighbors import NeighborManager
-        from jamjax.packing import random_packing
+        from jamjax.packing import ordered, random_packing
         from protocols.prepare import relax
 
         sy = self.cfg["system"]
-        packs = [random_packing(sy["n"], sy["phi"], seed=sy["seed"] + b) for b in range(sy["samples"])]
+        packs = [ordered(random_packing(sy["n"], sy["phi"], seed=sy["seed"] + b)) for b in range(sy["samples"])]
         radii, side = packs[0].radii, packs[0].side
         minimizer = Minimizer(radii, pr["f_tol"], pr["max_iterations"], NeighborManager(radii))
         b = len(packs)
