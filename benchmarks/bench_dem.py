@@ -13,8 +13,9 @@ loaded machine disturbs least). Whole machine: 8 samples of N = 2000 on C = all 
 C threads over the samples; jax: C JAX CPU devices, ``sim.run`` splits the batch) against C
 serial LAMMPS processes at once, one per core. Scan: the numba engine's cost per particle-step
 from N = 256 to 65536 (one core, settling). Writes ``benchmarks/results/dem_throughput.json``.
-Usage: ``python benchmarks/bench_dem.py [--quick] [--no-jax]`` (``--no-jax``: skip the jax
-engine's rows, whose compiles take minutes at large N).
+Usage: ``python benchmarks/bench_dem.py [--quick] [--no-jax] [--machine-only]`` (``--no-jax``:
+skip the jax engine's rows, whose compiles take minutes at large N; ``--machine-only``: the
+whole-machine comparison alone, written to ``benchmarks/results/dem_machine.json``).
 """
 
 from __future__ import annotations
@@ -53,11 +54,13 @@ PARAMS = dict(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=1.0, eta=3.0)
 GAMMA_DOT = 1e-3  # shear rate of the sheared case (affine steps of GAMMA_DOT dt CYCLE every CYCLE steps)
 CYCLE = 100
 REPEAT = 2
+MACHINE_STEPS = 4000  # time steps of the whole-machine runs (LAMMPS ~1 s each: long enough to overlap)
 ENGINES = ("numba",) if "--no-jax" in sys.argv else ("jax", "numba")
 
 
-def start(n, seed=0):
-    p = packing.ordered(packing.random_packing(n, 0.81, seed=seed))  # as the DEM protocols start
+def start(n, seed=0, ordered=True):
+    p = packing.random_packing(n, 0.81, seed=seed)
+    p = packing.ordered(p) if ordered else p  # ordered: as the DEM protocols start
     soft = dem.simulator(p.radii, p.side, dem.DEMParams(frictional=False))
     s = np.asarray(soft.run(dem.stack([soft.init(p.positions)]), 200).position[0])
     rng = np.random.default_rng(seed)
@@ -178,7 +181,7 @@ def machine_worker(quick):
     """Whole machine: 8 samples of N = 2000 on C cores in this process (numba: C threads over
     the samples; jax: C devices, one per core)."""
     engine = sys.argv[sys.argv.index("--engine") + 1]
-    steps = 100 if quick else 1000
+    steps = 100 if quick else MACHINE_STEPS
     pk, v, w = start(2000)
     sim, fn = jamjax_runner(pk, v, w, 8, steps, False, engine)
     times = [clocks(fn) for _ in range(1 if quick else REPEAT)]
@@ -219,7 +222,7 @@ def scan_worker(quick):
 
 def lammps_worker(quick):
     """One serial LAMMPS process (pinned by the driver) running N = 2000 for the machine test."""
-    steps = 100 if quick else 1000
+    steps = 100 if quick else MACHINE_STEPS
     pk, v, w = start(2000)
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS))
     fn = lammps_runner(pk, v, w, steps, sim.dt, False)
@@ -283,6 +286,12 @@ def main():
         "command": " ".join(["python"] + sys.argv),
         "load_average_start": os.getloadavg(),
     }
+    if "--machine-only" in sys.argv:  # the whole-machine comparison alone, into dem_machine.json
+        results["whole_machine"] = machine(quick)
+        if not quick:
+            (ROOT / "benchmarks" / "results" / "dem_machine.json").write_text(json.dumps(results, indent=2) + "\n")
+        print(json.dumps(results, indent=2))
+        return
     cpu0 = {sorted(os.sched_getaffinity(0))[0]}
     res = _run_json(["--worker", "core"] + sys.argv[1:], cpu0).communicate()[0]
     results["one_core"] = json.loads(res.strip().splitlines()[-1])

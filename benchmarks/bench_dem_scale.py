@@ -2,7 +2,8 @@
 
 For each N from 256 to 262,144 a fresh process pinned to one core (``NUMBA_NUM_THREADS=1``)
 prepares the start of ``bench_dem.py`` (random disks at phi = 0.81 relaxed by 200 frictionless
-steps, small random velocities and spins), warms the engine up, then times two run lengths
+steps, small random velocities and spins; in the spatial order the DEM protocols use from
+N = 4096 on, and, for comparison, in random order), warms the engine up, then times two run lengths
 m1 < m2 and reports the CPU-time difference per particle-step, so that the fixed costs of a
 call (state conversion, the first rebuild) drop out. Memory: the bytes of the DEM state per
 particle and the peak resident set of the process. Writes
@@ -23,9 +24,10 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 RES = ROOT / "benchmarks" / "results"
 SIZES = (256, 1024, 4096, 16384, 65536, 262144)
+SORT_MIN_N = 4096  # jamjax.packing.SORT_MIN_N: from here on the protocols' random starts are ordered
 
 
-def child(n: int) -> dict:
+def child(n: int, order: str = "ordered") -> dict:
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     sys.path.insert(0, str(ROOT))
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -35,7 +37,7 @@ def child(n: int) -> dict:
 
     from jamjax import dem
 
-    pk, v, w = start(n)
+    pk, v, w = start(n, ordered=order == "ordered")
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
     st = dem.stack([sim.init(pk.positions, velocity=v, omega=w)])
     st = jax.block_until_ready(sim.run(st, 100, chunk=100))  # compile, grow capacities
@@ -51,6 +53,7 @@ def child(n: int) -> dict:
     state_bytes = sum(np.asarray(a).nbytes for a in jax.tree_util.tree_leaves(st))
     return dict(
         n=n,
+        order=order,
         steps=[m1, m2],
         cpu_s=[t[m1], t[m2]],
         ns_per_particle_step=1e9 * (t[m2] - t[m1]) / ((m2 - m1) * n),
@@ -64,27 +67,36 @@ def child(n: int) -> dict:
 def main():
     max_n = int(sys.argv[sys.argv.index("--max-n") + 1]) if "--max-n" in sys.argv else SIZES[-1]
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
-    rows = []
+    rows, unordered = [], []
     for n in (s for s in SIZES if s <= max_n):
-        out = subprocess.run(
-            [sys.executable, __file__, "--child", str(n)], env=env, capture_output=True, text=True, check=True
-        )
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        r = rows[-1]
-        print(
-            f"N = {n:7d}: {r['ns_per_particle_step']:6.1f} ns per particle-step (CPU, differenced; "
-            f"{r['ns_per_particle_step_one_call']:.1f} in one call of {r['steps'][1]} steps), "
-            f"state {r['state_bytes_per_particle']:.0f} B per particle, peak RSS {r['peak_rss_mb']:.0f} MB"
-        )
+        for order in ("ordered", "random") if n >= SORT_MIN_N else ("ordered",):
+            out = subprocess.run(
+                [sys.executable, __file__, "--child", str(n), order],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            (rows if order == "ordered" else unordered).append(r)
+            print(
+                f"N = {n:7d} {order:8s}: {r['ns_per_particle_step']:6.1f} ns per particle-step (CPU, differenced; "
+                f"{r['ns_per_particle_step_one_call']:.1f} in one call of {r['steps'][1]} steps), "
+                f"state {r['state_bytes_per_particle']:.0f} B per particle, peak RSS {r['peak_rss_mb']:.0f} MB"
+            )
     low = min(r["ns_per_particle_step"] for r in rows)
     res = dict(
         engine="numba",
         one_core=True,
         load_average=os.getloadavg(),
         rows=rows,
+        random_order_rows=unordered,
         max_over_min=max(r["ns_per_particle_step"] for r in rows) / low,
+        max_over_min_to_65536=max(r["ns_per_particle_step"] for r in rows if r["n"] <= 65536) / low,
     )
-    print(f"max / min cost per particle-step: {res['max_over_min']:.2f}")
+    print(
+        f"max / min cost per particle-step: {res['max_over_min']:.2f} (N <= 65536: {res['max_over_min_to_65536']:.2f})"
+    )
     RES.mkdir(parents=True, exist_ok=True)
     (RES / "dem_scale.json").write_text(json.dumps(res, indent=1))
     import matplotlib
@@ -94,7 +106,14 @@ def main():
 
     ns = [r["n"] for r in rows]
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.semilogx(ns, [r["ns_per_particle_step"] for r in rows], "o-", label="numba engine, one core")
+    ax.semilogx(ns, [r["ns_per_particle_step"] for r in rows], "o-", label="numba, the protocols' start")
+    if unordered:
+        ax.semilogx(
+            [r["n"] for r in unordered],
+            [r["ns_per_particle_step"] for r in unordered],
+            "s--",
+            label="numba, random particle order",
+        )
     ax.axhline(1.5 * low, color="k", ls="--", lw=0.8, label="1.5 x minimum")
     ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="DEM cost against N (phi = 0.81, mu = 1)")
     ax.set_ylim(0, None)
@@ -106,6 +125,7 @@ def main():
 
 if __name__ == "__main__":
     if "--child" in sys.argv:
-        print(json.dumps(child(int(sys.argv[sys.argv.index("--child") + 1]))))
+        i = sys.argv.index("--child")
+        print(json.dumps(child(int(sys.argv[i + 1]), *sys.argv[i + 2 : i + 3])))
     else:
         main()
