@@ -38,6 +38,8 @@ PLAN = [
     ("frictional-rate-small", "frictional"),
     ("frictional-quasistatic-small", "ke_tol"),
     ("frictional-quasistatic-small", "max_relax_steps"),
+    ("frictional-rate-small", "engine"),
+    ("frictionless-aqs-small", "aqs_engine"),
     ("frictional-quasistatic-small", "qs_dg"),
     ("frictional-quasistatic-small", "check_every"),
 ]
@@ -56,6 +58,11 @@ TOL = {
 }
 
 SECTION = {  # hand-written reading of each table: what to use, per bundled scene
+    "engine": "The DEM engine: the numba kernels run the reference's physics (errors at round-off, the events "
+    "exact) at a lower cost per DEM step (compare work per dynamics second); `mechanics.engine = auto` picks "
+    "them on a CPU.",
+    "aqs_engine": "The FIRE engine: the numba kernel takes the reference's FIRE iterations to round-off (the work "
+    "column) at a lower cost per iteration; `mechanics.engine = auto` picks it on a CPU.",
     "f_tol": "Reading (run of this commit): f_tol = 1e-12 with contact_tol = 1e-11 (the bundled defaults of "
     "frictionless-aqs-small and -paper) is the loosest row that matches the reference in every "
     "observable and event. At 1e-8 the stresses still agree to 3e-5 and the events to the step, but "

@@ -198,6 +198,20 @@ KNOBS = {
     "rigidity": Knob(
         "aqs", "AQS (2,2) pebble game of every step on or off", ["true", "false"], "true", "outputs.rigidity"
     ),
+    "engine": Knob(
+        "finite-rate",
+        "DEM engine: the jitted JAX step (the reference) or the numba kernels (the same arithmetic to round-off)",
+        ["numba"],
+        "jax",
+        "engine",
+    ),
+    "aqs_engine": Knob(
+        "aqs",
+        "FIRE engine: jitted JAX (the reference) or the numba kernel (the same iterations to round-off)",
+        ["numba"],
+        "jax",
+        "engine",
+    ),
     "save_every": Knob(
         "finite-rate",
         "cycles between analysed steps (contacts, rattlers, pebble game); the bench's dg = 1e-3, so "
@@ -245,8 +259,16 @@ MEASURED_KEYS = {
         "system.samples",
         "outputs.rigidity",
         "outputs.save_every",
+        "mechanics.engine",
     ],
-    "finite-rate": ["mechanics.dt", "protocol.dg", "outputs.save_every", "system.samples", "mechanics.frictional"],
+    "finite-rate": [
+        "mechanics.dt",
+        "protocol.dg",
+        "outputs.save_every",
+        "system.samples",
+        "mechanics.frictional",
+        "mechanics.engine",
+    ],
     "quasi-static": [
         "mechanics.dt",
         "protocol.dg",
@@ -256,8 +278,9 @@ MEASURED_KEYS = {
         "outputs.save_every",
         "system.samples",
         "mechanics.frictional",
+        "mechanics.engine",
     ],
-    "dem-run": ["mechanics.dt", "outputs.save_every", "system.samples", "mechanics.frictional"],
+    "dem-run": ["mechanics.dt", "outputs.save_every", "system.samples", "mechanics.frictional", "mechanics.engine"],
 }
 
 _FTOL = "the loosest f_tol whose row is within every tolerance; 1e-10 already moves a plastic event"
@@ -271,6 +294,15 @@ _DT = (
 _MU = (
     "mu = 1 needs the frictional law (rotations, tangential history); at mu = 0 (the table) the frictionless "
     "law gives the same dynamics at 0.79x the wall, so it is the choice only there"
+)
+_ENGINE = (
+    "auto = numba on a CPU (jax on an accelerator): the row numba has the reference's errors to round-off "
+    "and costs less time per unit of work (docs/performance.md: 1.1-1.5x LAMMPS per core against 0.4-0.55x "
+    "for the jax engine); the jax engine stays for gradients and as the reference"
+)
+_AQS_ENGINE = (
+    "auto = numba on a CPU (jax on an accelerator): the row numba has the reference's errors to round-off "
+    "at a lower cost per FIRE iteration (docs/benchmarks-aqs.md: 1.7x faster per strain step at N = 2000)"
 )
 _AQS_FRAMES = "trajectory frames only: steps.csv and the pebble game cover every AQS step whatever save_every"
 _QS_SAVE = "every cycle analysed: a quasi-static cycle is 1e3-2e4 DEM steps, so the analysis is a few % of the wall"
@@ -577,6 +609,21 @@ RECOMMENDED: list[Default] = [
         "the paper's one sample: at N = 16384 one sample fills the cores",
     ),
     Default("frictional-quasistatic-paper", "mechanics.frictional", True, "frictional", "true", "model", _MU),
+    # engines: the same physics, chosen by cost
+    *[
+        Default(name, "mechanics.engine", "auto", "aqs_engine", "numba", "tables", _AQS_ENGINE)
+        for name in ("frictionless-aqs-small", "frictionless-aqs-paper")
+    ],
+    *[
+        Default(name, "mechanics.engine", "auto", "engine", "numba", "tables", _ENGINE)
+        for name in (
+            "dem-run-small",
+            "frictional-rate-small",
+            "frictional-rate-paper",
+            "frictional-quasistatic-small",
+            "frictional-quasistatic-paper",
+        )
+    ],
 ]
 
 
@@ -617,6 +664,8 @@ def overrides_for(knob: str, value: str, radii=None) -> list[str]:
         return ["mechanics.mu=0.0", f"mechanics.frictional={value}"]
     if knob == "rigidity":
         return [f"outputs.rigidity={value}"]
+    if knob in ("engine", "aqs_engine"):
+        return [f'mechanics.engine="{value}"']
     if knob == "save_every":
         return [f"outputs.save_every={value}", "outputs.checkpoint_every=1000"]
     raise InputError(f"--knob {knob!r}: one of {', '.join(KNOBS)}")
