@@ -63,7 +63,11 @@ ENGINES = {
     "jax": dict(engine="jax"),
     "numba": dict(engine="numba"),
     "numba-fire2": dict(engine="numba", variant="fire2"),
+    # the AQS scenes' FIRE (mechanics.fire_dt_max = 0.7)
+    "numba-dt0.7": dict(engine="numba", dt_max=0.7),
 }
+# LAMMPS's largest FIRE step tmax x timestep: 4 (0.4, the settings jamjax's default shares) and 7 (0.7)
+LAMMPS_TMAX = (4.0, 7.0)
 
 
 def make_minimizer(radii, f_tol, mode="cell-list", **engine):
@@ -189,8 +193,8 @@ def per_iteration(pk, dg, mode, iterations, engine="jax"):
     }
 
 
-def lammps_deck(data_file, pk):
-    return lammps_io.harmonic_deck(data_file, pk.radii, **LMP_FIRE)
+def lammps_deck(data_file, pk, tmax=LMP_FIRE["tmax"]):
+    return lammps_io.harmonic_deck(data_file, pk.radii, **{**LMP_FIRE, "tmax": tmax})
 
 
 def lammps_state(lmp, n):
@@ -212,15 +216,15 @@ def lammps_state(lmp, n):
 class LammpsAQS:
     """LAMMPS running the same AQS steps from the same data file."""
 
-    def __init__(self, pk, f_tol, workdir):
+    def __init__(self, pk, f_tol, workdir, tmax=LMP_FIRE["tmax"]):
         from jamjax import lammps_decks as lammps_helpers
 
-        self.n, self.side, self.tilt, self.f_tol = pk.n, pk.side, pk.tilt, f_tol
+        self.n, self.side, self.tilt, self.f_tol, self.tmax = pk.n, pk.side, pk.tilt, f_tol, tmax
         path = pathlib.Path(workdir) / "start.data"
         lammps_io.write_data(path, pk)
         self.lmp = lammps_helpers.load_lammps()(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
         self.version = self.lmp.version()
-        for line in lammps_deck(path, pk):
+        for line in lammps_deck(path, pk, tmax):
             self.lmp.command(line)
         self.lmp.command("run 0")
         self.start = lammps_state(self.lmp, self.n)
@@ -245,7 +249,7 @@ class LammpsAQS:
             **st,
         }
         print(
-            f"  LAMMPS step {k + 1}: {wall:.3f} s, {it} it, max|F|={st['max_force']:.3g}, "
+            f"  LAMMPS tmax {self.tmax:g} step {k + 1}: {wall:.3f} s, {it} it, max|F|={st['max_force']:.3g}, "
             f"E/N={st['energy_per_particle']:.12g}",
             flush=True,
         )
@@ -331,16 +335,21 @@ def summarize(rows, ref):
 
 
 def print_table(summary, lammps):
-    print(f"{'':14s} {'s/step':>8s} {'cpu s/step':>10s} {'it/step':>8s} {'us/it':>7s} {'/LAMMPS':>8s} {'branch':>6s}")
+    """``lammps``: tmax -> summary; the ratio columns are against tmax 4 and against the best tmax."""
+    base = lammps[LAMMPS_TMAX[0]]
+    head = f"{'':16s} {'s/step':>8s} {'cpu s/step':>10s} {'it/step':>8s} {'us/it':>7s} {'/LAMMPS4':>8s} {'/best':>6s}"
+    print(head + f" {'branch':>6s}")
     for name, r in summary.items():
         print(
-            f"{name:14s} {r['s_per_step']:8.4f} {r['cpu_s_per_step']:10.4f} {r['iterations_per_step']:8.0f} "
-            f"{r['s_per_iteration'] * 1e6:7.1f} {r['over_lammps']:8.3f} {r['steps_on_same_branch_as_lammps']:6d}"
+            f"{name:16s} {r['s_per_step']:8.4f} {r['cpu_s_per_step']:10.4f} {r['iterations_per_step']:8.0f} "
+            f"{r['s_per_iteration'] * 1e6:7.1f} {r['over_lammps']:8.3f} {r['over_lammps_best']:6.3f} "
+            f"{r['steps_on_same_branch_as_lammps']:6d}"
         )
-    print(
-        f"{'LAMMPS':14s} {lammps['s_per_step']:8.4f} {lammps['cpu_s_per_step']:10.4f} "
-        f"{lammps['iterations_per_step']:8.0f} {lammps['s_per_iteration'] * 1e6:7.1f} {1.0:8.3f}"
-    )
+    for t, r in lammps.items():
+        print(
+            f"{'LAMMPS tmax ' + format(t, 'g'):16s} {r['s_per_step']:8.4f} {r['cpu_s_per_step']:10.4f} "
+            f"{r['iterations_per_step']:8.0f} {r['s_per_iteration'] * 1e6:7.1f} {r['s_per_step'] / base['s_per_step']:8.3f}"
+        )
 
 
 def lammps_summary(rows):
@@ -356,12 +365,13 @@ def lammps_summary(rows):
 # -- batch of B samples: jamjax (numba, B samples in one call, all cores) against B LAMMPS runs ------------
 
 
-def _lammps_worker(data_file, pk_n, side, tilt, f_tol, steps, dg, workdir):
+def _lammps_worker(data_file, pk_n, side, tilt, f_tol, steps, dg, workdir, tmax=LMP_FIRE["tmax"]):
     """One LAMMPS AQS run in its own process: per-step rows."""
     from jamjax import lammps_decks
 
     lmp = lammps_decks.load_lammps()(cmdargs=["-log", "none", "-screen", "none", "-nocite"])
-    for line in lammps_io.harmonic_deck(data_file, np.load(pathlib.Path(workdir) / "radii.npy"), **LMP_FIRE):
+    radii = np.load(pathlib.Path(workdir) / "radii.npy")
+    for line in lammps_io.harmonic_deck(data_file, radii, **{**LMP_FIRE, "tmax": tmax}):
         lmp.command(line)
     lmp.command("run 0")
     rows = []
@@ -383,28 +393,13 @@ def _lammps_worker(data_file, pk_n, side, tilt, f_tol, steps, dg, workdir):
     return {"rows": rows, "steps_wall_s": total}
 
 
-def batch_part(a):
-    """B samples (seeds seed..seed+B-1): prepared with the numba engine, then timed (this process is not pinned)."""
-    import multiprocessing
-
-    B = a.batch
-    ps = [packing.random_packing(a.n, a.phi, seed=a.seed + b) for b in range(B)]
-    radii, side = ps[0].radii, ps[0].side
-    mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES["numba"])
-    x = jnp.stack([jnp.asarray(p.cartesian()) for p in ps])
+def _jamjax_batch(radii, side, x, g, a, engine):
+    """The timed AQS steps of B samples in one call (numba threads over the samples)."""
+    B = x.shape[0]
     sides = np.full(B, side)
-    t = time.perf_counter()
-    res = mz.minimize(x, sides, np.zeros(B))
-    print(f"batch: quench of {B} samples {time.perf_counter() - t:.1f} s, iterations {res.iterations}", flush=True)
-    g = 0.0
-    x = res.x
-    for k in range(a.preshear):
-        s = to_fractional(x, side, g)
-        g = g + a.dg
-        x = mz.minimize(to_cartesian(s, side, g), sides, np.full(B, g)).x
-    # timed: jamjax, B samples in one call (numba threads over the samples)
+    mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES[engine])
+    mz.minimize(x, sides, np.full(B, g))  # compile; the state is relaxed
     rows = []
-    x0, g0 = x, g
     for k in range(a.steps):
         t, c = time.perf_counter(), time.process_time()
         s = to_fractional(x, side, g)
@@ -423,9 +418,15 @@ def batch_part(a):
                 "energy_per_particle": np.asarray(obs["energy_per_particle"]).tolist(),
             }
         )
-        print(f"  jamjax batch step {k + 1}: {wall:.3f} s, it {res.iterations.tolist()}", flush=True)
-    j_total = sum(r["wall_s"] for r in rows)
-    # LAMMPS: the same B starts, one run per sample, as many at a time as there are cores
+        print(f"  jamjax {engine} batch step {k + 1}: {wall:.3f} s, it {res.iterations.tolist()}", flush=True)
+    return rows
+
+
+def _lammps_batch(radii, side, x0, g0, a, tmax):
+    """The same B starts in LAMMPS, one serial run per sample, as many at a time as there are cores."""
+    import multiprocessing
+
+    B = x0.shape[0]
     with tempfile.TemporaryDirectory() as d:
         np.save(pathlib.Path(d) / "radii.npy", np.asarray(radii))
         files = []
@@ -437,39 +438,81 @@ def batch_part(a):
         ctx = multiprocessing.get_context("spawn")
         t = time.perf_counter()
         with concurrent.futures.ProcessPoolExecutor(len(ALL_CORES), mp_context=ctx) as pool:
-            futs = [pool.submit(_lammps_worker, str(f), a.n, side, g0, a.ftol, a.steps, a.dg, d) for f in files]
+            futs = [pool.submit(_lammps_worker, str(f), a.n, side, g0, a.ftol, a.steps, a.dg, d, tmax) for f in files]
             lres = [fu.result() for fu in futs]
-        l_makespan = time.perf_counter() - t
+        makespan = time.perf_counter() - t
+    return lres, makespan
+
+
+def batch_part(a):
+    """B samples (seeds seed..seed+B-1): prepared with the numba engine, then timed (this process is not
+    pinned): each jamjax engine of ``a.batch_engines`` against LAMMPS at each tmax of LAMMPS_TMAX."""
+    B = a.batch
+    ps = [packing.random_packing(a.n, a.phi, seed=a.seed + b) for b in range(B)]
+    radii, side = ps[0].radii, ps[0].side
+    mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES["numba"])
+    x = jnp.stack([jnp.asarray(p.cartesian()) for p in ps])
+    sides = np.full(B, side)
+    t = time.perf_counter()
+    res = mz.minimize(x, sides, np.zeros(B))
+    print(f"batch: quench of {B} samples {time.perf_counter() - t:.1f} s, iterations {res.iterations}", flush=True)
+    g = 0.0
+    x = res.x
+    for k in range(a.preshear):
+        s = to_fractional(x, side, g)
+        g = g + a.dg
+        x = mz.minimize(to_cartesian(s, side, g), sides, np.full(B, g)).x
+    x0, g0 = x, g
+    jj = {e: _jamjax_batch(radii, side, x0, g0, a, e) for e in a.batch_engines.split(",")}
+    ll = {tmax: _lammps_batch(radii, side, x0, g0, a, tmax) for tmax in LAMMPS_TMAX}
     # LAMMPS' batch time: the runs' timed steps packed onto the cores (what running them two at a time costs,
     # without process start-up and deck reading)
-    l_busy = sum(r["steps_wall_s"] for r in lres) / len(ALL_CORES)
-    same = []
-    for b in range(B):
-        n = 0
-        while (
-            n < a.steps
-            and rel_diff(rows[n]["energy_per_particle"][b], lres[b]["rows"][n]["energy_per_particle"]) < 1e-9
-        ):
-            n += 1
-        same.append(n)
+    l_busy = {tmax: sum(r["steps_wall_s"] for r in lres) / len(ALL_CORES) for tmax, (lres, _) in ll.items()}
+    best = min(l_busy, key=l_busy.get)
     summary = {
         "samples": B,
         "cores": len(ALL_CORES),
         "numba_threads": int(__import__("numba").get_num_threads()),
-        "jamjax_numba_s_per_step": j_total / a.steps,
-        "jamjax_numba_cpu_s_per_step": float(np.mean([r["cpu_s"] for r in rows])),
-        "jamjax_iterations_per_step_per_sample": float(np.mean([np.mean(r["iterations"]) for r in rows])),
-        "lammps_s_per_step": l_busy / a.steps,
-        "lammps_cpu_s_per_step": sum(sum(r["cpu_s"] for r in lr["rows"]) for lr in lres) / a.steps,
-        "lammps_makespan_incl_startup_s": l_makespan,
-        "lammps_iterations_per_step_per_sample": float(np.mean([r["iterations"] for lr in lres for r in lr["rows"]])),
-        "over_lammps": (j_total / a.steps) / (l_busy / a.steps),
-        "all_converged": bool(all(r["converged"] for r in rows))
-        and all(r["converged"] for lr in lres for r in lr["rows"]),
-        "steps_on_same_branch_per_sample": same,
+        "lammps": {
+            f"tmax{tmax:g}": {
+                "s_per_step": l_busy[tmax] / a.steps,
+                "cpu_s_per_step": sum(sum(r["cpu_s"] for r in lr["rows"]) for lr in lres) / a.steps,
+                "makespan_incl_startup_s": span,
+                "iterations_per_step_per_sample": float(np.mean([r["iterations"] for lr in lres for r in lr["rows"]])),
+                "all_converged": all(r["converged"] for lr in lres for r in lr["rows"]),
+            }
+            for tmax, (lres, span) in ll.items()
+        },
+        "lammps_best": f"tmax{best:g}",
+        "jamjax": {},
     }
+    for e, rows in jj.items():
+        j_total = sum(r["wall_s"] for r in rows)
+        lres = ll[LAMMPS_TMAX[0]][0]
+        same = []
+        for b in range(B):
+            n = 0
+            while (
+                n < a.steps
+                and rel_diff(rows[n]["energy_per_particle"][b], lres[b]["rows"][n]["energy_per_particle"]) < 1e-9
+            ):
+                n += 1
+            same.append(n)
+        summary["jamjax"][e] = {
+            "s_per_step": j_total / a.steps,
+            "cpu_s_per_step": float(np.mean([r["cpu_s"] for r in rows])),
+            "iterations_per_step_per_sample": float(np.mean([np.mean(r["iterations"]) for r in rows])),
+            "over_lammps_tmax4": (j_total / a.steps) / (l_busy[LAMMPS_TMAX[0]] / a.steps),
+            "over_lammps_best": (j_total / a.steps) / (l_busy[best] / a.steps),
+            "all_converged": bool(all(r["converged"] for r in rows)),
+            "steps_on_same_branch_as_lammps_tmax4_per_sample": same,
+        }
     print(json.dumps(summary, indent=2), flush=True)
-    return {"summary": summary, "jamjax": rows, "lammps": [lr["rows"] for lr in lres]}
+    return {
+        "summary": summary,
+        "jamjax": jj,
+        "lammps": {f"tmax{t:g}": [lr["rows"] for lr in lres] for t, (lres, _) in ll.items()},
+    }
 
 
 def main():
@@ -483,6 +526,7 @@ def main():
     ap.add_argument("--preshear", type=int, default=10, help="jamjax AQS steps before the data file is written")
     ap.add_argument("--engines", default=",".join(ENGINES), help="jamjax engines to time, comma separated")
     ap.add_argument("--batch", type=int, default=4, help="samples of the batch row (0: no batch row)")
+    ap.add_argument("--batch-engines", default="numba,numba-dt0.7", help="jamjax engines of the batch row")
     ap.add_argument("--batch-part", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help="results file (default benchmarks/results/aqs_lammps.json)")
     ap.add_argument("--quick", action="store_true", help="N = 256, 5 steps, results not written")
@@ -521,15 +565,18 @@ def main():
         }
     # the same steps, interleaved (each engine's step k, then LAMMPS step k), so that load from
     # other processes on the shared machine hits all codes alike
-    ls = []
+    ls = {tmax: [] for tmax in LAMMPS_TMAX}
     with tempfile.TemporaryDirectory() as d:
-        lmp = LammpsAQS(pk, a.ftol, d)
+        lmps = {tmax: LammpsAQS(pk, a.ftol, d, tmax) for tmax in LAMMPS_TMAX}
+        lmp = lmps[LAMMPS_TMAX[0]]
         for k in range(a.steps):
             for e, run in runs.items():
                 r, run["x"], run["g"] = aqs_step(*run["mz"], run["x"], pk.side, run["g"], a.dg, k, label=e)
                 run["rows"].append(r)
-            ls.append(lmp.step(a.dg, k))
-        lmp.close()
+            for tmax, lm in lmps.items():
+                ls[tmax].append(lm.step(a.dg, k))
+        for lm in lmps.values():
+            lm.close()
     print("profile: force evaluation; per-iteration cost, all-pairs vs cell-list", flush=True)
     prof = force_profile(pk, mini)
     print(f"  {prof}", flush=True)
@@ -538,8 +585,14 @@ def main():
     for r in per_it:
         print(f"  {r['engine']} {r['mode']}: {r['s_per_iteration'] * 1e6:.1f} us/iteration ({r['iterations']} it)")
 
-    summary = {e: summarize(run["rows"], ls) for e, run in runs.items()}
-    lsum = lammps_summary(ls)
+    # the ratios against LAMMPS at tmax 4 (jamjax's default settings) and against LAMMPS's best tmax
+    summary = {e: summarize(run["rows"], ls[LAMMPS_TMAX[0]]) for e, run in runs.items()}
+    lsums = {tmax: lammps_summary(rows) for tmax, rows in ls.items()}
+    best = min(lsums, key=lambda t: lsums[t]["s_per_step"])
+    for r in summary.values():
+        r["over_lammps_best"] = r["s_per_step"] / lsums[best]["s_per_step"]
+        r["cpu_over_lammps_best"] = r["cpu_s_per_step"] / lsums[best]["cpu_s_per_step"]
+    lsum = lsums[LAMMPS_TMAX[0]]
     if "jax" in runs:  # the numba engines against the JAX one, same steps
         for e in runs:
             if e != "jax":
@@ -552,7 +605,7 @@ def main():
     if a.batch > 0:
         cmd = [sys.executable, __file__, "--batch-part", "--n", str(a.n), "--phi", str(a.phi), "--seed", str(a.seed)]
         cmd += ["--steps", str(a.steps), "--dg", str(a.dg), "--ftol", str(a.ftol), "--preshear", str(a.preshear)]
-        cmd += ["--batch", str(a.batch)]
+        cmd += ["--batch", str(a.batch), "--batch-engines", a.batch_engines]
         env = {**os.environ, "BENCH_CORE": "all", "BENCH_CORES": ",".join(map(str, ALL_CORES))}
         env.pop("XLA_FLAGS", None)
         print(f"batch of {a.batch}: {' '.join(cmd)}", flush=True)
@@ -560,13 +613,16 @@ def main():
         print(out.stdout[-3000:], out.stderr[-3000:] if out.returncode else "", flush=True)
         line = [ln for ln in out.stdout.splitlines() if ln.startswith("BATCH_JSON ")]
         batch = json.loads(line[-1][len("BATCH_JSON ") :]) if line else {"error": out.stderr[-2000:]}
-    print_table(summary, lsum)
+    print_table(summary, lsums)
     if batch and "summary" in batch:
         bs = batch["summary"]
-        print(
-            f"batch of {bs['samples']} on {bs['cores']} cores: jamjax-numba {bs['jamjax_numba_s_per_step']:.4f} s/step, "
-            f"LAMMPS {bs['lammps_s_per_step']:.4f} s/step, ratio {bs['over_lammps']:.3f}"
-        )
+        for t, r in bs["lammps"].items():
+            print(f"batch of {bs['samples']} on {bs['cores']} cores: LAMMPS {t} {r['s_per_step']:.4f} s/step")
+        for e, r in bs["jamjax"].items():
+            print(
+                f"batch of {bs['samples']} on {bs['cores']} cores: jamjax {e} {r['s_per_step']:.4f} s/step, "
+                f"over LAMMPS tmax 4 {r['over_lammps_tmax4']:.3f}, over LAMMPS's best {r['over_lammps_best']:.3f}"
+            )
     results = {
         "machine": platform.processor() or platform.machine(),
         "cores_used": 1,
@@ -583,13 +639,22 @@ def main():
         "summary": {
             "engines": summary,
             "lammps": lsum,
+            "lammps_by_tmax": {f"tmax{t:g}": v for t, v in lsums.items()},
+            "lammps_best": f"tmax{best:g}",
             "batch": batch["summary"] if batch and "summary" in batch else batch,
         },
         "preparation": prep,
         "force_profile": prof,
         "per_iteration": per_it,
         "jamjax": {e: {k: v for k, v in run.items() if k not in ("mz", "x")} for e, run in runs.items()},
-        "lammps": {"version": lmp.version, "start": lmp.start, "fire": LMP_FIRE, "steps": ls},
+        "lammps": {
+            "version": lmp.version,
+            "start": lmp.start,
+            "fire": LMP_FIRE,
+            "tmax": list(LAMMPS_TMAX),
+            "steps": ls[LAMMPS_TMAX[0]],
+            "steps_by_tmax": {f"tmax{t:g}": v for t, v in ls.items()},
+        },
         "batch": batch,
     }
     for run in results["jamjax"].values():

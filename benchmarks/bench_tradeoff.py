@@ -42,6 +42,7 @@ PLAN = [
     ("frictionless-aqs-small", "aqs_engine"),
     ("frictional-quasistatic-small", "qs_dg"),
     ("frictional-quasistatic-small", "check_every"),
+    ("frictionless-aqs-small", "fire_dt_max"),
 ]
 
 # a value is "accurate enough" when every measured error is within these (the AQS strain step

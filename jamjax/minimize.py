@@ -42,6 +42,8 @@ class Minimizer:
       f_tol: force tolerance (refused below what float64 resolves for unit-size forces).
       max_iterations: iteration cap per minimisation and sample.
       neighbors: a :class:`NeighborManager` (default: ``auto`` mode).
+      dt_max: FIRE's largest time step (unit masses; default 0.4, LAMMPS's ``timestep 0.1`` with
+        ``tmax 4``; the AQS scenes use 0.7, ``mechanics.fire_dt_max``).
       method: ``"fire"`` (default) or ``"lbfgs"`` (optax L-BFGS, :mod:`jamjax.lbfgs`, same result
         and per-sample convergence).
       engine: FIRE's engine: ``"jax"`` (default; :mod:`jamjax.fire`, jitted and vmapped) or
@@ -67,6 +69,9 @@ class Minimizer:
             raise InputError(f"max_iterations = {max_iterations}: must be >= 1")
         self.max_iterations = int(max_iterations)
         self.neighbors = neighbors or NeighborManager(radii)
+        if not (np.isfinite(dt_max) and dt_max > 0):
+            raise InputError(f"dt_max = {dt_max!r}: FIRE's largest time step must be a positive number (default 0.4)")
+        self.dt_max = float(dt_max)
         if method not in ("fire", "lbfgs"):
             raise InputError(f"minimizer = {method!r}: use 'fire' or 'lbfgs'")
         self.method = method

@@ -34,6 +34,10 @@ from protocols.runner import Protocol
 from protocols.schema import Field
 
 _pos = dict(lo=0.0, lo_open=True)
+# FIRE's largest time step: measured in docs/speed-accuracy.md (knob fire_dt_max) and in
+# benchmarks/bench_aqs_lammps.py; at 0.9 FIRE took ~10x the iterations of 0.8 and one step did not converge in 2e6
+FIRE_DT_MAX = 0.7
+FIRE_DT_LIMIT = 0.85
 _frac = dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True)
 
 SCHEMA = {
@@ -74,6 +78,16 @@ SCHEMA = {
         ),
         "fire_variant": Field(
             str, "fire", choices=("fire", "fire2"), doc="fire (Bitzek 2006) or fire2 (FIRE 2.0; engine = numba only)"
+        ),
+        "fire_dt_max": Field(
+            float,
+            FIRE_DT_MAX,
+            lo=0.0,
+            lo_open=True,
+            check=lambda v, name: _check_fire_dt_max(v, name),
+            doc="FIRE's largest time step (unit masses): 0.7 takes 0.76x the iterations of LAMMPS's "
+            "0.4 (timestep 0.1 x tmax 4) for the same minima; velocity Verlet on these contacts is "
+            "unstable above 2 / sqrt(lambda_max) ~ 0.92",
         ),
     },
     "protocol": {
@@ -150,6 +164,14 @@ def _check(cfg):
         raise InputError(
             f"mechanics.contact_tol = {m['contact_tol']:g} is within 10x of mechanics.f_tol = {m['f_tol']:g}: "
             "residual overlaps of unjammed states (~f_tol) would count as contacts; raise contact_tol or lower f_tol"
+        )
+
+
+def _check_fire_dt_max(value, name):
+    if value > FIRE_DT_LIMIT:
+        raise InputError(
+            f"{name} = {value!r}: FIRE's velocity Verlet turns unstable on these contacts near "
+            f"2 / sqrt(lambda_max) ~ 0.92 (at 0.9 FIRE took ~10x the iterations and one step did not converge in 2e6); use {name} <= {FIRE_DT_LIMIT}"
         )
 
 
@@ -293,6 +315,7 @@ class AQS(Protocol):
             method=me["minimizer"],
             engine=fire_engine(me),
             variant=me["fire_variant"],
+            dt_max=me["fire_dt_max"],
         )
         self.n_steps = int(np.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
         self.n_failed = np.zeros(self.B, int)

@@ -212,6 +212,14 @@ KNOBS = {
         "jax",
         "engine",
     ),
+    "fire_dt_max": Knob(
+        "aqs",
+        "FIRE's largest time step (unit masses, f_tol = 1e-12); the reference is LAMMPS's 0.4 "
+        "(timestep 0.1, tmax 4) at f_tol = 1e-13",
+        ["0.4", "0.6", "0.7", "0.8"],
+        "0.4@1e-13",
+        "dt_max",
+    ),
     "save_every": Knob(
         "finite-rate",
         "cycles between analysed steps (contacts, rattlers, pebble game); the bench's dg = 1e-3, so "
@@ -260,6 +268,7 @@ MEASURED_KEYS = {
         "outputs.rigidity",
         "outputs.save_every",
         "mechanics.engine",
+        "mechanics.fire_dt_max",
     ],
     "finite-rate": [
         "mechanics.dt",
@@ -303,6 +312,12 @@ _ENGINE = (
 _AQS_ENGINE = (
     "auto = numba on a CPU (jax on an accelerator): the row numba has the reference's errors to round-off "
     "at a lower cost per FIRE iteration (docs/benchmarks-aqs.md: 1.7x faster per strain step at N = 2000)"
+)
+_FIRE_DT = (
+    "FIRE's largest step: the row 0.7 follows the reference's path within every tolerance with fewer "
+    "iterations than LAMMPS's 0.4 (bench_aqs_lammps: 0.76x the iterations at N = 2000); 0.9 already takes "
+    "~10x the iterations on some steps (velocity Verlet unstable near 2 / sqrt(lambda_max) ~ 0.92), so "
+    "0.7 keeps a margin below 0.8"
 )
 _AQS_FRAMES = "trajectory frames only: steps.csv and the pebble game cover every AQS step whatever save_every"
 _QS_SAVE = "every cycle analysed: a quasi-static cycle is 1e3-2e4 DEM steps, so the analysis is a few % of the wall"
@@ -615,6 +630,10 @@ RECOMMENDED: list[Default] = [
         for name in ("frictionless-aqs-small", "frictionless-aqs-paper")
     ],
     *[
+        Default(name, "mechanics.fire_dt_max", 0.7, "fire_dt_max", "0.7", "tables", _FIRE_DT)
+        for name in ("frictionless-aqs-small", "frictionless-aqs-paper")
+    ],
+    *[
         Default(name, "mechanics.engine", "auto", "engine", "numba", "tables", _ENGINE)
         for name in (
             "dem-run-small",
@@ -664,6 +683,8 @@ def overrides_for(knob: str, value: str, radii=None) -> list[str]:
         return ["mechanics.mu=0.0", f"mechanics.frictional={value}"]
     if knob == "rigidity":
         return [f"outputs.rigidity={value}"]
+    if knob == "fire_dt_max":
+        return [f"mechanics.fire_dt_max={value}"]
     if knob in ("engine", "aqs_engine"):
         return [f'mechanics.engine="{value}"']
     if knob == "save_every":

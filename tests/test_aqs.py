@@ -133,6 +133,8 @@ def test_resume_with_a_cell_list_is_bit_identical(tmp_path, monkeypatch, engine)
         ("outputs.plot=1", "outputs.plot"),
         ('mechanics.neighbor="octree"', "mechanics.neighbor"),
         ('mechanics.engine="cuda"', "mechanics.engine"),
+        ("mechanics.fire_dt_max=0", "mechanics.fire_dt_max"),
+        ("mechanics.fire_dt_max=0.9", "mechanics.fire_dt_max"),
     ],
 )
 def test_impossible_scene_values_are_refused_naming_the_key(override, key):

@@ -134,3 +134,32 @@ def test_engine_and_variant_are_checked():
         Minimizer(radii, engine="cuda")
     with pytest.raises(jamjax.InputError, match="numba"):
         Minimizer(radii, variant="fire2")
+
+
+def test_a_larger_dt_max_reaches_the_same_minimum_in_fewer_iterations():
+    # the AQS scenes' mechanics.fire_dt_max = 0.7 against LAMMPS's 0.4, after an elastic strain step
+    radii, x, sides, tilts = _batch([0.9], n=128)
+    nm = NeighborManager(radii, mode="cell-list")
+    relaxed = Minimizer(radii, 1e-12, 100_000, nm, engine="numba").minimize(x, sides, tilts)
+    s = jnp.einsum("ij,bnj->bni", jnp.linalg.inv(box_matrix(sides[0], 0.0)), relaxed.x)
+    tilts = tilts + 1e-4
+    xs = jnp.einsum("bij,bnj->bni", box_matrix(sides, tilts), s)
+    out = {
+        (e, dt): Minimizer(radii, 1e-12, 100_000, nm, engine=e, dt_max=dt).minimize(xs, sides, tilts)
+        for e in ("jax", "numba")
+        for dt in (0.4, 0.7)
+    }
+    assert all(o.converged.all() for o in out.values())
+    e = {k: _energies(o, radii, sides, tilts) for k, o in out.items()}
+    assert abs(e["numba", 0.4][0] - _energies(relaxed, radii, sides, tilts * 0)[0]) > 1e-8
+    for k in out:
+        np.testing.assert_allclose(e[k], e["numba", 0.4], rtol=1e-11)
+    # the two engines take the same iterations at 0.7, and 0.7 takes fewer than 0.4
+    assert out["jax", 0.7].iterations.tolist() == out["numba", 0.7].iterations.tolist()
+    assert out["numba", 0.7].iterations[0] < out["numba", 0.4].iterations[0]
+
+
+@pytest.mark.parametrize("dt_max", [0.0, -0.4, float("nan")])
+def test_dt_max_is_checked(dt_max):
+    with pytest.raises(jamjax.InputError, match="dt_max"):
+        Minimizer(jamjax.bidisperse_radii(8), dt_max=dt_max)
