@@ -11,12 +11,15 @@ E = k (s - r)^2 = (eps/2)(1 - r/s)^2. Same FIRE knobs where the variants share t
 (``set type * mass 1.0``), dt_start 0.1, dt_max 0.4 (``timestep 0.1``, ``min_modify tmax 4``),
 largest move per step 0.1 (``min_modify dmax 0.1``); the rest is each code's FIRE (jamjax:
 Bitzek 2006, velocity Verlet; LAMMPS 2025: FIRE 2.0 of Guenole et al. 2020, its defaults).
-Skin 0.4 on both sides.
+Skin 0.4 on both sides. LAMMPS runs twice, at tmax 4 and 6 (dt_max 0.4 and 0.6); the engine
+``numba-dt0.6`` is the AQS scenes' FIRE (``mechanics.fire_dt_max = 0.6``), and every ratio is given
+against LAMMPS at tmax 4 and against LAMMPS's faster setting.
 
 The process pins itself to one CPU and XLA runs single-threaded (LAMMPS is serial): a one-core
 comparison (``BENCH_CORE=k`` picks the core). jamjax compile time is measured apart (a warm-up minimisation before the timed steps).
 Writes ``benchmarks/results/aqs_lammps.json``.
-Usage: ``python benchmarks/bench_aqs_lammps.py [--steps 20] [--quick]``.
+Usage: ``python benchmarks/bench_aqs_lammps.py [--steps 20] [--quick] [--dt-scan]`` (``--dt-scan``:
+FIRE iterations per step against dt_max alone, ``benchmarks/results/aqs_dt_scan.json``).
 """
 
 from __future__ import annotations
@@ -63,11 +66,11 @@ ENGINES = {
     "jax": dict(engine="jax"),
     "numba": dict(engine="numba"),
     "numba-fire2": dict(engine="numba", variant="fire2"),
-    # the AQS scenes' FIRE (mechanics.fire_dt_max = 0.7)
-    "numba-dt0.7": dict(engine="numba", dt_max=0.7),
+    # the AQS scenes' FIRE (mechanics.fire_dt_max = 0.6)
+    "numba-dt0.6": dict(engine="numba", dt_max=0.6),
 }
-# LAMMPS's largest FIRE step tmax x timestep: 4 (0.4, the settings jamjax's default shares) and 7 (0.7)
-LAMMPS_TMAX = (4.0, 7.0)
+# LAMMPS's largest FIRE step tmax x timestep: 4 (0.4, the settings jamjax's default shares) and 6 (0.6)
+LAMMPS_TMAX = (4.0, 6.0)
 
 
 def make_minimizer(radii, f_tol, mode="cell-list", **engine):
@@ -397,8 +400,12 @@ def _jamjax_batch(radii, side, x, g, a, engine):
     """The timed AQS steps of B samples in one call (numba threads over the samples)."""
     B = x.shape[0]
     sides = np.full(B, side)
-    mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES[engine])
+    mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES[engine.removesuffix("-batch-call")])
+    # "-batch-call": the whole batch in each kernel call, rebuilt together (before per-sample threads)
+    mz.per_sample_threads = not engine.endswith("-batch-call")
     mz.minimize(x, sides, np.full(B, g))  # compile; the state is relaxed
+    # and the single-sample rebuilds of a strain step (compiled here, not in the timed steps)
+    mz.minimize(to_cartesian(to_fractional(x, side, g), side, g + a.dg), sides, np.full(B, g + a.dg))
     rows = []
     for k in range(a.steps):
         t, c = time.perf_counter(), time.process_time()
@@ -515,6 +522,37 @@ def batch_part(a):
     }
 
 
+def dt_scan(a, values=(0.4, 0.5, 0.6, 0.7, 0.8, 0.9), cap=200_000):
+    """FIRE iterations per strain step against dt_max (numba engine, the same start and steps; one
+    core): ``benchmarks/results/aqs_dt_scan.json``. ``cap`` bounds each minimisation."""
+    pk, prep, _ = prepare(a.n, a.phi, a.seed, a.ftol, a.preshear, a.dg)
+    out = {"n": a.n, "phi": a.phi, "dg": a.dg, "steps": a.steps, "f_tol": a.ftol, "cap": cap, "rows": []}
+    for dt in values:
+        nm = NeighborManager(pk.radii, mode="cell-list")
+        mz = Minimizer(pk.radii, a.ftol, cap, nm, engine="numba", dt_max=dt)
+        x = jnp.asarray(pk.cartesian())[None]
+        x = mz.minimize(x, [pk.side], [pk.tilt]).x
+        g, its, conv, e = pk.tilt, [], [], []
+        for k in range(a.steps):
+            r, x, g = aqs_step(mz, nm, [0.0], x, pk.side, g, a.dg, k, label=f"dt_max {dt}")
+            its.append(r["iterations"])
+            conv.append(r["converged"])
+            e.append(r["energy_per_particle"])
+        out["rows"].append(
+            {
+                "dt_max": dt,
+                "iterations_per_step": float(np.mean(its)),
+                "iterations": its,
+                "unconverged_steps": int(len(conv) - sum(conv)),
+                "energy_per_particle": e,
+            }
+        )
+        print(f"dt_max {dt}: {np.mean(its):.0f} iterations per step, {len(conv) - sum(conv)} unconverged", flush=True)
+    path = ROOT / "benchmarks" / "results" / "aqs_dt_scan.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=2000)
@@ -526,11 +564,19 @@ def main():
     ap.add_argument("--preshear", type=int, default=10, help="jamjax AQS steps before the data file is written")
     ap.add_argument("--engines", default=",".join(ENGINES), help="jamjax engines to time, comma separated")
     ap.add_argument("--batch", type=int, default=4, help="samples of the batch row (0: no batch row)")
-    ap.add_argument("--batch-engines", default="numba,numba-dt0.7", help="jamjax engines of the batch row")
+    ap.add_argument(
+        "--batch-engines",
+        default="numba,numba-dt0.6,numba-dt0.6-batch-call",
+        help="jamjax engines of the batch row",
+    )
     ap.add_argument("--batch-part", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help="results file (default benchmarks/results/aqs_lammps.json)")
     ap.add_argument("--quick", action="store_true", help="N = 256, 5 steps, results not written")
+    ap.add_argument("--dt-scan", action="store_true", help="FIRE iterations against dt_max alone (numba)")
     a = ap.parse_args()
+    if a.dt_scan:
+        dt_scan(a)
+        return
     if a.quick:
         a.n, a.steps, a.preshear = 256, 5, 10
     if a.batch_part:  # run by main() in a fresh, unpinned process

@@ -59,6 +59,20 @@ TOL = {
 }
 
 SECTION = {  # hand-written reading of each table: what to use, per bundled scene
+    "fire_dt_max": "Reading: FIRE's largest time step at f_tol = 1e-12, against the reference dt_max = 0.4 at "
+    "1e-13 (LAMMPS's timestep 0.1 x tmax 4, the value of every other AQS table on this page, whose runs "
+    "predate the key). 0.6 takes 5.74e4 iterations against 7.08e4 for 0.4 (0.81x) and stays on the "
+    "reference's path (sigma 3.9e-9, events exact, the mean stress after jamming within 5.5e-3); 0.7 "
+    "and 0.8 take 4.96e4 and 5.37e4 but end the first plastic event in another minimum (and 0.7 jams 3 "
+    "steps late). Which minimum an avalanche ends in is chaotic (an earlier run of this table, from "
+    "another start, had 0.4 and 0.7 leave the path and 0.6 stay on it), so the rows above 0.6 are not "
+    "wrong, only another sample; what decides is cost and stability: velocity Verlet on these "
+    "contacts is stable below 2 / sqrt(lambda_max) = 0.92 (lambda_max = 4.69 at phi = 0.86), at 0.9 "
+    "FIRE needed ~10x the iterations at N = 2000 and once did not converge in 2e6 "
+    "(benchmarks/results/aqs_dt_scan.json), and scene values above 0.85 are refused. 0.6 "
+    "(`mechanics.fire_dt_max`, frictionless-aqs-small and -paper) is the largest value with a margin "
+    "of 1.5 below the limit; at N = 2000 it takes 0.79x the iterations of 0.4 "
+    "(docs/benchmarks-aqs.md).",
     "engine": "The DEM engine: the numba kernels run the reference's physics (errors at round-off, the events "
     "exact) at a lower cost per DEM step (compare work per dynamics second); `mechanics.engine = auto` picks "
     "them on a CPU.",

@@ -258,6 +258,19 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
     st_i[0], st_i[1], st_i[2] = n_pos, it, stale
 
 
+@njit
+def run_one(x, v, f, st_f, st_i, x_ref, pairs, box, radii, prm, max_iterations, variant):
+    """One sample of :func:`run_batch` (arrays without the batch axis), on the calling thread: for hosts
+    that run each sample in its own thread (the GIL is released)."""
+    side = box[0, 0]
+    tilt = box[0, 1] / box[0, 0]
+    fn = np.empty_like(f)
+    if variant == 0:
+        fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_iterations)
+    else:
+        fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_iterations)
+
+
 @numba.njit(parallel=True, cache=True, nogil=True)
 def run_batch(x, v, f, st_f, st_i, x_ref, pairs, boxes, radii, prm, max_iterations, variant):
     nb = x.shape[0]

@@ -156,6 +156,30 @@ class FireKernel:
         st.n_pos, st.it, st.stale = st_i[:, 0].copy(), st_i[:, 1].copy(), st_i[:, 2].astype(bool)
         return st
 
+    def apply_one(self, st: KernelState, b: int, max_iterations: int, pairs, box, radii) -> None:
+        """Iterate sample ``b`` of ``st`` in place on the calling thread (``pairs`` (2, P) and ``box``
+        (2, 2) of that sample); the same iterations as :meth:`apply` gives that sample."""
+        from jamjax import _fire_numba
+
+        st_f = np.array([st.dt[b], st.alpha[b]])
+        st_i = np.array([st.n_pos[b], st.it[b], int(st.stale[b])], np.int64)
+        _fire_numba.run_one(
+            st.x[b],
+            st.v[b],
+            st.f[b],
+            st_f,
+            st_i,
+            st.x_ref[b],
+            np.ascontiguousarray(pairs),
+            np.ascontiguousarray(box, np.float64),
+            np.ascontiguousarray(radii, np.float64),
+            self.prm,
+            int(max_iterations),
+            VARIANTS.index(self.variant),
+        )
+        st.dt[b], st.alpha[b] = st_f
+        st.n_pos[b], st.it[b], st.stale[b] = st_i[0], st_i[1], bool(st_i[2])
+
     @staticmethod
     def rebase(st: KernelState) -> KernelState:
         st.x_ref[...] = st.x

@@ -43,7 +43,7 @@ class Minimizer:
       max_iterations: iteration cap per minimisation and sample.
       neighbors: a :class:`NeighborManager` (default: ``auto`` mode).
       dt_max: FIRE's largest time step (unit masses; default 0.4, LAMMPS's ``timestep 0.1`` with
-        ``tmax 4``; the AQS scenes use 0.7, ``mechanics.fire_dt_max``).
+        ``tmax 4``; the AQS scenes use 0.6, ``mechanics.fire_dt_max``).
       method: ``"fire"`` (default) or ``"lbfgs"`` (optax L-BFGS, :mod:`jamjax.lbfgs`, same result
         and per-sample convergence).
       engine: FIRE's engine: ``"jax"`` (default; :mod:`jamjax.fire`, jitted and vmapped) or
@@ -51,6 +51,10 @@ class Minimizer:
         half list, samples in parallel threads; same contract, agrees to round-off).
       variant: ``"fire"`` (Bitzek 2006, default) or ``"fire2"`` (FIRE 2.0, numba engine only).
     """
+
+    # numba engine, batch on several threads: one host loop per sample (False: the whole batch in
+    # each kernel call, rebuilt together; the benchmark's comparison)
+    per_sample_threads = True
 
     def __init__(
         self,
@@ -137,7 +141,14 @@ class Minimizer:
         return self._all_pairs[batch]
 
     def _minimize_numba(self, x, sides, tilts) -> MinimizeResult:
-        """The same host loop with :mod:`jamjax.fire_kernel` doing the iterations."""
+        """The same host loop with :mod:`jamjax.fire_kernel` doing the iterations.
+
+        A batch on more than one numba thread runs one host loop per sample in a thread pool
+        (:meth:`_per_sample`): a sample whose trial step leaves the skin rebuilds its own list
+        while the others go on, and a free thread takes the next sample. Each sample's
+        iterations are those it has alone (the same bits)."""
+        import numba
+
         k, radii = self._kernel, self._radii_np
         x = np.asarray(x, np.float64)
         sides = np.asarray(sides, np.float64)
@@ -145,12 +156,46 @@ class Minimizer:
         boxes = np.asarray(box_matrix(sides, tilts))
         idx = self.neighbors.build(x, sides, tilts)
         st = k.init(x, self._pairs_np(idx, x.shape[0]), boxes, radii)
+        threads = min(x.shape[0], numba.get_num_threads())
+        if threads > 1 and self.per_sample_threads:
+            return self._per_sample(st, idx, sides, tilts, boxes, threads)
         while True:
             st = k.apply(st, self.max_iterations, self._pairs_np(idx, x.shape[0]), boxes, radii)
             if not st.stale.any():
                 break
             idx = self.neighbors.build(st.x, sides, tilts)
             st = k.rebase(st)
+        return self._result(st, idx)
+
+    def _result(self, st, idx) -> MinimizeResult:
         f2 = np.max(np.sum(st.f * st.f, -1), -1)
         conv = f2 < self.f_tol * self.f_tol
         return MinimizeResult(jnp.asarray(st.x), idx, np.sqrt(f2), st.it.astype(np.int32), conv)
+
+    def _per_sample(self, st, idx, sides, tilts, boxes, threads: int) -> MinimizeResult:
+        """Each sample's host loop (iterate, rebuild its own list when stale) in a pool of ``threads``."""
+        import concurrent.futures
+        import threading
+
+        k, radii = self._kernel, self._radii_np
+        pairs = self._pairs_np(idx, st.x.shape[0])
+        lock = threading.Lock()  # the neighbour manager (capacities, statistics) is not thread-safe
+        rebuilt = np.zeros(st.x.shape[0], bool)
+
+        def one(b):
+            pb = pairs[b]
+            while True:
+                k.apply_one(st, b, self.max_iterations, pb, boxes[b], radii)
+                if not st.stale[b]:
+                    return
+                with lock:
+                    pb = np.asarray(self.neighbors.build(st.x[b][None], sides[b : b + 1], tilts[b : b + 1]))[0]
+                st.x_ref[b] = st.x[b]
+                st.stale[b] = False
+                rebuilt[b] = True
+
+        with concurrent.futures.ThreadPoolExecutor(threads) as pool:
+            list(pool.map(one, range(st.x.shape[0])))
+        if rebuilt.any():  # one list of the batch, valid at the result
+            idx = self.neighbors.build(st.x, sides, tilts)
+        return self._result(st, idx)

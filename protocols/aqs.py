@@ -36,7 +36,7 @@ from protocols.schema import Field
 _pos = dict(lo=0.0, lo_open=True)
 # FIRE's largest time step: measured in docs/speed-accuracy.md (knob fire_dt_max) and in
 # benchmarks/bench_aqs_lammps.py; at 0.9 FIRE took ~10x the iterations of 0.8 and one step did not converge in 2e6
-FIRE_DT_MAX = 0.7
+FIRE_DT_MAX = 0.6
 FIRE_DT_LIMIT = 0.85
 _frac = dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True)
 
@@ -85,7 +85,7 @@ SCHEMA = {
             lo=0.0,
             lo_open=True,
             check=lambda v, name: _check_fire_dt_max(v, name),
-            doc="FIRE's largest time step (unit masses): 0.7 takes 0.76x the iterations of LAMMPS's "
+            doc="FIRE's largest time step (unit masses): 0.6 takes ~0.75x the iterations of LAMMPS's "
             "0.4 (timestep 0.1 x tmax 4) for the same minima; velocity Verlet on these contacts is "
             "unstable above 2 / sqrt(lambda_max) ~ 0.92",
         ),

@@ -79,8 +79,15 @@ BENCH = {
         "outputs.plot=false",
     ],
 }
-# the AQS start: prepared once with these settings (anneal shortened) and written as a data file
-AQS_PREPARE = ["system.phi=0.84", "prepare.anneal_steps=10000", "protocol.gamma_max=2e-3"]
+# the AQS start: prepared once with these settings (anneal shortened; FIRE's dt_max pinned to the value
+# every AQS table was made with, so that the start does not move with the scenes' default) and written
+# as a data file
+AQS_PREPARE = [
+    "system.phi=0.84",
+    "prepare.anneal_steps=10000",
+    "protocol.gamma_max=2e-3",
+    "mechanics.fire_dt_max=0.4",
+]
 
 
 @dataclasses.dataclass
@@ -314,10 +321,10 @@ _AQS_ENGINE = (
     "at a lower cost per FIRE iteration (docs/benchmarks-aqs.md: 1.7x faster per strain step at N = 2000)"
 )
 _FIRE_DT = (
-    "FIRE's largest step: the row 0.7 follows the reference's path within every tolerance with fewer "
-    "iterations than LAMMPS's 0.4 (bench_aqs_lammps: 0.76x the iterations at N = 2000); 0.9 already takes "
-    "~10x the iterations on some steps (velocity Verlet unstable near 2 / sqrt(lambda_max) ~ 0.92), so "
-    "0.7 keeps a margin below 0.8"
+    "FIRE's largest step: the row 0.6 follows the reference's path within every tolerance at 0.81x the "
+    "iterations of the row 0.4 (LAMMPS's tmax 4; bench_aqs_lammps at N = 2000: 0.79x); 0.7 and 0.8 left "
+    "the path at the first plastic event; at 0.9 FIRE took ~10x the iterations (velocity Verlet turns "
+    "unstable near 2 / sqrt(lambda_max) ~ 0.92), so 0.6 also keeps a margin of 1.5 below that limit"
 )
 _AQS_FRAMES = "trajectory frames only: steps.csv and the pebble game cover every AQS step whatever save_every"
 _QS_SAVE = "every cycle analysed: a quasi-static cycle is 1e3-2e4 DEM steps, so the analysis is a few % of the wall"
@@ -630,7 +637,7 @@ RECOMMENDED: list[Default] = [
         for name in ("frictionless-aqs-small", "frictionless-aqs-paper")
     ],
     *[
-        Default(name, "mechanics.fire_dt_max", 0.7, "fire_dt_max", "0.7", "tables", _FIRE_DT)
+        Default(name, "mechanics.fire_dt_max", 0.6, "fire_dt_max", "0.6", "tables", _FIRE_DT)
         for name in ("frictionless-aqs-small", "frictionless-aqs-paper")
     ],
     *[

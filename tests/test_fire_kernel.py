@@ -137,7 +137,7 @@ def test_engine_and_variant_are_checked():
 
 
 def test_a_larger_dt_max_reaches_the_same_minimum_in_fewer_iterations():
-    # the AQS scenes' mechanics.fire_dt_max = 0.7 against LAMMPS's 0.4, after an elastic strain step
+    # the AQS scenes' mechanics.fire_dt_max = 0.6 against LAMMPS's 0.4, after an elastic strain step
     radii, x, sides, tilts = _batch([0.9], n=128)
     nm = NeighborManager(radii, mode="cell-list")
     relaxed = Minimizer(radii, 1e-12, 100_000, nm, engine="numba").minimize(x, sides, tilts)
@@ -147,19 +147,47 @@ def test_a_larger_dt_max_reaches_the_same_minimum_in_fewer_iterations():
     out = {
         (e, dt): Minimizer(radii, 1e-12, 100_000, nm, engine=e, dt_max=dt).minimize(xs, sides, tilts)
         for e in ("jax", "numba")
-        for dt in (0.4, 0.7)
+        for dt in (0.4, 0.6)
     }
     assert all(o.converged.all() for o in out.values())
     e = {k: _energies(o, radii, sides, tilts) for k, o in out.items()}
     assert abs(e["numba", 0.4][0] - _energies(relaxed, radii, sides, tilts * 0)[0]) > 1e-8
     for k in out:
         np.testing.assert_allclose(e[k], e["numba", 0.4], rtol=1e-11)
-    # the two engines take the same iterations at 0.7, and 0.7 takes fewer than 0.4
-    assert out["jax", 0.7].iterations.tolist() == out["numba", 0.7].iterations.tolist()
-    assert out["numba", 0.7].iterations[0] < out["numba", 0.4].iterations[0]
+    # the two engines take the same iterations at 0.6, and 0.6 takes fewer than 0.4
+    assert out["jax", 0.6].iterations.tolist() == out["numba", 0.6].iterations.tolist()
+    assert out["numba", 0.6].iterations[0] < out["numba", 0.4].iterations[0]
 
 
 @pytest.mark.parametrize("dt_max", [0.0, -0.4, float("nan")])
 def test_dt_max_is_checked(dt_max):
     with pytest.raises(jamjax.InputError, match="dt_max"):
         Minimizer(jamjax.bidisperse_radii(8), dt_max=dt_max)
+
+
+def test_a_batch_on_threads_rebuilds_per_sample_and_gives_each_sample_its_own_bits():
+    import numba
+
+    radii, x, sides, tilts = _batch([0.88, 0.9, 0.86], n=128, tilts=[0.0, 0.1, 0.3])
+    nm = NeighborManager(radii, mode="cell-list")
+    mz = Minimizer(radii, 1e-12, 100_000, nm, engine="numba")
+    b0 = nm.stats.builds
+    threaded = mz.minimize(x, sides, tilts)  # one host loop per sample (2 threads here)
+    assert nm.stats.builds - b0 > 3 * 5  # every sample left its skin several times
+    alone = [mz.minimize(x[b : b + 1], sides[b : b + 1], tilts[b : b + 1]) for b in range(3)]
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        together = mz.minimize(x, sides, tilts)  # one thread: the whole batch per kernel call
+    finally:
+        numba.set_num_threads(old)
+    assert threaded.converged.all()
+    for b in range(3):
+        assert np.array_equal(np.asarray(threaded.x[b]), np.asarray(alone[b].x[0]))
+        assert np.array_equal(np.asarray(together.x[b]), np.asarray(alone[b].x[0]))
+        assert threaded.iterations[b] == alone[b].iterations[0] == together.iterations[b]
+    # the returned list is valid at the result: the forces on it are the converged ones
+    f = fire_kernel.forces(
+        np.asarray(threaded.x), np.asarray(threaded.idx), np.asarray(box_matrix(sides, tilts)), np.asarray(radii)
+    )
+    assert np.sqrt(np.max(np.sum(f * f, -1))) < 1e-12
