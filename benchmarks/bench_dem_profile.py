@@ -8,7 +8,7 @@ half kicks, the drift with the skin test, and the rebuild (cell binning, sorted 
 history carried); the full step loop is timed as it runs (its rebuild count recorded). The jax
 engine's step (``sim.run``) on the same state is the "before". Per pair: occupied slots (pairs
 within R_i + R_j + skin), ns, cycles at the core's clock, and the share of the core's peak
-arithmetic (two AVX-512 FMA units: 32 float64 flops per cycle) at ~100 flops a touching pair and
+arithmetic (two FMA units: 32 float64 flops per cycle with AVX-512, 16 with AVX2) at ~100 flops a touching pair and
 ~12 an untouching one.
 Writes ``benchmarks/results/dem_profile.json``.
 Usage: ``python benchmarks/bench_dem_profile.py [--quick]``.
@@ -46,7 +46,24 @@ REPEAT = 3
 # flops of _forces: a touching slot ~100 (the frictional law, 2 sqrt and 2 divisions counted as one
 # each), an untouching one ~12 (minimum image and the distance test)
 FLOPS_TOUCHING, FLOPS_APART = 100, 12
-PEAK_FLOPS_PER_CYCLE = 32
+
+
+def cpu_info():
+    """(model name, peak float64 flops per cycle and core): two FMA units of 8 (AVX-512) or 4 (AVX2) lanes."""
+    flags, name = set(), platform.processor() or platform.machine()
+    try:
+        for ln in open("/proc/cpuinfo"):
+            if ln.startswith("flags") and not flags:
+                flags = set(ln.split(":")[1].split())
+            if ln.startswith("model name"):
+                name = ln.split(":")[1].strip()
+    except OSError:
+        pass
+    lanes = 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
+    return name, 2 * 2 * lanes  # 2 units x (multiply + add) x lanes
+
+
+CPU_NAME, PEAK_FLOPS_PER_CYCLE = cpu_info()
 
 
 @nb.njit(cache=False)
@@ -219,7 +236,8 @@ def main():
     if not quick:
         rows.append(profile(16384, 500, 20))
     res = {
-        "machine": platform.processor() or platform.machine(),
+        "machine": CPU_NAME,
+        "peak_flops_per_cycle": PEAK_FLOPS_PER_CYCLE,
         "load_average_at_start": os.getloadavg(),
         "numba": nb.__version__,
         "jax": jax.__version__,
