@@ -132,7 +132,10 @@ def test_quasistatic_jump_notebook_finds_the_jump_and_the_forces(tmp_path):
     _figures_written(ns, tmp_path, ["jump", "forces"])
 
 
+# one sample whose preparation (jammed at phi_j just above 0.8302) starts unjammed and jams under
+# shear; the O'Hern search lands on another packing with another FIRE dt_max, so it is pinned here
 AQS_TINY = [
+    "mechanics.fire_dt_max=0.4",
     "system.n=32",
     "system.samples=1",
     "system.phi=0.8302",
