@@ -78,8 +78,9 @@ def main():
                     f"{100 * r['analysis_share_saving_every_50_cycles']:.1f} %",
                     flush=True,
                 )
-    # the paper's scenes from the best measured throughput at the largest N (steps dominate there)
-    big = [r for r in rows if r["n"] == ns[-1] and r["shear_rate"] == 1e-4]
+    # the paper's scenes (one sample: one core with the numba engine) from the one-sample throughput
+    # at the largest N (steps dominate there)
+    big = [r for r in rows if r["n"] == ns[-1] and r["shear_rate"] == 1e-4 and r["samples"] == 1]
     best = max(r["particle_steps_per_second"] for r in big)
     dt = rows[0]["dt"]
     paper = []

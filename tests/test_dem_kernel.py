@@ -183,3 +183,22 @@ def test_unknown_engine_is_refused(start):
     p, _ = start
     with pytest.raises(jamjax.errors.InputError, match="engine"):
         dem.simulator(p.radii, p.side, dem.DEMParams(), engine="fortran")
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_contact_table_of_the_numba_engine_equals_the_jax_one(start, frictional):
+    """dem.contact_forces (the analysis of every saved step) by the numba kernel and by the jitted
+    slot table, on the same sheared batch: the same contacts, forces to round-off."""
+    p, s = start
+    sj, sn = sims(p, frictional)
+    b = sj.run(two_states(sj, s), 200)  # contacts stick and slide, history is set
+    tj, tn = dem.contact_forces(sj, b), dem.contact_forces(sn, b)
+    for cj, cn in zip(tj, tn):
+        assert len(cj["i"]) > N  # a dense packing: many contacts
+        np.testing.assert_array_equal(cn["i"], cj["i"])
+        np.testing.assert_array_equal(cn["j"], cj["j"])
+        np.testing.assert_array_equal(cn["mobilized"], cj["mobilized"])
+        for k in ("fn", "ft", "force", "branch"):
+            assert rel(cn[k], cj[k]) < 1e-13, k
+        if frictional:
+            assert 0 < cj["mobilized"].sum() and float(np.max(cj["ft"])) > 0

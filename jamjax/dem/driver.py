@@ -315,6 +315,28 @@ def _slot_table(p: DEMParams, q: ig.Particles, state: DEMState):
 _slot_tables = jax.jit(jax.vmap(_slot_table, in_axes=(None, None, 0)))
 
 
+def _slot_tables_numba(sim: Simulator, states: DEMState) -> list[np.ndarray]:
+    """``_slot_tables`` by the numba kernel (the same arithmetic; no compile on first use)."""
+    from jamjax.dem import kernel
+
+    fr = bool(sim.params.frictional)
+    prm = kernel.Model(sim.params, sim.radii, np.asarray(sim.particles.mass), 0, 0).prm
+    pos = np.ascontiguousarray(states.position, np.float64)
+    b, n = pos.shape[:2]
+    partner = np.ascontiguousarray(states.contacts.partner, np.int32)
+    out = np.empty(partner.shape + (6,))
+    touch = np.empty(partner.shape, bool)
+    kernel.slot_table(
+        fr, pos, np.ascontiguousarray(states.velocity, np.float64),
+        np.ascontiguousarray(states.omega, np.float64) if fr else np.zeros((b, 1)), partner,
+        np.ascontiguousarray(states.contacts.history, np.float64) if fr else np.zeros((b, 1, 1, 2)),
+        np.ascontiguousarray(states.cell.side, np.float64), np.ascontiguousarray(states.cell.tilt, np.float64),
+        np.ascontiguousarray(sim.radii, np.float64), np.ascontiguousarray(sim.particles.mass, np.float64), prm, out,
+        touch,
+    )  # fmt: skip
+    return [touch, *(out[..., c] for c in range(6))]
+
+
 def contact_forces(sim: Simulator, state: DEMState) -> dict | list[dict]:
     """Host-side per-contact table: pairs i < j, f_n and f_t magnitudes, mobilized, force, branch.
 
@@ -326,7 +348,10 @@ def contact_forces(sim: Simulator, state: DEMState) -> dict | list[dict]:
     """
     batched = state.step.ndim == 1
     states = state if batched else jax.tree_util.tree_map(lambda a: a[None], state)
-    tables = [np.asarray(a) for a in _slot_tables(sim.params.arrays(), sim.particles, states)]
+    if sim.engine == "numba":
+        tables = _slot_tables_numba(sim, states)
+    else:
+        tables = [np.asarray(a) for a in _slot_tables(sim.params.arrays(), sim.particles, states)]
     partner = np.asarray(states.contacts.partner)
     out = []
     for b in range(partner.shape[0]):

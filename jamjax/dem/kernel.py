@@ -150,17 +150,80 @@ def _within(pos, i, j, side, tilt, radius, skin):
     return dx * dx + dy * dy < reach * reach
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy")
-def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frictional, update, force, torque):
-    """Forces (contacts + drag) and torques of one sample into ``force``, ``torque``; the new
-    history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _law(dx, dy, rsq, radi, radj, mi, mj, vr1, vr2, wi, wj, s1, s2, prm, frictional, update):
+    """The contact law of one touching slot (``slot_forces``, LAMMPS gran/hooke/history):
+    (fx, fy, tor3, fn_mag, fs1, fs2, s1, s2), the force on i, (n x F_t) / r, |f_n|, the capped
+    tangential force and the new history."""
     kn = prm[KN]
     kt = prm[KT]
     gn = prm[GN]
     gt = prm[GT]
     mu = prm[MU]
-    eta = prm[ETA]
     dt = prm[DT]
+    radsum = radi + radj
+    r = math.sqrt(rsq)
+    rinv = 1.0 / r
+    rsqinv = 1.0 / rsq
+    meff = mi * mj / (mi + mj)
+    vnnr = vr1 * dx + vr2 * dy
+    damp = meff * gn * vnnr * rsqinv
+    ccel = kn * (radsum - r) * rinv - damp
+    fn_mag = abs(ccel * r)
+    if not frictional:
+        return dx * ccel, dy * ccel, 0.0, fn_mag, 0.0, 0.0, s1, s2
+    vn1 = dx * vnnr * rsqinv
+    vn2 = dy * vnnr * rsqinv
+    vt1 = vr1 - vn1
+    vt2 = vr2 - vn2
+    wr3 = (radi * wi + radj * wj) * rinv
+    vtr1 = vt1 + dy * wr3
+    vtr2 = vt2 - dx * wr3
+    if update:
+        s1 = s1 + vtr1 * dt
+        s2 = s2 + vtr2 * dt
+    shrmag_pos = (s1 * s1 + s2 * s2) > 0
+    if update:
+        rsht = (s1 * dx + s2 * dy) * rsqinv
+        s1 = s1 - rsht * dx
+        s2 = s2 - rsht * dy
+    gtm = meff * gt
+    fs1 = -(kt * s1 + gtm * vtr1)
+    fs2 = -(kt * s2 + gtm * vtr2)
+    fsq = fs1 * fs1 + fs2 * fs2
+    fs = math.sqrt(fsq) if fsq > 0 else 0.0
+    fn = mu * fn_mag
+    if fs > fn:
+        if shrmag_pos:
+            ratio = fn / fs
+            c1 = gtm * vtr1 / kt
+            c2 = gtm * vtr2 / kt
+            s1 = ratio * (s1 + c1) - c1
+            s2 = ratio * (s2 + c2) - c2
+            fs1 = fs1 * ratio
+            fs2 = fs2 * ratio
+        else:
+            fs1 = 0.0
+            fs2 = 0.0
+    tor3 = rinv * (dx * fs2 - dy * fs1)
+    return dx * ccel + fs1, dy * ccel + fs2, tor3, fn_mag, fs1, fs2, s1, s2
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _branch(pos, i, j, side, tilt):
+    """Minimum-image x_i - x_j in the tilted cell, from fractional positions."""
+    dsx = pos[i, 0] - pos[j, 0]
+    dsy = pos[i, 1] - pos[j, 1]
+    dsx = dsx - np.rint(dsx)
+    dsy = dsy - np.rint(dsy)
+    return side * (dsx + tilt * dsy), side * dsy
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frictional, update, force, torque):
+    """Forces (contacts + drag) and torques of one sample into ``force``, ``torque``; the new
+    history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
+    eta = prm[ETA]
     n, kk = partner.shape
     for i in range(n):
         force[i, 0] = 0.0
@@ -173,16 +236,12 @@ def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frict
         ti = 0.0
         radi = radius[i]
         mi = mass[i]
+        wi = omega[i] if frictional else 0.0
         for k in range(kk):
             j = partner[i, k]
             if j >= n:  # slots are sorted: the rest are empty
                 break
-            dsx = pos[i, 0] - pos[j, 0]
-            dsy = pos[i, 1] - pos[j, 1]
-            dsx = dsx - np.rint(dsx)
-            dsy = dsy - np.rint(dsy)
-            dx = side * (dsx + tilt * dsy)
-            dy = side * dsy
+            dx, dy = _branch(pos, i, j, side, tilt)
             radj = radius[j]
             radsum = radi + radj
             rsq = dx * dx + dy * dy
@@ -191,61 +250,16 @@ def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frict
                     hist[i, k, 0] = 0.0
                     hist[i, k, 1] = 0.0
                 continue
-            r = math.sqrt(rsq)
-            rinv = 1.0 / r
-            rsqinv = 1.0 / rsq
-            mj = mass[j]
-            meff = mi * mj / (mi + mj)
-            vr1 = vel[i, 0] - vel[j, 0]
-            vr2 = vel[i, 1] - vel[j, 1]
-            vnnr = vr1 * dx + vr2 * dy
-            damp = meff * gn * vnnr * rsqinv
-            ccel = kn * (radsum - r) * rinv - damp
-            if not frictional:
-                fx = dx * ccel
-                fy = dy * ccel
-            else:
-                fn_mag = abs(ccel * r)
-                vn1 = dx * vnnr * rsqinv
-                vn2 = dy * vnnr * rsqinv
-                vt1 = vr1 - vn1
-                vt2 = vr2 - vn2
-                wr3 = (radi * omega[i] + radj * omega[j]) * rinv
-                vtr1 = vt1 + dy * wr3
-                vtr2 = vt2 - dx * wr3
-                s1 = hist[i, k, 0]
-                s2 = hist[i, k, 1]
-                if update:
-                    s1 = s1 + vtr1 * dt
-                    s2 = s2 + vtr2 * dt
-                shrmag_pos = (s1 * s1 + s2 * s2) > 0
-                if update:
-                    rsht = (s1 * dx + s2 * dy) * rsqinv
-                    s1 = s1 - rsht * dx
-                    s2 = s2 - rsht * dy
-                gtm = meff * gt
-                fs1 = -(kt * s1 + gtm * vtr1)
-                fs2 = -(kt * s2 + gtm * vtr2)
-                fsq = fs1 * fs1 + fs2 * fs2
-                fs = math.sqrt(fsq) if fsq > 0 else 0.0
-                fn = mu * fn_mag
-                if fs > fn:
-                    if shrmag_pos:
-                        ratio = fn / fs
-                        c1 = gtm * vtr1 / kt
-                        c2 = gtm * vtr2 / kt
-                        s1 = ratio * (s1 + c1) - c1
-                        s2 = ratio * (s2 + c2) - c2
-                        fs1 = fs1 * ratio
-                        fs2 = fs2 * ratio
-                    else:
-                        fs1 = 0.0
-                        fs2 = 0.0
+            wj = omega[j] if frictional else 0.0
+            h1 = hist[i, k, 0] if frictional else 0.0
+            h2 = hist[i, k, 1] if frictional else 0.0
+            fx, fy, tor3, _, _, _, s1, s2 = _law(
+                dx, dy, rsq, radi, radj, mi, mass[j], vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], wi, wj,
+                h1, h2, prm, frictional, update,
+            )  # fmt: skip
+            if frictional:
                 hist[i, k, 0] = s1
                 hist[i, k, 1] = s2
-                fx = dx * ccel + fs1
-                fy = dy * ccel + fs2
-                tor3 = rinv * (dx * fs2 - dy * fs1)
                 ti += -(radi * tor3)
                 torque[j] += -(radj * tor3)
             fxi += fx
@@ -259,6 +273,43 @@ def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frict
     for i in range(n):
         force[i, 0] = force[i, 0] - eta * vel[i, 0]
         force[i, 1] = force[i, 1] - eta * vel[i, 1]
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
+def slot_table(frictional, pos, vel, omega, partner, hist, side, tilt, radius, mass, prm, out, touch):
+    """Per-slot setup forces of a batch (no history increment; :func:`jamjax.dem.driver._slot_table`):
+    ``out`` (B, N, K, 6) = fx, fy, |f_n|, |f_t|, dx, dy; ``touch`` (B, N, K) bool."""
+    n, kk = partner.shape[1], partner.shape[2]
+    for b in nb.prange(pos.shape[0]):
+        for i in range(n):
+            wi = omega[b, i] if frictional else 0.0
+            for k in range(kk):
+                j = partner[b, i, k]
+                touch[b, i, k] = False
+                for c in range(6):
+                    out[b, i, k, c] = 0.0
+                if j >= n:
+                    continue
+                dx, dy = _branch(pos[b], i, j, side[b], tilt[b])
+                out[b, i, k, 4] = dx
+                out[b, i, k, 5] = dy
+                radsum = radius[i] + radius[j]
+                rsq = dx * dx + dy * dy
+                if not (rsq < radsum * radsum):
+                    continue
+                wj = omega[b, j] if frictional else 0.0
+                h1 = hist[b, i, k, 0] if frictional else 0.0
+                h2 = hist[b, i, k, 1] if frictional else 0.0
+                fx, fy, _, fn_mag, fs1, fs2, _, _ = _law(
+                    dx, dy, rsq, radius[i], radius[j], mass[i], mass[j], vel[b, i, 0] - vel[b, j, 0],
+                    vel[b, i, 1] - vel[b, j, 1], wi, wj, h1, h2, prm, frictional, False,
+                )  # fmt: skip
+                touch[b, i, k] = True
+                fsq = fs1 * fs1 + fs2 * fs2
+                out[b, i, k, 0] = fx
+                out[b, i, k, 1] = fy
+                out[b, i, k, 2] = fn_mag
+                out[b, i, k, 3] = math.sqrt(fsq) if fsq > 0 else 0.0
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
