@@ -326,6 +326,16 @@ _FIRE_DT = (
     "the path at the first plastic event; at 0.9 FIRE took ~10x the iterations (velocity Verlet turns "
     "unstable near 2 / sqrt(lambda_max) ~ 0.92), so 0.6 also keeps a margin of 1.5 below that limit"
 )
+_RATE_SAMPLES = (
+    "the samples are for statistics (sandwich errors of the fits); the DEM kernel gains only 1.2x from a "
+    "batch of 4 on 2 cores, but the batch shares compile and preparation (2.6x the wall throughput at 4); "
+    "RSS +11 % at 4"
+)
+_RATE_DG = (
+    "the paper's dg (its protocol: affine step, then DEM at the rate); the row shows the price, a few % in "
+    "the stress path against one DEM step a cycle, the mean stress within 1e-2; the largest error of the "
+    "finite-rate defaults (25x that of dt)"
+)
 _AQS_FRAMES = "trajectory frames only: steps.csv and the pebble game cover every AQS step whatever save_every"
 _QS_SAVE = "every cycle analysed: a quasi-static cycle is 1e3-2e4 DEM steps, so the analysis is a few % of the wall"
 
@@ -442,7 +452,7 @@ RECOMMENDED: list[Default] = [
         "samples_rate_256",
         "4",
         "tables",
-        "the samples are for statistics (sandwich errors of the fits); the DEM kernel gains only 1.2x from a batch of 4 on 2 cores, but the batch shares compile and preparation (2.6x the wall throughput at 4); RSS +11 % at 4",
+        _RATE_SAMPLES,
     ),
     Default("dem-run-small", "mechanics.frictional", True, "frictional", "true", "model", _MU),
     # frictional finite rate
@@ -454,7 +464,7 @@ RECOMMENDED: list[Default] = [
         "dg",
         "1e-4",
         "paper",
-        "the paper's dg (its protocol: affine step, then DEM at the rate); the row shows the price, a few % in the stress path against one DEM step a cycle, the mean stress within 1e-2; the largest error of the finite-rate defaults (25x that of dt)",
+        _RATE_DG,
     ),
     Default(
         "frictional-rate-small",
@@ -463,7 +473,7 @@ RECOMMENDED: list[Default] = [
         "save_every",
         "5",
         "tables",
-        "every 5e-3 of strain (50 x 1e-4): the row 5, the bench's dg being 1e-3. The errors are the fluctuations between saved points (the dynamics are the same); every 2e-3 would raise the analysis share at N = 256 from 9 % to about 20 %",
+        "every 5e-3 of strain (50 x 1e-4): the row 5, the bench's dg being 1e-3. The errors are the fluctuations between saved points (the dynamics are the same); every 2e-3 would raise the analysis share at N = 256 and gdot = 1e-3 from 19 % to about 36 % (docs/frictional-shear.md)",
     ),
     Default(
         "frictional-rate-small",
@@ -472,7 +482,7 @@ RECOMMENDED: list[Default] = [
         "samples_rate_256",
         "4",
         "tables",
-        "the samples are for statistics (sandwich errors of the fits); the DEM kernel gains only 1.2x from a batch of 4 on 2 cores, but the batch shares compile and preparation (2.6x the wall throughput at 4); RSS +11 % at 4",
+        _RATE_SAMPLES,
     ),
     Default("frictional-rate-small", "mechanics.frictional", True, "frictional", "true", "model", _MU),
     Default("frictional-rate-paper", "mechanics.dt", 0.0, "dt", "0.02", "tables", _DT),
@@ -483,7 +493,7 @@ RECOMMENDED: list[Default] = [
         "dg",
         "1e-4",
         "paper",
-        "the paper's dg (its protocol: affine step, then DEM at the rate); the row shows the price, a few % in the stress path against one DEM step a cycle, the mean stress within 1e-2; the largest error of the finite-rate defaults (25x that of dt)",
+        _RATE_DG,
     ),
     Default(
         "frictional-rate-paper",
