@@ -60,8 +60,8 @@ TOL = {
 
 SECTION = {  # hand-written reading of each table: what to use, per bundled scene
     "fire_dt_max": "Reading: FIRE's largest time step at f_tol = 1e-12, against the reference dt_max = 0.4 at "
-    "1e-13 (LAMMPS's timestep 0.1 x tmax 4, the value of every other AQS table on this page, whose runs "
-    "predate the key). 0.6 takes 5.74e4 iterations against 7.08e4 for 0.4 (0.81x) and stays on the "
+    "1e-13 (LAMMPS's timestep 0.1 x tmax 4, the value at which the harness runs every other AQS table on "
+    "this page). 0.6 takes 5.74e4 iterations against 7.08e4 for 0.4 (0.81x) and stays on the "
     "reference's path (sigma 3.9e-9, events exact, the mean stress after jamming within 5.5e-3); 0.7 "
     "and 0.8 take 4.96e4 and 5.37e4 but end the first plastic event in another minimum (and 0.7 jams 3 "
     "steps late). Which minimum an avalanche ends in is chaotic (an earlier run of this table, from "

@@ -3,6 +3,7 @@
 import numpy as np
 
 FLOAT64_EPS = float(np.finfo(np.float64).eps)
+FLOAT32_EPS = float(np.finfo(np.float32).eps)
 
 
 class JamjaxError(Exception):

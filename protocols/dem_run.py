@@ -51,6 +51,13 @@ SCHEMA = {
             doc="what runs the time loop: numba kernels (CPU) or the jitted JAX step; auto = numba on a CPU",
         ),
         "threads": Field(int, 0, lo=0, doc="numba engine: threads for the samples of a batch (0 = every core)"),
+        "dtype": Field(
+            str,
+            "float64",
+            choices=("float64", "float32"),
+            check=lambda v, name: _check_dtype(v, name),
+            doc="floating-point type of the physics; float32 is refused (slow shear is below its resolution)",
+        ),
     },
     "protocol": {
         "steps": Field(int, 1000, lo=0, doc="time steps to run"),
@@ -63,6 +70,16 @@ SCHEMA = {
 }
 
 COLUMNS = ["sample", "step", "time", "kinetic_energy", "rotational_energy", "n_contacts", "z", "max_force", "status"]
+
+
+def _check_dtype(value, name):
+    if value == "float32":
+        ulp = 2.0**-24  # a fractional coordinate near 1 in float32
+        raise InputError(
+            f"{name} = 'float32' is not built for the DEM: float32 resolves a fractional position to "
+            f"{ulp:.1e} of the box, and below a shear rate of about {ulp * 4 / 0.0373:.0e} one time step "
+            f"(t_c / 50) moves a particle less than that, so slow shear would be lost to rounding; use {name} = 'float64'"
+        )
 
 
 def _params(cfg) -> dem.DEMParams:

@@ -47,6 +47,9 @@ def InputError(msg):  # noqa: N802  (jamjax.errors.InputError, imported late: `j
 # bench sizes: small enough for tens of seconds a run, big enough to jam within the strain
 BENCH = {
     "aqs": [
+        # every AQS table is measured at LAMMPS's FIRE dt_max 0.4; the table fire_dt_max compares the
+        # scenes' 0.6 with it
+        "mechanics.fire_dt_max=0.4",
         "system.n=64",
         "system.samples=1",
         "protocol.dg=2e-3",
@@ -79,15 +82,8 @@ BENCH = {
         "outputs.plot=false",
     ],
 }
-# the AQS start: prepared once with these settings (anneal shortened; FIRE's dt_max pinned to the value
-# every AQS table was made with, so that the start does not move with the scenes' default) and written
-# as a data file
-AQS_PREPARE = [
-    "system.phi=0.84",
-    "prepare.anneal_steps=10000",
-    "protocol.gamma_max=2e-3",
-    "mechanics.fire_dt_max=0.4",
-]
+# the AQS start: prepared once with these settings (anneal shortened) and written as a data file
+AQS_PREPARE = ["system.phi=0.84", "prepare.anneal_steps=10000", "protocol.gamma_max=2e-3"]
 
 
 @dataclasses.dataclass

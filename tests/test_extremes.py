@@ -146,3 +146,20 @@ def test_tiny_systems_run_in_the_dem(n):
     assert d > 0.9 * (radii[0] + radii[1])  # pushed apart
     b = sim.shear(b, 3, 0.4, 20)  # through remaps
     assert int(b.status[0]) == 0 and np.all(np.isfinite(np.asarray(b.position)))
+
+
+def test_float32_asked_for_a_tolerance_it_cannot_reach_is_refused_with_the_reachable_value():
+    from protocols import aqs, scene
+
+    reach = 10 * float(np.finfo(np.float32).eps)
+    with pytest.raises(InputError, match=r"mechanics\.dtype = 'float32' cannot reach mechanics\.f_tol = 1e-12") as e:
+        aqs.AQS(scene.load("frictionless-aqs-small", ['mechanics.dtype="float32"']), log=lambda *a: None)
+    assert f"mechanics.f_tol >= {reach:.1e}" in str(e.value) and f"{reach:.1e}" == "1.2e-06"
+    # a reachable tolerance: still refused, with the measured reason (the f_tol = 1e-6 row)
+    ok_tol = ['mechanics.dtype="float32"', "mechanics.f_tol=1e-5", "mechanics.contact_tol=1e-4"]
+    with pytest.raises(InputError, match="not built.*rigid cluster"):
+        aqs.AQS(scene.load("frictionless-aqs-small", ok_tol), log=lambda *a: None)
+    # the DEM: slow shear moves a particle less than float32 resolves (the rate in the message)
+    with pytest.raises(InputError, match=r"mechanics\.dtype = 'float32' is not built for the DEM.*6e-06"):
+        scene.load("frictional-rate-small", ['mechanics.dtype="float32"'])
+    assert scene.load("frictional-rate-small").config["mechanics"]["dtype"] == "float64"
