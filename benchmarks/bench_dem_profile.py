@@ -49,21 +49,24 @@ FLOPS_TOUCHING, FLOPS_APART = 100, 12
 
 
 def cpu_info():
-    """(model name, peak float64 flops per cycle and core): two FMA units of 8 (AVX-512) or 4 (AVX2) lanes."""
-    flags, name = set(), platform.processor() or platform.machine()
+    """(model name, peak float64 flops per cycle and core, clock in GHz) from /proc/cpuinfo: two FMA
+    units of 8 (AVX-512) or 4 (AVX2) lanes; the clock is the highest "cpu MHz" listed."""
+    flags, name, mhz = set(), platform.processor() or platform.machine(), []
     try:
         for ln in open("/proc/cpuinfo"):
             if ln.startswith("flags") and not flags:
                 flags = set(ln.split(":")[1].split())
             if ln.startswith("model name"):
                 name = ln.split(":")[1].strip()
-    except OSError:
+            if ln.startswith("cpu MHz"):
+                mhz.append(float(ln.split(":")[1]))
+    except (OSError, ValueError):
         pass
     lanes = 8 if "avx512f" in flags else 4 if "avx2" in flags else 2
-    return name, 2 * 2 * lanes  # 2 units x (multiply + add) x lanes
+    return name, 2 * 2 * lanes, (max(mhz) / 1e3 if mhz else float("nan"))  # 2 units x (mul + add) x lanes
 
 
-CPU_NAME, PEAK_FLOPS_PER_CYCLE = cpu_info()
+CPU_NAME, PEAK_FLOPS_PER_CYCLE, CLOCK_GHZ = cpu_info()
 
 
 @nb.njit(cache=False)
@@ -102,27 +105,6 @@ def cpu_best(fn, repeat=REPEAT):
     return best
 
 
-def clock_ghz():
-    try:
-        mhz = [float(ln.split(":")[1]) for ln in open("/proc/cpuinfo") if ln.startswith("cpu MHz")]
-        return max(mhz) / 1e3
-    except (OSError, ValueError):
-        return float("nan")
-
-
-def _touching(a, radius):
-    """Occupied slots of sample 0 whose disks overlap."""
-    pt, pos = a["partner"][0], a["pos"][0]
-    n = pos.shape[0]
-    i, k = np.nonzero(pt < n)
-    j = pt[i, k]
-    ds = pos[i] - pos[j]
-    ds -= np.rint(ds)
-    side, tilt = a["side"][0], a["tilt"][0]
-    dx, dy = side * (ds[:, 0] + tilt * ds[:, 1]), side * ds[:, 1]
-    return int(np.sum(dx * dx + dy * dy < (radius[i] + radius[j]) ** 2))
-
-
 def profile(n, steps, rebuilds):
     pk, v, w = start(n)
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
@@ -133,7 +115,7 @@ def profile(n, steps, rebuilds):
     a0 = kernel.to_arrays(model, st)
     fr = model.frictional
     pairs = int(np.sum(a0["partner"][0] < n))
-    touching = _touching(a0, model.radius)
+    touching = len(dem.contact_forces(sim, st)[0]["i"])  # occupied slots whose disks overlap
 
     def fresh():
         return {k: (v.copy() if isinstance(v, np.ndarray) else v) for k, v in a0.items()}
@@ -187,7 +169,7 @@ def profile(n, steps, rebuilds):
     jsteps = max(200, steps // 4)
     jax.block_until_ready(sj.run(stj, jsteps, chunk=jsteps).position)
     tj = cpu_best(lambda: jax.block_until_ready(sj.run(stj, jsteps, chunk=jsteps).position)) / jsteps
-    ghz = clock_ghz()
+    ghz = CLOCK_GHZ
     ns_pair = t["forces"] / pairs * 1e9
     flops_step = FLOPS_TOUCHING * touching + FLOPS_APART * (pairs - touching)
     flop_per_cycle = flops_step / (t["forces"] * ghz * 1e9)

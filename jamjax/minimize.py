@@ -75,7 +75,6 @@ class Minimizer:
         self.neighbors = neighbors or NeighborManager(radii)
         if not (np.isfinite(dt_max) and dt_max > 0):
             raise InputError(f"dt_max = {dt_max!r}: FIRE's largest time step must be a positive number (default 0.4)")
-        self.dt_max = float(dt_max)
         if method not in ("fire", "lbfgs"):
             raise InputError(f"minimizer = {method!r}: use 'fire' or 'lbfgs'")
         self.method = method

@@ -34,11 +34,20 @@ from protocols.runner import Protocol
 from protocols.schema import Field
 
 _pos = dict(lo=0.0, lo_open=True)
+_frac = dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True)
 # FIRE's largest time step: measured in docs/speed-accuracy.md (knob fire_dt_max) and in
 # benchmarks/bench_aqs_lammps.py; at 0.9 FIRE took ~10x the iterations of 0.8 and one step did not converge in 2e6
 FIRE_DT_MAX = 0.6
 FIRE_DT_LIMIT = 0.85
-_frac = dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+
+
+def _check_fire_dt_max(value, name):
+    if value > FIRE_DT_LIMIT:
+        raise InputError(
+            f"{name} = {value!r}: FIRE's velocity Verlet turns unstable on these contacts near "
+            f"2 / sqrt(lambda_max) ~ 0.92 (at 0.9 FIRE took ~10x the iterations and one step did not converge in 2e6); use {name} <= {FIRE_DT_LIMIT}"
+        )
+
 
 SCHEMA = {
     "system": {
@@ -91,8 +100,8 @@ SCHEMA = {
             FIRE_DT_MAX,
             lo=0.0,
             lo_open=True,
-            check=lambda v, name: _check_fire_dt_max(v, name),
-            doc="FIRE's largest time step (unit masses): 0.6 takes ~0.75x the iterations of LAMMPS's "
+            check=_check_fire_dt_max,
+            doc="FIRE's largest time step (unit masses): 0.6 takes 0.79x the iterations of LAMMPS's "
             "0.4 (timestep 0.1 x tmax 4) for the same minima; velocity Verlet on these contacts is "
             "unstable above 2 / sqrt(lambda_max) ~ 0.92",
         ),
@@ -183,14 +192,6 @@ def _check(cfg):
         raise InputError(
             f"mechanics.contact_tol = {m['contact_tol']:g} is within 10x of mechanics.f_tol = {m['f_tol']:g}: "
             "residual overlaps of unjammed states (~f_tol) would count as contacts; raise contact_tol or lower f_tol"
-        )
-
-
-def _check_fire_dt_max(value, name):
-    if value > FIRE_DT_LIMIT:
-        raise InputError(
-            f"{name} = {value!r}: FIRE's velocity Verlet turns unstable on these contacts near "
-            f"2 / sqrt(lambda_max) ~ 0.92 (at 0.9 FIRE took ~10x the iterations and one step did not converge in 2e6); use {name} <= {FIRE_DT_LIMIT}"
         )
 
 

@@ -18,10 +18,24 @@ import jax
 import numpy as np
 
 from jamjax import dem, lammps_io, packing
-from jamjax.errors import InputError
+from jamjax.errors import FLOAT32_EPS, InputError
 from protocols import runner
 from protocols.runner import Protocol
 from protocols.schema import Field
+
+DT_DEFAULT = 0.0373  # t_c / 50 of the paper's parameters
+
+
+def _check_dtype(value, name):
+    """float32 is refused: a particle moves ~gdot dt / 4 of the box a step (mean affine speed gdot L / 4)."""
+    if value == "float32":
+        ulp = FLOAT32_EPS / 2  # a fractional coordinate in [1/2, 1) in float32
+        raise InputError(
+            f"{name} = 'float32' is not built for the DEM: float32 resolves a fractional position to "
+            f"{ulp:.1e} of the box, and below a shear rate of about {ulp * 4 / DT_DEFAULT:.0e} one time step "
+            f"(t_c / 50) moves a particle less than that, so slow shear would be lost to rounding; use {name} = 'float64'"
+        )
+
 
 SCHEMA = {
     "system": {
@@ -55,7 +69,7 @@ SCHEMA = {
             str,
             "float64",
             choices=("float64", "float32"),
-            check=lambda v, name: _check_dtype(v, name),
+            check=_check_dtype,
             doc="floating-point type of the physics; float32 is refused (slow shear is below its resolution)",
         ),
     },
@@ -70,16 +84,6 @@ SCHEMA = {
 }
 
 COLUMNS = ["sample", "step", "time", "kinetic_energy", "rotational_energy", "n_contacts", "z", "max_force", "status"]
-
-
-def _check_dtype(value, name):
-    if value == "float32":
-        ulp = 2.0**-24  # a fractional coordinate near 1 in float32
-        raise InputError(
-            f"{name} = 'float32' is not built for the DEM: float32 resolves a fractional position to "
-            f"{ulp:.1e} of the box, and below a shear rate of about {ulp * 4 / 0.0373:.0e} one time step "
-            f"(t_c / 50) moves a particle less than that, so slow shear would be lost to rounding; use {name} = 'float64'"
-        )
 
 
 def _params(cfg) -> dem.DEMParams:
