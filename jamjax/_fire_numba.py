@@ -286,6 +286,13 @@ def run_batch(x, v, f, st_f, st_i, x_ref, pairs, boxes, radii, prm, max_iteratio
             )
 
 
+@njit
+def forces_one_sample(x, pairs, box, radii, epsilon, out):
+    """One sample of :func:`forces_batch` on the calling thread."""
+    nv, q, s2 = pair_table(pairs, radii)
+    forces_one(x, pairs, nv, q, s2, box[0, 0], box[0, 1] / box[0, 0], epsilon, out)
+
+
 @numba.njit(parallel=True, cache=True, nogil=True)
 def forces_batch(x, pairs, boxes, radii, epsilon, out):
     for b in prange(x.shape[0]):

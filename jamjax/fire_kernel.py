@@ -119,8 +119,11 @@ class FireKernel:
     def init(self, x, pairs, boxes, radii) -> KernelState:
         """A fresh state at x (B, N, 2): zero velocities, forces at x, x_ref = x."""
         x = np.array(x, np.float64, order="C")
+        return self.state(x, forces(x, pairs, boxes, radii, self.epsilon))
+
+    def state(self, x: np.ndarray, f: np.ndarray) -> KernelState:
+        """A fresh state at x (B, N, 2) (taken, not copied) with forces f there."""
         b = x.shape[0]
-        f = forces(x, pairs, boxes, radii, self.epsilon)
         return KernelState(
             x,
             np.zeros_like(x),

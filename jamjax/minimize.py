@@ -9,6 +9,7 @@ sample reports its own convergence; a sample that hits the iteration cap does no
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,8 @@ class Minimizer:
       radii: (N,) radii.
       f_tol: force tolerance (refused below what float64 resolves for unit-size forces).
       max_iterations: iteration cap per minimisation and sample.
-      neighbors: a :class:`NeighborManager` (default: ``auto`` mode).
+      neighbors: a :class:`NeighborManager` (default: ``auto`` mode, built by the engine's builder:
+        jax-md for ``engine="jax"``, numba for ``engine="numba"``).
       dt_max: FIRE's largest time step (unit masses; default 0.4, LAMMPS's ``timestep 0.1`` with
         ``tmax 4``; the AQS scenes use 0.6, ``mechanics.fire_dt_max``).
       method: ``"fire"`` (default) or ``"lbfgs"`` (optax L-BFGS, :mod:`jamjax.lbfgs`, same result
@@ -72,7 +74,7 @@ class Minimizer:
         if max_iterations < 1:
             raise InputError(f"max_iterations = {max_iterations}: must be >= 1")
         self.max_iterations = int(max_iterations)
-        self.neighbors = neighbors or NeighborManager(radii)
+        self.neighbors = neighbors or NeighborManager(radii, builder="numba" if engine == "numba" else "jax")
         if not (np.isfinite(dt_max) and dt_max > 0):
             raise InputError(f"dt_max = {dt_max!r}: FIRE's largest time step must be a positive number (default 0.4)")
         if method not in ("fire", "lbfgs"):
@@ -93,6 +95,7 @@ class Minimizer:
             self._kernel = FireKernel(self.f_tol, skin=self.neighbors.skin, dt_max=dt_max, variant=variant)
             self._radii_np = np.asarray(radii, np.float64)
             self._all_pairs = {}
+        self._lock = threading.Lock()  # guards the neighbour manager when samples run on threads
         self._lbfgs = None
         if method == "lbfgs":
             from jamjax.lbfgs import LBFGS
@@ -171,30 +174,53 @@ class Minimizer:
         conv = f2 < self.f_tol * self.f_tol
         return MinimizeResult(jnp.asarray(st.x), idx, np.sqrt(f2), st.it.astype(np.int32), conv)
 
+    def _host_loop_one(self, st, b: int, pairs_b, side, tilt, box):
+        """Iterate sample ``b`` of ``st`` on the calling thread, rebuilding its own list (under the
+        manager's lock) whenever its trial step leaves the skin; returns (the list valid at the
+        result, whether it rebuilt)."""
+        k, radii, rebuilt = self._kernel, self._radii_np, False
+        while True:
+            k.apply_one(st, b, self.max_iterations, pairs_b, box, radii)
+            if not st.stale[b]:
+                return pairs_b, rebuilt
+            with self._lock:  # the neighbour manager (capacities, statistics) is not thread-safe
+                pairs_b = np.asarray(self.neighbors.build(st.x[b][None], np.array([side]), np.array([tilt])))[0]
+            st.x_ref[b] = st.x[b]
+            st.stale[b] = False
+            rebuilt = True
+
+    def minimize_one(self, x, side: float, tilt: float) -> MinimizeResult:
+        """One sample x (N, 2) on the calling thread (thread-safe: several threads may call it at
+        once); a result of batch 1, with the same bits as :meth:`minimize` gives that sample.
+        The jax engine (and L-BFGS) call :meth:`minimize` with a batch of one."""
+        x = np.array(x, np.float64, order="C")[None]  # a copy: the kernel iterates it in place
+        sides, tilts = np.array([float(side)]), np.array([float(tilt)])
+        if self._kernel is None:
+            return self.minimize(x, sides, tilts)
+        from jamjax import _fire_numba
+
+        k = self._kernel
+        boxes = np.asarray(box_matrix(sides, tilts))
+        with self._lock:
+            idx = self.neighbors.build(x, sides, tilts)
+        pairs = self._pairs_np(idx, 1)
+        f = np.empty_like(x)
+        _fire_numba.forces_one_sample(x[0], pairs[0], boxes[0], self._radii_np, k.epsilon, f[0])
+        st = k.state(x, f)
+        pb, _ = self._host_loop_one(st, 0, pairs[0], sides[0], tilts[0], boxes[0])
+        return self._result(st, None if idx is None else pb[None])
+
     def _per_sample(self, st, idx, sides, tilts, boxes, threads: int) -> MinimizeResult:
         """Each sample's host loop (iterate, rebuild its own list when stale) in a pool of ``threads``."""
         import concurrent.futures
-        import threading
 
-        k, radii = self._kernel, self._radii_np
         pairs = self._pairs_np(idx, st.x.shape[0])
-        lock = threading.Lock()  # the neighbour manager (capacities, statistics) is not thread-safe
-        rebuilt = np.zeros(st.x.shape[0], bool)
 
         def one(b):
-            pb = pairs[b]
-            while True:
-                k.apply_one(st, b, self.max_iterations, pb, boxes[b], radii)
-                if not st.stale[b]:
-                    return
-                with lock:
-                    pb = np.asarray(self.neighbors.build(st.x[b][None], sides[b : b + 1], tilts[b : b + 1]))[0]
-                st.x_ref[b] = st.x[b]
-                st.stale[b] = False
-                rebuilt[b] = True
+            return self._host_loop_one(st, b, pairs[b], sides[b], tilts[b], boxes[b])[1]
 
         with concurrent.futures.ThreadPoolExecutor(threads) as pool:
-            list(pool.map(one, range(st.x.shape[0])))
-        if rebuilt.any():  # one list of the batch, valid at the result
+            rebuilt = list(pool.map(one, range(st.x.shape[0])))
+        if any(rebuilt):  # one list of the batch, valid at the result
             idx = self.neighbors.build(st.x, sides, tilts)
         return self._result(st, idx)

@@ -7,7 +7,9 @@ Two modes, chosen per scene (``auto`` picks by N, see :data:`ALL_PAIRS_BELOW`):
   cutoff = 2 R_max + skin, always rebuilt when asked: staleness is tracked by the minimiser),
   compacted into a half list of pairs (2, P), each pair once, padded with N. The pair loop then
   touches each pair once instead of twice and skips the dense list's padding (2.2x faster
-  force evaluations at N = 2000, measured).
+  force evaluations at N = 2000, measured). ``builder = "numba"`` (the numba FIRE engine's
+  lists) builds the same half lists (pairs within R_i + R_j + skin, sorted by i then j) with a
+  compiled cell search (:mod:`jamjax._cells_numba`): 0.3 ms instead of 7 ms at N = 2000.
 
 After every (vmapped, jitted) rebuild the host checks jax-md's overflow and cell-size flags and
 the pair count against the half-list capacity P; on any of them it reallocates with a larger
@@ -51,9 +53,13 @@ class NeighborManager:
       skin: extra distance beyond the largest contact distance 2 R_max.
       mode: ``"auto"``, ``"all-pairs"`` or ``"cell-list"``.
       capacity_multiplier: jax-md's head room on the measured occupancy; doubled on overflow.
+      builder: ``"jax"`` (jax-md, jitted; default) or ``"numba"`` (compiled cell search on the
+        host, NumPy lists; what the numba FIRE engine uses).
     """
 
-    def __init__(self, radii, skin: float = 0.4, mode: str = "auto", capacity_multiplier: float = 1.25):
+    def __init__(
+        self, radii, skin: float = 0.4, mode: str = "auto", capacity_multiplier: float = 1.25, builder: str = "jax"
+    ):
         radii = np.asarray(radii, np.float64)
         self.n = radii.shape[0]
         if mode not in ("auto", "all-pairs", "cell-list"):
@@ -66,7 +72,10 @@ class NeighborManager:
             )
         if skin <= 0:
             raise InputError(f"skin = {skin}: the neighbour skin must be positive")
+        if builder not in ("jax", "numba"):
+            raise InputError(f"neighbor builder {builder!r}: choose 'jax' or 'numba'")
         self.mode = mode
+        self.builder = builder
         self.skin = float(skin) if mode == "cell-list" else float("inf")
         self.r_cut = 2.0 * float(radii.max()) + float(skin)
         self._radii = jnp.asarray(radii)
@@ -154,6 +163,8 @@ class NeighborManager:
         self.stats.builds += 1
         if self.mode == "all-pairs":
             return None
+        if self.builder == "numba":
+            return self._build_numba(x, sides, tilts)
         boxes = box_matrix(jnp.asarray(sides), jnp.asarray(tilts))
         s = jnp.mod(jnp.einsum("bij,bnj->bni", jnp.linalg.inv(boxes), x), 1.0)
         sides_np = np.asarray(sides, np.float64)
@@ -188,3 +199,37 @@ class NeighborManager:
             f"neighbour list still overflowing after 20 reallocations ({self.capacities}, "
             f"capacity multiplier {self.capacity_multiplier:g}): the configuration is probably not physical"
         )
+
+    def _build_numba(self, x, sides, tilts) -> np.ndarray:
+        from jamjax import _cells_numba
+
+        x = np.ascontiguousarray(x, np.float64)
+        b = x.shape[0]
+        sides = np.ascontiguousarray(np.broadcast_to(np.asarray(sides, np.float64), (b,)))
+        tilts = np.ascontiguousarray(np.broadcast_to(np.asarray(tilts, np.float64), (b,)))
+        side = float(sides.min())
+        if side / np.sqrt(1.25) < 3.0 * self.r_cut:  # the jax builder's limit, kept for the same scenes
+            raise InputError(
+                f"box side {side:.4g} is too small for a cell list with cutoff {self.r_cut:.4g}; "
+                "use neighbor = 'all-pairs' for this scene"
+            )
+        grid = np.array([_cells_numba.grid_shape(s, self.r_cut) for s in sides], np.int64).reshape(b, 2)
+        radii = np.asarray(self._radii, np.float64)
+
+        def half(cap):
+            pairs = np.empty((b, 2, cap), np.int32)
+            counts = _cells_numba.half_lists(x, sides, tilts, radii, self.skin, grid[:, 0], grid[:, 1], pairs)
+            return pairs, int(counts.max(initial=0))
+
+        if self.pair_capacity == 0:  # first build: size the half list from the real count, as the jax builder
+            _, n_pairs = half(0)
+            self.capacities = Capacities(P=int(n_pairs * self.capacity_multiplier) + 16)
+        for _ in range(20):
+            pairs, n_pairs = half(self.pair_capacity)
+            if n_pairs <= self.pair_capacity:
+                return pairs
+            # more pairs than the half list holds: grow it (never truncate) and build again
+            self.capacities.grow("P", n_pairs, min_step=self.pair_capacity, add=16)
+            self.stats.reallocations += 1
+            self.stats.pair_growths += 1
+        raise CapacityError(f"half list still too short after 20 growths ({self.capacities})")

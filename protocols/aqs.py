@@ -22,9 +22,10 @@ import numpy as np
 
 import rigidity
 from jamjax import lammps_io
+from jamjax.aqs_paths import shear_paths
 from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian, to_fractional
 from jamjax.errors import FLOAT32_EPS, InputError
-from jamjax.minimize import Minimizer
+from jamjax.minimize import Minimizer, MinimizeResult
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
 from jamjax.packing import Packing, bidisperse_radii, box_side, random_packing
@@ -84,6 +85,12 @@ SCHEMA = {
             choices=("auto", "jax", "numba"),
             doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, "
             "~1.7x faster at N = 2000); auto = numba on a CPU",
+        ),
+        "threads": Field(
+            int,
+            0,
+            lo=0,
+            doc="numba engine: host threads running the samples' strain paths (0 = every core numba uses)",
         ),
         "fire_variant": Field(
             str, "fire", choices=("fire", "fire2"), doc="fire (Bitzek 2006) or fire2 (FIRE 2.0; engine = numba only)"
@@ -326,14 +333,16 @@ class AQS(Protocol):
         self.radii = bidisperse_radii(sy["n"], sy["ratio"])
         self.B = sy["samples"]
         _check_box(self.cfg, self.radii)
-        self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"])
+        engine = fire_engine(me)
+        builder = "numba" if engine == "numba" and me["minimizer"] == "fire" else "jax"
+        self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"], builder=builder)
         self.minimizer = Minimizer(
             self.radii,
             me["f_tol"],
             me["max_iterations"],
             self.neighbors,
             method=me["minimizer"],
-            engine=fire_engine(me),
+            engine=engine,
             variant=me["fire_variant"],
             dt_max=me["fire_dt_max"],
         )
@@ -343,6 +352,17 @@ class AQS(Protocol):
         self.moduli = self.cfg["outputs"]["moduli"]
         self.columns = COLUMNS + (RIGIDITY_COLUMNS if self.rigidity else []) + (MODULI_COLUMNS if self.moduli else [])
         self.moduli_unconverged = np.zeros(self.B, int)
+        # numba FIRE: the samples' strain paths run ahead on their own threads up to the next checkpoint
+        self.pipelined = self.minimizer.engine == "numba" and me["minimizer"] == "fire"
+        if self.pipelined and me["threads"]:
+            import numba
+
+            if me["threads"] > numba.config.NUMBA_NUM_THREADS:
+                raise InputError(
+                    f"mechanics.threads = {me['threads']}: this machine runs at most "
+                    f"{numba.config.NUMBA_NUM_THREADS} numba threads (NUMBA_NUM_THREADS); use fewer or 0 (every core)"
+                )
+        self._ahead = []
 
     @property
     def total(self):
@@ -366,18 +386,42 @@ class AQS(Protocol):
 
     def advance(self):
         self.step += 1
+        dg = self.cfg["protocol"]["dg"]
+        if self.pipelined:
+            if not self._ahead:
+                self._ahead = self._segment(dg)
+            k, p = self._ahead.pop(0)
+            self.tilt, self.strain = p.tilt[k].copy(), p.strain[k].copy()
+            sides, tilts = jnp.full(self.B, self.side), jnp.asarray(self.tilt)
+            x = p.x[k]
+            idx = self.neighbors.build(x, sides, tilts)
+            self._relax(MinimizeResult(jnp.asarray(x), idx, p.max_force[k], p.iterations[k], p.converged[k]), p.s[k])
+            return
         cell = Cell(jnp.full(self.B, self.side), jnp.asarray(self.tilt), jnp.asarray(self.strain))
-        cell, self.s = shear_cell(cell, self.s, self.cfg["protocol"]["dg"])
+        cell, self.s = shear_cell(cell, self.s, dg)
         self.tilt, self.strain = np.asarray(cell.tilt), np.asarray(cell.strain)
         self._relax()
 
-    def _relax(self):
+    def _segment(self, dg):
+        """The steps from this one to the next checkpoint (or the end), each sample on its own
+        host loop (:func:`jamjax.aqs_paths.shear_paths`); the same bits as step by step."""
+        every = self.cfg["outputs"]["checkpoint_every"]
+        steps = min(every - (self.step - 1) % every, self.n_steps - self.step + 1)
+        threads = self.cfg["mechanics"]["threads"] or None
+        p = shear_paths(self.minimizer, self.s, self.side, self.tilt, self.strain, dg, max(steps, 1), threads)
+        return [(k, p) for k in range(max(steps, 1))]
+
+    def _relax(self, res=None, s=None):
+        """Observables and rows of the relaxed state: ``res`` (and its fractional positions ``s``)
+        from a path, or a FIRE minimisation of the batch at the current s here."""
         me, B = self.cfg["mechanics"], self.B
         sides, tilts = jnp.full(B, self.side), jnp.asarray(self.tilt)
-        res = self.minimizer.minimize(to_cartesian(self.s, sides[:, None], tilts[:, None]), sides, tilts)
+        if res is None:
+            res = self.minimizer.minimize(to_cartesian(self.s, sides[:, None], tilts[:, None]), sides, tilts)
+            s = to_fractional(res.x, sides[:, None], tilts[:, None])
         obs = batched_observables(res.x, self.minimizer.radii, box_matrix(sides, tilts), res.idx, me["contact_tol"])
         obs = {k: np.asarray(v) for k, v in obs.items()}
-        self.s = to_fractional(res.x, sides[:, None], tilts[:, None])
+        self.s = jnp.asarray(s)
         jammed = obs["energy_per_particle"] > me["e_tol"]
         self.first_jam = np.where(np.isnan(self.first_jam) & jammed, self.strain, self.first_jam)
         self.jam_strain = np.where(jammed, np.where(np.isnan(self.jam_strain), self.strain, self.jam_strain), np.nan)

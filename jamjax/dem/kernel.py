@@ -38,6 +38,8 @@ import math
 import numba as nb
 import numpy as np
 
+from jamjax._cells_numba import above, bin_cells, within
+
 OVERFLOW = 1
 LOST_CONTACT = 2
 NONFINITE = 4
@@ -57,55 +59,16 @@ def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
     buf = np.empty(n, np.int32)
     max_cell = 0
     if nx > 0:
-        ncell = nx * ny
-        cid = np.empty(n, np.int64)
-        count = np.zeros(ncell + 1, np.int64)
-        for i in range(n):
-            ix = int(math.floor(pos[i, 0] * nx)) if math.isfinite(pos[i, 0]) else 0
-            iy = int(math.floor(pos[i, 1] * ny)) if math.isfinite(pos[i, 1]) else 0
-            ix = min(max(ix, 0), nx - 1)
-            iy = min(max(iy, 0), ny - 1)
-            cid[i] = ix * ny + iy
-            count[cid[i] + 1] += 1
-        for c in range(ncell):
-            if count[c + 1] > max_cell:
-                max_cell = count[c + 1]
-            count[c + 1] += count[c]
-        start = count.copy()
-        order = np.empty(n, np.int64)
-        for i in range(n):  # stable: particles of a cell in increasing index
-            order[start[cid[i]]] = i
-            start[cid[i]] += 1
+        cid, start, order, max_cell = bin_cells(pos, nx, ny)
+    else:
+        cid = np.zeros(1, np.int64)
+        start = cid
+        order = cid
     max_cand = 0
     for i in range(n):
-        m = 0
-        if nx > 0:
-            ix = cid[i] // ny
-            iy = cid[i] - ix * ny
-            for ox in range(-1, 2):
-                jx = (ix + ox) % nx
-                for oy in range(-1, 2):
-                    c = jx * ny + (iy + oy) % ny
-                    for a in range(count[c], count[c + 1]):
-                        j = order[a]
-                        if j > i and _within(pos, i, j, side, tilt, radius, skin):
-                            buf[m] = j
-                            m += 1
-        else:
-            for j in range(i + 1, n):
-                if _within(pos, i, j, side, tilt, radius, skin):
-                    buf[m] = j
-                    m += 1
+        m = above(pos, i, side, tilt, radius, skin, nx, ny, cid, start, order, buf)
         if m > max_cand:
             max_cand = m
-        # insertion sort of the (few) candidates
-        for a in range(1, m):
-            v = buf[a]
-            b = a - 1
-            while b >= 0 and buf[b] > v:
-                buf[b + 1] = buf[b]
-                b -= 1
-            buf[b + 1] = v
         for k in range(kk):
             partner[i, k] = buf[k] if k < m else n
     lost = False
@@ -127,7 +90,7 @@ def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
             for o in range(kk):
                 j = old_partner[i, o]
                 if j < n and (old_hist[i, o, 0] != 0.0 or old_hist[i, o, 1] != 0.0):
-                    if _within(pos, i, j, side, tilt, radius, skin):
+                    if within(pos, i, j, side, tilt, radius, skin):
                         found = False
                         for k in range(kk):
                             if partner[i, k] == j:
@@ -136,18 +99,6 @@ def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
                         if not found:
                             lost = True
     return max_cand, max_cell, max_cand > kk, lost
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _within(pos, i, j, side, tilt, radius, skin):
-    dsx = pos[i, 0] - pos[j, 0]
-    dsy = pos[i, 1] - pos[j, 1]
-    dsx = dsx - np.rint(dsx)
-    dsy = dsy - np.rint(dsy)
-    dx = side * (dsx + tilt * dsy)
-    dy = side * dsy
-    reach = radius[i] + radius[j] + skin
-    return dx * dx + dy * dy < reach * reach
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
