@@ -20,6 +20,10 @@ comparison (``BENCH_CORE=k`` picks the core). jamjax compile time is measured ap
 Writes ``benchmarks/results/aqs_lammps.json``.
 Usage: ``python benchmarks/bench_aqs_lammps.py [--steps 20] [--quick] [--dt-scan]`` (``--dt-scan``:
 FIRE iterations per step against dt_max alone, ``benchmarks/results/aqs_dt_scan.json``).
+
+The batch row (goal 4): B samples on all cores against B serial LAMMPS runs packed onto the same
+cores. ``numba-dt0.6-paths`` is what the AQS scenes do (each sample's strain path on its own host
+loop, 20 steps ahead, ``jamjax.aqs_paths``); the plain engines synchronise the batch at every step.
 """
 
 from __future__ import annotations
@@ -61,21 +65,25 @@ from jamjax.observables import batched_observables  # noqa: E402
 
 MAX_IT = 2_000_000
 LMP_FIRE = dict(timestep=0.1, tmax=4.0, dmax=0.1)
-# the jamjax engines compared (Minimizer keyword arguments)
+# the jamjax engines compared (Minimizer keyword arguments; "builder": the neighbour lists, numba for
+# the numba engine as in the AQS scenes)
 ENGINES = {
     "jax": dict(engine="jax"),
     "numba": dict(engine="numba"),
     "numba-fire2": dict(engine="numba", variant="fire2"),
     # the AQS scenes' FIRE (mechanics.fire_dt_max = 0.6)
     "numba-dt0.6": dict(engine="numba", dt_max=0.6),
+    # the same with jax-md's lists (the numba engine before its own lists)
+    "numba-dt0.6-jax-lists": dict(engine="numba", dt_max=0.6, builder="jax"),
 }
 # LAMMPS's largest FIRE step tmax x timestep: 4 (0.4, the settings jamjax's default shares) and 6 (0.6)
 LAMMPS_TMAX = (4.0, 6.0)
 
 
-def make_minimizer(radii, f_tol, mode="cell-list", **engine):
+def make_minimizer(radii, f_tol, mode="cell-list", builder=None, **engine):
     """A jamjax minimiser whose neighbour builds are timed (``bt[0]`` accumulates seconds)."""
-    nm = NeighborManager(radii, mode=mode)
+    builder = builder or ("numba" if engine.get("engine") == "numba" else "jax")
+    nm = NeighborManager(radii, mode=mode, builder=builder)
     mz = Minimizer(radii, f_tol, MAX_IT, nm, **engine)
     bt = [0.0]
     orig_build = nm.build
@@ -174,7 +182,7 @@ def observe(x, radii, side, tilt, idx):
 
 def per_iteration(pk, dg, mode, iterations, engine="jax"):
     """Seconds per FIRE iteration (after compiling), from a capped minimisation of the first step."""
-    nm = NeighborManager(pk.radii, mode=mode)
+    nm = NeighborManager(pk.radii, mode=mode, builder="numba" if engine == "numba" else "jax")
     mz = Minimizer(pk.radii, 1e-12, iterations, nm, engine=engine)
     L = pk.side
     g = pk.tilt + dg
@@ -396,8 +404,48 @@ def _lammps_worker(data_file, pk_n, side, tilt, f_tol, steps, dg, workdir, tmax=
     return {"rows": rows, "steps_wall_s": total}
 
 
+def _jamjax_paths(radii, side, x, g, a, engine):
+    """The AQS scenes' way: each sample's strain path on its own host loop, ``a.segment`` steps at a time
+    (the scenes run ahead to the next checkpoint, ``outputs.checkpoint_every`` = 20 by default)."""
+    from jamjax.aqs_paths import shear_paths
+
+    B = x.shape[0]
+    sides = np.full(B, side)
+    mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES[engine.removesuffix("-paths")])
+    s = np.asarray(to_fractional(x, side, g))
+    shear_paths(mz, s, side, np.full(B, g - a.dg), np.full(B, g - a.dg), a.dg, 1)  # compile
+    tilt = strain = np.full(B, g)
+    rows = []
+    while len(rows) < a.steps:
+        k0 = len(rows)
+        m = min(a.segment, a.steps - k0)
+        t, c = time.perf_counter(), time.process_time()
+        p = shear_paths(mz, s, side, tilt, strain, a.dg, m)
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        s, tilt, strain = p.s[-1], p.tilt[-1], p.strain[-1]
+        for k in range(m):
+            idx = nm.build(p.x[k], sides, p.tilt[k])
+            obs = batched_observables(
+                jnp.asarray(p.x[k]), mz.radii, box_matrix(jnp.asarray(sides), p.tilt[k]), idx, 1e-11
+            )
+            rows.append(
+                {
+                    "step": k0 + k + 1,
+                    "wall_s": wall / m,  # the segment's time, spread over its steps
+                    "cpu_s": cpu / m,
+                    "iterations": p.iterations[k].tolist(),
+                    "converged": bool(p.converged[k].all()),
+                    "energy_per_particle": np.asarray(obs["energy_per_particle"]).tolist(),
+                }
+            )
+        print(f"  jamjax {engine} batch steps {k0 + 1}-{k0 + m}: {wall:.3f} s, it {p.iterations.sum(0).tolist()}")
+    return rows
+
+
 def _jamjax_batch(radii, side, x, g, a, engine):
     """The timed AQS steps of B samples in one call (numba threads over the samples)."""
+    if engine.endswith("-paths"):
+        return _jamjax_paths(radii, side, x, g, a, engine)
     B = x.shape[0]
     sides = np.full(B, side)
     mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES[engine.removesuffix("-batch-call")])
@@ -528,7 +576,7 @@ def dt_scan(a, values=(0.4, 0.5, 0.6, 0.7, 0.8, 0.9), cap=200_000):
     pk, prep, _ = prepare(a.n, a.phi, a.seed, a.ftol, a.preshear, a.dg)
     out = {"n": a.n, "phi": a.phi, "dg": a.dg, "steps": a.steps, "f_tol": a.ftol, "cap": cap, "rows": []}
     for dt in values:
-        nm = NeighborManager(pk.radii, mode="cell-list")
+        nm = NeighborManager(pk.radii, mode="cell-list", builder="numba")
         mz = Minimizer(pk.radii, a.ftol, cap, nm, engine="numba", dt_max=dt)
         x = jnp.asarray(pk.cartesian())[None]
         x = mz.minimize(x, [pk.side], [pk.tilt]).x
@@ -566,9 +614,11 @@ def main():
     ap.add_argument("--batch", type=int, default=4, help="samples of the batch row (0: no batch row)")
     ap.add_argument(
         "--batch-engines",
-        default="numba,numba-dt0.6,numba-dt0.6-batch-call",
-        help="jamjax engines of the batch row",
+        default="numba-dt0.6-paths,numba-paths,numba-dt0.6,numba-dt0.6-batch-call",
+        help="jamjax engines of the batch row (-paths: each sample's path on its own host loop, as the AQS "
+        "scenes; plain: one batched minimisation per strain step; -batch-call: the whole batch per kernel call)",
     )
+    ap.add_argument("--segment", type=int, default=20, help="-paths engines: steps run ahead (checkpoint_every)")
     ap.add_argument("--batch-part", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help="results file (default benchmarks/results/aqs_lammps.json)")
     ap.add_argument("--quick", action="store_true", help="N = 256, 5 steps, results not written")
@@ -651,7 +701,7 @@ def main():
     if a.batch > 0:
         cmd = [sys.executable, __file__, "--batch-part", "--n", str(a.n), "--phi", str(a.phi), "--seed", str(a.seed)]
         cmd += ["--steps", str(a.steps), "--dg", str(a.dg), "--ftol", str(a.ftol), "--preshear", str(a.preshear)]
-        cmd += ["--batch", str(a.batch), "--batch-engines", a.batch_engines]
+        cmd += ["--batch", str(a.batch), "--batch-engines", a.batch_engines, "--segment", str(a.segment)]
         env = {**os.environ, "BENCH_CORE": "all", "BENCH_CORES": ",".join(map(str, ALL_CORES))}
         env.pop("XLA_FLAGS", None)
         print(f"batch of {a.batch}: {' '.join(cmd)}", flush=True)
