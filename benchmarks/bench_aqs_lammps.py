@@ -518,8 +518,29 @@ def batch_part(a):
         g = g + a.dg
         x = mz.minimize(to_cartesian(s, side, g), sides, np.full(B, g)).x
     x0, g0 = x, g
-    jj = {e: _jamjax_batch(radii, side, x0, g0, a, e) for e in a.batch_engines.split(",")}
-    ll = {tmax: _lammps_batch(radii, side, x0, g0, a, tmax) for tmax in LAMMPS_TMAX}
+    # a.batch_repeat rounds, every jamjax engine and every LAMMPS setting in each round, jamjax first and
+    # LAMMPS first in turn (so that load from other jobs on the shared machine hits all alike); each keeps
+    # its fastest round
+    engines = a.batch_engines.split(",")
+    rounds_j, rounds_l = {e: [] for e in engines}, {tmax: [] for tmax in LAMMPS_TMAX}
+    for rep in range(a.batch_repeat):
+        jamjax_first = rep % 2 == 0  # the order alternates from round to round
+        for part in ("jamjax", "lammps") if jamjax_first else ("lammps", "jamjax"):
+            if part == "jamjax":
+                for e in engines:
+                    rounds_j[e].append(_jamjax_batch(radii, side, x0, g0, a, e))
+            else:
+                for tmax in LAMMPS_TMAX:
+                    rounds_l[tmax].append(_lammps_batch(radii, side, x0, g0, a, tmax))
+    jj = {e: min(r, key=lambda rows: sum(x["wall_s"] for x in rows)) for e, r in rounds_j.items()}
+    ll = {t: min(r, key=lambda lr: sum(x["steps_wall_s"] for x in lr[0])) for t, r in rounds_l.items()}
+    each_round = {
+        **{e: [sum(x["wall_s"] for x in rows) / a.steps for rows in r] for e, r in rounds_j.items()},
+        **{
+            f"lammps_tmax{t:g}": [sum(x["steps_wall_s"] for x in lr[0]) / len(ALL_CORES) / a.steps for lr in r]
+            for t, r in rounds_l.items()
+        },
+    }
     # LAMMPS' batch time: the runs' timed steps packed onto the cores (what running them two at a time costs,
     # without process start-up and deck reading)
     l_busy = {tmax: sum(r["steps_wall_s"] for r in lres) / len(ALL_CORES) for tmax, (lres, _) in ll.items()}
@@ -539,6 +560,8 @@ def batch_part(a):
             for tmax, (lres, span) in ll.items()
         },
         "lammps_best": f"tmax{best:g}",
+        "rounds": a.batch_repeat,
+        "s_per_step_each_round": each_round,
         "jamjax": {},
     }
     for e, rows in jj.items():
@@ -619,6 +642,7 @@ def main():
         "scenes; plain: one batched minimisation per strain step; -batch-call: the whole batch per kernel call)",
     )
     ap.add_argument("--segment", type=int, default=20, help="-paths engines: steps run ahead (checkpoint_every)")
+    ap.add_argument("--batch-repeat", type=int, default=3, help="rounds of the batch row (each code keeps its best)")
     ap.add_argument("--batch-part", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help="results file (default benchmarks/results/aqs_lammps.json)")
     ap.add_argument("--quick", action="store_true", help="N = 256, 5 steps, results not written")
@@ -702,6 +726,7 @@ def main():
         cmd = [sys.executable, __file__, "--batch-part", "--n", str(a.n), "--phi", str(a.phi), "--seed", str(a.seed)]
         cmd += ["--steps", str(a.steps), "--dg", str(a.dg), "--ftol", str(a.ftol), "--preshear", str(a.preshear)]
         cmd += ["--batch", str(a.batch), "--batch-engines", a.batch_engines, "--segment", str(a.segment)]
+        cmd += ["--batch-repeat", str(a.batch_repeat)]
         env = {**os.environ, "BENCH_CORE": "all", "BENCH_CORES": ",".join(map(str, ALL_CORES))}
         env.pop("XLA_FLAGS", None)
         print(f"batch of {a.batch}: {' '.join(cmd)}", flush=True)

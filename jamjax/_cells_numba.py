@@ -97,7 +97,7 @@ def above(pos, i, side, tilt, radius, skin, nx, ny, cid, start, order, buf):
     return m
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy")
+@nb.njit(cache=True, fastmath=False, error_model="numpy", nogil=True)
 def half_lists(x, sides, tilts, radius, skin, nx, ny, pairs):
     """Half lists of a batch: pairs (B, 2, P) gets, per sample, every candidate pair (i < j, sorted
     by i then j) of the Cartesian positions x (B, N, 2), padded with N; returns the pair counts (B,).
