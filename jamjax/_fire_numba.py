@@ -11,8 +11,15 @@ njit = numba.njit(cache=True, nogil=True)
 
 
 @njit
-def pair_table(pairs, radii):
-    """(nv, q, s2): the number of real pairs (the padding with N comes last), 1 / sigma and sigma^2 per pair."""
+def pair_table(x, pairs, radii, side, tilt):
+    """(nv, q, s2, shift): the number of real pairs (the padding with N comes last), 1 / sigma,
+    sigma^2 and the Cartesian image shift (nv, 2) of each pair's minimum image at x.
+
+    Between rebuilds of a skin-bounded list no particle moves more than skin / 2 from where the
+    list was built, so a pair's image cannot change (two images of j within the cutoff of i would
+    need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use ``shift`` instead of a
+    minimum image per pair and evaluation.
+    """
     n = radii.shape[0]
     P = pairs.shape[1]
     nv = 0
@@ -20,17 +27,29 @@ def pair_table(pairs, radii):
         nv += 1
     q = np.empty(nv)
     s2 = np.empty(nv)
+    shift = np.empty((nv, 2))
+    inv_side = 1.0 / side
     for p in range(nv):
-        sigma = radii[pairs[0, p]] + radii[pairs[1, p]]
+        a = pairs[0, p]
+        b = pairs[1, p]
+        sigma = radii[a] + radii[b]
         q[p] = 1.0 / sigma
         s2[p] = sigma * sigma
-    return nv, q, s2
+        sy = (x[a, 1] - x[b, 1]) * inv_side
+        sx = (x[a, 0] - x[b, 0]) * inv_side - tilt * sy
+        ky = np.rint(sy)
+        kx = np.rint(sx)
+        shift[p, 0] = -side * (kx + tilt * ky)
+        shift[p, 1] = -side * ky
+    return nv, q, s2, shift
 
 
 @njit
-def forces_one(x, pairs, nv, q, s2, side, tilt, epsilon, out):
+def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
     """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
-    (soft_disks.forces: minimum image of the tilted cell, f_ab = (eps/s)(1 - r/s) r_hat_ab).
+    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). ``fixed``: each pair's image is the
+    ``shift`` of :func:`pair_table` (skin-bounded lists); otherwise the minimum image of the
+    tilted cell per evaluation (all pairs, no skin).
 
     Per pair: 1 / sigma comes from the table ``q``; the first end's sum is kept in registers while
     it stays the same particle (the list is sorted by it), which breaks the store-to-load chain.
@@ -58,12 +77,16 @@ def forces_one(x, pairs, nv, q, s2, side, tilt, epsilon, out):
             cur = a
             xa0 = x[a, 0]
             xa1 = x[a, 1]
-        sy = (xa1 - x[b, 1]) * inv_side
-        sx = (xa0 - x[b, 0]) * inv_side - tilt * sy
-        sy = sy - np.rint(sy)
-        sx = sx - np.rint(sx)
-        dr0 = side * (sx + tilt * sy)
-        dr1 = side * sy
+        if fixed:
+            dr0 = xa0 - x[b, 0] + shift[p, 0]
+            dr1 = xa1 - x[b, 1] + shift[p, 1]
+        else:
+            sy = (xa1 - x[b, 1]) * inv_side
+            sx = (xa0 - x[b, 0]) * inv_side - tilt * sy
+            sy = sy - np.rint(sy)
+            sx = sx - np.rint(sx)
+            dr0 = side * (sx + tilt * sy)
+            dr1 = side * sy
         r2 = dr0 * dr0 + dr1 * dr1
         if r2 < s2[p]:
             qp = q[p]
@@ -91,7 +114,14 @@ def max_f2(f):
 
 @njit
 def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_iterations):
-    """Bitzek FIRE (jamjax.fire.step) on one sample. st_f = [dt, alpha], st_i = [n_pos, it, stale]."""
+    """Bitzek FIRE (jamjax.fire.step) on one sample. st_f = [dt, alpha], st_i = [n_pos, it, stale].
+
+    Four passes over the particles per iteration (same arithmetic, same order of every sum as
+    jamjax.fire): the trial step's skin test, the move, the velocity half kick with the sums of
+    F.v, |v|^2, |F|^2, and the FIRE mixing fused with the next trial displacement
+    dx = dt v + (dt^2 / 2) F and its largest norm. ``f`` and the scratch ``fn`` trade places
+    instead of being copied (the caller's ``f`` holds the forces at the end).
+    """
     f_tol_sq, half_skin_sq, max_step, dt_max, f_inc = prm[0], prm[1], prm[2], prm[3], prm[4]
     f_dec, alpha_start, f_alpha, epsilon = prm[5], prm[6], prm[7], prm[8]
     n_min = int(prm[9])
@@ -99,24 +129,28 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2 = pair_table(pairs, radii)
+    nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
+    fixed = half_skin_sq < np.inf
+    f_caller = f
+    flipped = False
+    dx = np.empty_like(x)
     fmax2 = max_f2(f)
+    h = 0.5 * (dt * dt)
+    big = 0.0
+    for i in range(n):
+        dx0 = dt * v[i, 0] + h * f[i, 0]
+        dx1 = dt * v[i, 1] + h * f[i, 1]
+        dx[i, 0] = dx0
+        dx[i, 1] = dx1
+        s = dx0 * dx0 + dx1 * dx1
+        if s > big:
+            big = s
     while fmax2 >= f_tol_sq and it < max_iterations:
-        h = 0.5 * (dt * dt)
-        big = 0.0
-        for i in range(n):
-            dx0 = dt * v[i, 0] + h * f[i, 0]
-            dx1 = dt * v[i, 1] + h * f[i, 1]
-            s = dx0 * dx0 + dx1 * dx1
-            if s > big:
-                big = s
         scale = min(1.0, max_step / max(np.sqrt(big), 1e-300))
         moved = 0.0
         for i in range(n):
-            dx0 = dt * v[i, 0] + h * f[i, 0]
-            dx1 = dt * v[i, 1] + h * f[i, 1]
-            e0 = x[i, 0] + dx0 * scale - x_ref[i, 0]
-            e1 = x[i, 1] + dx1 * scale - x_ref[i, 1]
+            e0 = x[i, 0] + dx[i, 0] * scale - x_ref[i, 0]
+            e1 = x[i, 1] + dx[i, 1] * scale - x_ref[i, 1]
             s = e0 * e0 + e1 * e1
             if s > moved:
                 moved = s
@@ -124,9 +158,9 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
             stale = True  # the trial step is not taken; the host rebuilds at x
             break
         for i in range(n):
-            x[i, 0] = x[i, 0] + (dt * v[i, 0] + h * f[i, 0]) * scale
-            x[i, 1] = x[i, 1] + (dt * v[i, 1] + h * f[i, 1]) * scale
-        forces_one(x, pairs, nv, q, s2, side, tilt, epsilon, fn)
+            x[i, 0] = x[i, 0] + dx[i, 0] * scale
+            x[i, 1] = x[i, 1] + dx[i, 1] * scale
+        forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, fn)
         hdt = 0.5 * dt
         power = 0.0
         vv = 0.0
@@ -149,25 +183,42 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
                 fnorm = 1.0
             c = 1.0 - alpha
             k = alpha * (np.sqrt(vv) / fnorm)
-            for i in range(n):
-                v[i, 0] = c * v[i, 0] + k * fn[i, 0]
-                v[i, 1] = c * v[i, 1] + k * fn[i, 1]
-                f[i, 0] = fn[i, 0]
-                f[i, 1] = fn[i, 1]
             if n_pos > n_min:
                 dt = min(dt * f_inc, dt_max)
                 alpha = alpha * f_alpha
             n_pos += 1
         else:
-            for i in range(n):
-                v[i, 0] = 0.0
-                v[i, 1] = 0.0
-                f[i, 0] = fn[i, 0]
-                f[i, 1] = fn[i, 1]
+            c = 0.0
+            k = 0.0
             dt = dt * f_dec
             alpha = alpha_start
             n_pos = 0
+        h = 0.5 * (dt * dt)
+        big = 0.0
+        mix = power > 0
+        for i in range(n):
+            if mix:
+                v0 = c * v[i, 0] + k * fn[i, 0]
+                v1 = c * v[i, 1] + k * fn[i, 1]
+            else:
+                v0 = 0.0
+                v1 = 0.0
+            v[i, 0] = v0
+            v[i, 1] = v1
+            dx0 = dt * v0 + h * fn[i, 0]
+            dx1 = dt * v1 + h * fn[i, 1]
+            dx[i, 0] = dx0
+            dx[i, 1] = dx1
+            s = dx0 * dx0 + dx1 * dx1
+            if s > big:
+                big = s
+        f, fn = fn, f  # fn holds the forces at x now
+        flipped = not flipped
         it += 1
+    if flipped:
+        for i in range(n):
+            f_caller[i, 0] = f[i, 0]
+            f_caller[i, 1] = f[i, 1]
     st_f[0], st_f[1] = dt, alpha
     st_i[0], st_i[1], st_i[2] = n_pos, it, stale
 
@@ -188,7 +239,8 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2 = pair_table(pairs, radii)
+    nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
+    fixed = half_skin_sq < np.inf
     fmax2 = max_f2(f)
     while fmax2 >= f_tol_sq and it < max_iterations:
         power = 0.0
@@ -250,7 +302,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
             x[i, 1] = x[i, 1] + (new_dt * w1 - back * v[i, 1]) * scale
             v[i, 0] = w0 * scale
             v[i, 1] = w1 * scale
-        forces_one(x, pairs, nv, q, s2, side, tilt, epsilon, f)
+        forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, f)
         fmax2 = max_f2(f)
         dt, alpha, n_pos = new_dt, new_alpha, new_pos
         it += 1
@@ -287,16 +339,17 @@ def run_batch(x, v, f, st_f, st_i, x_ref, pairs, boxes, radii, prm, max_iteratio
 
 
 @njit
-def forces_one_sample(x, pairs, box, radii, epsilon, out):
+def forces_one_sample(x, pairs, box, radii, epsilon, fixed, out):
     """One sample of :func:`forces_batch` on the calling thread."""
-    nv, q, s2 = pair_table(pairs, radii)
-    forces_one(x, pairs, nv, q, s2, box[0, 0], box[0, 1] / box[0, 0], epsilon, out)
+    side, tilt = box[0, 0], box[0, 1] / box[0, 0]
+    nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
+    forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
-def forces_batch(x, pairs, boxes, radii, epsilon, out):
+def forces_batch(x, pairs, boxes, radii, epsilon, fixed, out):
     for b in prange(x.shape[0]):
         side = boxes[b, 0, 0]
         tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
-        nv, q, s2 = pair_table(pairs[b], radii)
-        forces_one(x[b], pairs[b], nv, q, s2, side, tilt, epsilon, out[b])
+        nv, q, s2, shift = pair_table(x[b], pairs[b], radii, side, tilt)
+        forces_one(x[b], pairs[b], nv, q, s2, shift, fixed, side, tilt, epsilon, out[b])

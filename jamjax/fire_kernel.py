@@ -9,8 +9,11 @@ one sequentially, so results do not depend on the batch size or the thread count
 
 The arithmetic is that of :mod:`jamjax.fire` (Bitzek et al. 2006, velocity Verlet) and of
 :func:`jamjax.soft_disks.forces` (minimum image of the tilted cell, analytic pair forces on the
-half list), operation by operation; only the order of the per-particle and global sums differs,
-so the two engines agree to round-off over the first iterations and reach the same minimum.
+half list), operation by operation, with two differences: the order of the per-particle and
+global sums, and, on a skin-bounded list, each pair's periodic image, taken once per kernel call
+(a shift per pair, :func:`jamjax._fire_numba.pair_table`) instead of a minimum image per
+evaluation (25-40 % of the force loop at N = 2000). The two engines agree to round-off over the
+first iterations and reach the same minimum.
 
 ``variant = "fire2"`` is FIRE 2.0 (Guenole et al., Comput. Mater. Sci. 175, 109584, 2020):
 semi-implicit Euler, mixing after the velocity update, ``n_min`` = N_delay steps before dt grows,
@@ -55,12 +58,23 @@ def all_pairs(n: int, batch: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.stack([a, b]).astype(np.int64), (batch, 2, a.size)))
 
 
-def forces(x, pairs, boxes, radii, epsilon: float = 1.0) -> np.ndarray:
-    """F (B, N, 2) for positions x (B, N, 2) on half lists (B, 2, P) in boxes (B, 2, 2)."""
+def forces(x, pairs, boxes, radii, epsilon: float = 1.0, fixed_images: bool = False) -> np.ndarray:
+    """F (B, N, 2) for positions x (B, N, 2) on half lists (B, 2, P) in boxes (B, 2, 2).
+
+    ``fixed_images``: each pair's periodic image is taken once, at x (what the kernel does on a
+    skin-bounded list); otherwise the minimum image per pair (all pairs)."""
     _, forces_batch = _build()
     x = np.ascontiguousarray(x, np.float64)
     out = np.empty_like(x)
-    forces_batch(x, np.ascontiguousarray(pairs), np.ascontiguousarray(boxes, np.float64), radii, float(epsilon), out)
+    forces_batch(
+        x,
+        np.ascontiguousarray(pairs),
+        np.ascontiguousarray(boxes, np.float64),
+        np.ascontiguousarray(radii, np.float64),
+        float(epsilon),
+        bool(fixed_images),
+        out,
+    )
     return out
 
 
@@ -97,6 +111,7 @@ class FireKernel:
         alpha_start = (0.25 if two else 0.1) if alpha_start is None else alpha_start
         dt_min = 0.02 * dt_start if dt_min is None else dt_min
         self.variant = variant
+        self.fixed_images = bool(np.isfinite(skin))  # a skin-bounded list: each pair's image is fixed
         self.dt_start, self.alpha_start, self.epsilon = float(dt_start), float(alpha_start), float(epsilon)
         self.prm = np.array(
             [
@@ -119,7 +134,7 @@ class FireKernel:
     def init(self, x, pairs, boxes, radii) -> KernelState:
         """A fresh state at x (B, N, 2): zero velocities, forces at x, x_ref = x."""
         x = np.array(x, np.float64, order="C")
-        return self.state(x, forces(x, pairs, boxes, radii, self.epsilon))
+        return self.state(x, forces(x, pairs, boxes, radii, self.epsilon, self.fixed_images))
 
     def state(self, x: np.ndarray, f: np.ndarray) -> KernelState:
         """A fresh state at x (B, N, 2) (taken, not copied) with forces f there."""

@@ -205,7 +205,7 @@ class Minimizer:
             idx = self.neighbors.build(x, sides, tilts)
         pairs = self._pairs_np(idx, 1)
         f = np.empty_like(x)
-        _fire_numba.forces_one_sample(x[0], pairs[0], boxes[0], self._radii_np, k.epsilon, f[0])
+        _fire_numba.forces_one_sample(x[0], pairs[0], boxes[0], self._radii_np, k.epsilon, k.fixed_images, f[0])
         st = k.state(x, f)
         pb, _ = self._host_loop_one(st, 0, pairs[0], sides[0], tilts[0], boxes[0])
         return self._result(st, None if idx is None else pb[None])
