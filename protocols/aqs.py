@@ -84,7 +84,7 @@ SCHEMA = {
             "auto",
             choices=("auto", "jax", "numba"),
             doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, "
-            "~1.7x faster at N = 2000); auto = numba on a CPU",
+            "~2.7x faster at N = 2000); auto = numba on a CPU",
         ),
         "threads": Field(
             int,

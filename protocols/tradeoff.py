@@ -314,7 +314,7 @@ _ENGINE = (
 )
 _AQS_ENGINE = (
     "auto = numba on a CPU (jax on an accelerator): the row numba has the reference's errors to round-off "
-    "at a lower cost per FIRE iteration (docs/benchmarks-aqs.md: 1.7x faster per strain step at N = 2000)"
+    "at a lower cost per FIRE iteration (docs/benchmarks-aqs.md: 2.7x faster per strain step at N = 2000)"
 )
 _FIRE_DT = (
     "FIRE's largest step: the row 0.6 follows the reference's path within every tolerance at 0.81x the "
