@@ -38,8 +38,12 @@ def within(pos, i, j, side, tilt, radius, skin):
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def bin_cells(pos, nx, ny):
     """(cid (N,), start (nx ny + 1,), order (N,), max_cell): particles of cell c are
-    ``order[start[c]:start[c + 1]]`` in increasing index (no capacity: nothing can overflow)."""
+    ``order[start[c]:start[c + 1]]`` in increasing index (no capacity: nothing can overflow).
+    ``nx = 0`` (no grid): placeholders, and :func:`above` tries every j > i."""
     n = pos.shape[0]
+    if nx == 0:
+        none = np.zeros(1, np.int64)
+        return none, none, none, 0
     ncell = nx * ny
     cid = np.empty(n, np.int64)
     count = np.zeros(ncell + 1, np.int64)
@@ -114,12 +118,7 @@ def half_lists(x, sides, tilts, radius, skin, nx, ny, pairs):
             sx = x[b, i, 0] / side - tilt * sy
             s[i, 0] = sx - math.floor(sx)
             s[i, 1] = sy - math.floor(sy)
-        if nx[b] > 0:
-            cid, start, order, _ = bin_cells(s, nx[b], ny[b])
-        else:
-            cid = np.zeros(1, np.int64)
-            start = cid
-            order = cid
+        cid, start, order, _ = bin_cells(s, nx[b], ny[b])
         p = 0
         for i in range(n):
             m = above(s, i, side, tilt, radius, skin, nx[b], ny[b], cid, start, order, buf)

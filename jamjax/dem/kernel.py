@@ -57,13 +57,7 @@ def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
     old_partner = partner.copy()
     old_hist = hist.copy() if frictional else hist
     buf = np.empty(n, np.int32)
-    max_cell = 0
-    if nx > 0:
-        cid, start, order, max_cell = bin_cells(pos, nx, ny)
-    else:
-        cid = np.zeros(1, np.int64)
-        start = cid
-        order = cid
+    cid, start, order, max_cell = bin_cells(pos, nx, ny)
     max_cand = 0
     for i in range(n):
         m = above(pos, i, side, tilt, radius, skin, nx, ny, cid, start, order, buf)
