@@ -13,12 +13,13 @@ njit = numba.njit(cache=True, nogil=True)
 @njit
 def pair_table(x, pairs, radii, side, tilt):
     """(nv, q, s2, shift): the number of real pairs (the padding with N comes last), 1 / sigma,
-    sigma^2 and the Cartesian image shift (nv, 2) of each pair's minimum image at x.
+    sigma^2 and the Cartesian image shift (nv, 2) of each pair's minimum image at x (the FIRE
+    kernels pass x_ref, where the list was built).
 
-    Between rebuilds of a skin-bounded list no particle moves more than skin / 2 from where the
-    list was built, so a pair's image cannot change (two images of j within the cutoff of i would
-    need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use ``shift`` instead of a
-    minimum image per pair and evaluation.
+    Between rebuilds of a skin-bounded list no particle moves more than skin / 2 from x_ref, so
+    the image of a pair taken at x_ref stays the one within reach (two images of j within the
+    cutoff of i would need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use ``shift``
+    instead of a minimum image per pair and evaluation.
     """
     n = radii.shape[0]
     P = pairs.shape[1]
@@ -129,7 +130,7 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
+    nv, q, s2, shift = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
     f_caller = f
     flipped = False
@@ -239,7 +240,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
+    nv, q, s2, shift = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
     fmax2 = max_f2(f)
     while fmax2 >= f_tol_sq and it < max_iterations:

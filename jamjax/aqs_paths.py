@@ -7,8 +7,10 @@ strain steps (affine ``dg`` by :func:`jamjax.cell.shear_cell`, then FIRE to ``f_
 samples between steps: a pool of ``threads`` takes the next step of whichever sample is free,
 round robin, so the cores stay busy until the last step of the segment (a sample that needs
 many FIRE iterations at one step no longer holds the others back). Each sample's path is a
-function of its own start only: the bits do not depend on the thread count, the batch, or how a
-run is cut into segments.
+function of its own start only: its bits do not depend on the thread count, the batch, or how a
+run is cut into segments. (The list capacity P, shared by the batch, can end a segment larger
+when samples overflow it in another order; the paths do not see P, but sums over a padded list
+of another length, such as the protocol's observables, can then differ in the last bit.)
 """
 
 from __future__ import annotations
@@ -42,17 +44,19 @@ def shear_paths(minimizer, s, side: float, tilt, strain, dg: float, steps: int, 
     """``steps`` AQS steps of each sample from fractional positions s (B, N, 2), tilts and strains (B,).
 
     ``threads``: host threads (default: the numba engine's thread count, at most B; the jax
-    engine runs one sample at a time).
+    engine and L-BFGS run one sample at a time whatever is asked).
     """
     s = np.asarray(s, np.float64)
     b_n, n = s.shape[0], s.shape[1]
+    threads_ok = minimizer.engine == "numba" and minimizer.method == "fire"
     if threads is None:
         threads = 1
-        if minimizer.engine == "numba" and minimizer.method == "fire":
+        if threads_ok:
             import numba
 
             threads = numba.get_num_threads()
-    threads = max(1, min(int(threads), b_n))
+    # only the numba FIRE engine is thread-safe (its builds run under the minimiser's lock)
+    threads = max(1, min(int(threads), b_n)) if threads_ok else 1
     out = Paths(
         np.empty((steps, b_n, n, 2)),
         np.empty((steps, b_n, n, 2)),
@@ -105,6 +109,10 @@ def shear_paths(minimizer, s, side: float, tilt, strain, dg: float, steps: int, 
             worker()
         else:
             with concurrent.futures.ThreadPoolExecutor(threads) as pool:
-                for fut in [pool.submit(worker) for _ in range(threads)]:
-                    fut.result()
+                try:
+                    for fut in [pool.submit(worker) for _ in range(threads)]:
+                        fut.result()
+                except BaseException:  # Ctrl-C while waiting: the workers stop after their current step
+                    failed.set()
+                    raise
     return out

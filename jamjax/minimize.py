@@ -74,7 +74,8 @@ class Minimizer:
         if max_iterations < 1:
             raise InputError(f"max_iterations = {max_iterations}: must be >= 1")
         self.max_iterations = int(max_iterations)
-        self.neighbors = neighbors or NeighborManager(radii, builder="numba" if engine == "numba" else "jax")
+        numba_fire = engine == "numba" and method == "fire"
+        self.neighbors = neighbors or NeighborManager(radii, builder="numba" if numba_fire else "jax")
         if not (np.isfinite(dt_max) and dt_max > 0):
             raise InputError(f"dt_max = {dt_max!r}: FIRE's largest time step must be a positive number (default 0.4)")
         if method not in ("fire", "lbfgs"):

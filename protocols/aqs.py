@@ -90,7 +90,8 @@ SCHEMA = {
             int,
             0,
             lo=0,
-            doc="numba engine: host threads running the samples' strain paths (0 = every core numba uses)",
+            doc="numba FIRE engine: host threads running the samples' strain paths (0 = every core numba "
+            "uses; no effect on the jax engine or L-BFGS; no effect on any result)",
         ),
         "fire_variant": Field(
             str, "fire", choices=("fire", "fire2"), doc="fire (Bitzek 2006) or fire2 (FIRE 2.0; engine = numba only)"
@@ -324,7 +325,8 @@ class AQS(Protocol):
 
     kind = "aqs"
     columns = COLUMNS
-    extendable = Protocol.extendable | {"protocol.gamma_max", "protocol.stop_after_jammed"}
+    # mechanics.threads changes no bit (and older checkpoints do not have it)
+    extendable = Protocol.extendable | {"protocol.gamma_max", "protocol.stop_after_jammed", "mechanics.threads"}
 
     def __init__(self, scene, log=print):
         super().__init__(scene, log)
@@ -511,6 +513,7 @@ class AQS(Protocol):
         self.side, self.info = float(meta["side"]), meta["info"]
         self.jam_strain, self.first_jam = arr["jam_strain"], arr["first_jam"]
         self.neighbors.load_state_dict({k[4:]: v for k, v in arr.items() if k.startswith("nbr_")})
+        self._ahead = []
 
     def summary(self):
         sy = self.cfg["system"]

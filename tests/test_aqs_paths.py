@@ -129,3 +129,23 @@ def test_threads_above_the_machine_are_refused(tmp_path):
 
     with pytest.raises(jamjax.InputError, match="mechanics.threads"):
         _run(tmp_path, [f"mechanics.threads={numba.config.NUMBA_NUM_THREADS + 1}"])
+
+
+def test_an_error_in_one_path_stops_the_others_and_is_raised():
+    mz, side, s0 = _start(64, [0.86, 0.87, 0.88, 0.89])
+    calls = {"n": 0}
+    orig = mz.minimize_one
+
+    def failing(x, side, tilt):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise jamjax.InputError("boom")
+        return orig(x, side, tilt)
+
+    mz.minimize_one = failing
+    g = np.zeros(4)
+    with pytest.raises(jamjax.InputError, match="boom"):
+        shear_paths(mz, s0, side, g, g, 1e-3, 10, threads=2)
+    # the other thread finishes the step it is in (at most one more if it was just taking it) and takes
+    # no new one: far from the 40 queued
+    assert calls["n"] <= 6
