@@ -40,11 +40,15 @@ class Paths:
     converged: np.ndarray
 
 
-def shear_paths(minimizer, s, side: float, tilt, strain, dg: float, steps: int, threads: int | None = None) -> Paths:
+def shear_paths(
+    minimizer, s, side: float, tilt, strain, dg: float, steps: int, threads: int | None = None, stop=None
+) -> Paths:
     """``steps`` AQS steps of each sample from fractional positions s (B, N, 2), tilts and strains (B,).
 
     ``threads``: host threads (default: the numba engine's thread count, at most B; the jax
-    engine and L-BFGS run one sample at a time whatever is asked).
+    engine and L-BFGS run one sample at a time whatever is asked). ``stop``: a callable polled
+    before each step; once it returns True no new step is started (every sample still does its
+    first), and the paths are cut to the steps that every sample has done (at least one).
     """
     s = np.asarray(s, np.float64)
     b_n, n = s.shape[0], s.shape[1]
@@ -92,7 +96,7 @@ def shear_paths(minimizer, s, side: float, tilt, strain, dg: float, steps: int, 
     def worker():
         while not failed.is_set():
             with lock:
-                if not queue:
+                if not queue or (stop is not None and done[queue[0]] > 0 and stop()):
                     return
                 b = queue.popleft()
             try:
@@ -115,4 +119,7 @@ def shear_paths(minimizer, s, side: float, tilt, strain, dg: float, steps: int, 
                 except BaseException:  # Ctrl-C while waiting: the workers stop after their current step
                     failed.set()
                     raise
+    k = int(done.min()) if b_n else steps
+    if k < steps:
+        out = Paths(*(getattr(out, f.name)[:k] for f in dataclasses.fields(Paths)))
     return out

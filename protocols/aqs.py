@@ -410,8 +410,10 @@ class AQS(Protocol):
         every = self.cfg["outputs"]["checkpoint_every"]
         steps = min(every - (self.step - 1) % every, self.n_steps - self.step + 1)
         threads = self.cfg["mechanics"]["threads"] or None
-        p = shear_paths(self.minimizer, self.s, self.side, self.tilt, self.strain, dg, max(steps, 1), threads)
-        return [(k, p) for k in range(max(steps, 1))]
+        p = shear_paths(
+            self.minimizer, self.s, self.side, self.tilt, self.strain, dg, max(steps, 1), threads, self.stop_requested
+        )
+        return [(k, p) for k in range(len(p.tilt))]  # fewer after a Ctrl-C: the runner checkpoints there
 
     def _relax(self, res=None, s=None):
         """Observables and rows of the relaxed state: ``res`` (and its fractional positions ``s``)

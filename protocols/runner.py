@@ -13,7 +13,8 @@ step 0, ``advance`` does one unit of work, ``rows``/``frame`` say what to write,
   refuses a checkpoint written by a different scene and names the keys that differ (only the
   protocol's ``extendable`` keys, such as the end of the run, may change);
 - Ctrl-C (SIGINT) stops at the next unit boundary, writes a checkpoint and raises
-  ``KeyboardInterrupt`` (the CLI exits 130 and says how to resume);
+  ``KeyboardInterrupt`` (the CLI exits 130 and says how to resume); a protocol whose units run
+  long polls ``protocol.stop_requested()`` to cut them short;
 - per-sample problems (``protocol.problems()``) end up as one line each in the log and in
   ``summary.json`` (``problems``, ``failed_samples``).
 """
@@ -54,6 +55,8 @@ class Protocol:
         self.cfg = scene.config
         self.log = log
         self.step = 0
+        # polled by long units of work (the runner sets it: True once Ctrl-C asked for a stop)
+        self.stop_requested = lambda: False
 
     # -- lifecycle -----------------------------------------------------------------------------
     def start(self, out_dir: pathlib.Path) -> None:
@@ -308,6 +311,7 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
 
         bar = tqdm(total=protocol.total, initial=protocol.step, desc=protocol.kind, unit="step")
     try:
+        protocol.stop_requested = lambda: interrupt.requested
         while not protocol.done:
             before = protocol.step
             protocol.advance()

@@ -149,3 +149,49 @@ def test_an_error_in_one_path_stops_the_others_and_is_raised():
     # the other thread finishes the step it is in (at most one more if it was just taking it) and takes
     # no new one: far from the 40 queued
     assert calls["n"] <= 6
+
+
+def test_stop_cuts_the_paths_to_the_steps_every_sample_has_done():
+    mz, side, s0 = _start(64, [0.86, 0.87, 0.88])
+    g = np.zeros(3)
+    full = shear_paths(mz, s0, side, g, g, 1e-3, 6, threads=1)
+    calls = {"n": 0}
+    orig = mz.minimize_one
+
+    def counting(*a):
+        calls["n"] += 1
+        return orig(*a)
+
+    mz.minimize_one = counting
+    # asked to stop after 4 steps: sample 0 has done 2, samples 1 and 2 one each
+    cut = shear_paths(mz, s0, side, g, g, 1e-3, 6, threads=1, stop=lambda: calls["n"] >= 4)
+    assert calls["n"] == 4 and len(cut.tilt) == 1
+    assert np.array_equal(cut.x, full.x[:1]) and np.array_equal(cut.iterations, full.iterations[:1])
+    # a stop asked before anything ran still gives every sample its first step
+    first = shear_paths(mz, s0, side, g, g, 1e-3, 6, threads=2, stop=lambda: True)
+    assert len(first.tilt) == 1 and np.array_equal(first.x, full.x[:1])
+
+
+def test_ctrl_c_during_a_segment_stops_inside_it_and_resumes_bit_for_bit(tmp_path, monkeypatch):
+    # checkpoint_every = 4: the second segment runs steps 5-8; Ctrl-C arrives during step 6 of sample 0
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    _run(full)
+    orig = Minimizer.minimize_one
+    calls = {"n": 0}
+
+    def ctrl_c_on_call_11(self, *a):
+        calls["n"] += 1
+        if calls["n"] == 11:
+            os.kill(os.getpid(), signal.SIGINT)
+        return orig(self, *a)
+
+    monkeypatch.setattr(Minimizer, "minimize_one", ctrl_c_on_call_11)
+    with pytest.raises(KeyboardInterrupt):
+        _run(cut)
+    monkeypatch.setattr(Minimizer, "minimize_one", orig)
+    from protocols.outputs import read_steps
+
+    last = max(read_steps(cut / "steps.csv")["step"])
+    assert 5 <= last <= 6  # not run on to the segment's end at step 8
+    _run(cut, resume=True)
+    assert (cut / "steps.csv").read_bytes() == (full / "steps.csv").read_bytes()
