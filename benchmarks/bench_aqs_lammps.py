@@ -532,8 +532,7 @@ def batch_part(a):
             else:
                 for tmax in LAMMPS_TMAX:
                     rounds_l[tmax].append(_lammps_batch(radii, side, x0, g0, a, tmax))
-    jj = {e: min(r, key=lambda rows: sum(x["wall_s"] for x in rows)) for e, r in rounds_j.items()}
-    ll = {t: min(r, key=lambda lr: sum(x["steps_wall_s"] for x in lr[0])) for t, r in rounds_l.items()}
+    # seconds per strain step of every round (LAMMPS: its runs packed onto the cores)
     each_round = {
         **{e: [sum(x["wall_s"] for x in rows) / a.steps for rows in r] for e, r in rounds_j.items()},
         **{
@@ -541,6 +540,8 @@ def batch_part(a):
             for t, r in rounds_l.items()
         },
     }
+    jj = {e: r[int(np.argmin(each_round[e]))] for e, r in rounds_j.items()}
+    ll = {t: r[int(np.argmin(each_round[f"lammps_tmax{t:g}"]))] for t, r in rounds_l.items()}
     # LAMMPS' batch time: the runs' timed steps packed onto the cores (what running them two at a time costs,
     # without process start-up and deck reading)
     l_busy = {tmax: sum(r["steps_wall_s"] for r in lres) / len(ALL_CORES) for tmax, (lres, _) in ll.items()}

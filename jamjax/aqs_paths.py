@@ -52,7 +52,7 @@ def shear_paths(
     """
     s = np.asarray(s, np.float64)
     b_n, n = s.shape[0], s.shape[1]
-    threads_ok = minimizer.engine == "numba" and minimizer.method == "fire"
+    threads_ok = minimizer.engine == "numba"  # numba FIRE (L-BFGS runs on the jax engine)
     if threads is None:
         threads = 1
         if threads_ok:

@@ -34,3 +34,16 @@ def check_tolerance(name: str, value: float, scale: float = 1.0, factor: float =
             f"quantity of size {scale:g}); use {name} >= {floor:.1e}"
         )
     return value
+
+
+def check_threads(name: str, value: int) -> int:
+    """Refuse more numba threads than this machine runs (``NUMBA_NUM_THREADS``); returns ``value``."""
+    import numba
+
+    limit = numba.config.NUMBA_NUM_THREADS
+    if value > limit:
+        raise InputError(
+            f"{name} = {value}: this machine runs at most {limit} numba threads (NUMBA_NUM_THREADS); "
+            "use fewer (0 in a scene: every core)"
+        )
+    return value

@@ -9,7 +9,7 @@ Two modes, chosen per scene (``auto`` picks by N, see :data:`ALL_PAIRS_BELOW`):
   touches each pair once instead of twice and skips the dense list's padding (2.2x faster
   force evaluations at N = 2000, measured). ``builder = "numba"`` (the numba FIRE engine's
   lists) builds the same half lists (pairs within R_i + R_j + skin, sorted by i then j) with a
-  compiled cell search (:mod:`jamjax._cells_numba`): 0.3 ms instead of 7 ms at N = 2000.
+  compiled cell search (:mod:`jamjax._cells_numba`): 0.9 ms instead of 7.4 ms at N = 2000.
 
 After every (vmapped, jitted) rebuild the host checks jax-md's overflow and cell-size flags and
 the pair count against the half-list capacity P; on any of them it reallocates with a larger

@@ -24,7 +24,7 @@ import rigidity
 from jamjax import lammps_io
 from jamjax.aqs_paths import shear_paths
 from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian, to_fractional
-from jamjax.errors import FLOAT32_EPS, InputError
+from jamjax.errors import FLOAT32_EPS, InputError, check_threads
 from jamjax.minimize import Minimizer, MinimizeResult
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
@@ -354,16 +354,11 @@ class AQS(Protocol):
         self.moduli = self.cfg["outputs"]["moduli"]
         self.columns = COLUMNS + (RIGIDITY_COLUMNS if self.rigidity else []) + (MODULI_COLUMNS if self.moduli else [])
         self.moduli_unconverged = np.zeros(self.B, int)
-        # numba FIRE: the samples' strain paths run ahead on their own threads up to the next checkpoint
-        self.pipelined = self.minimizer.engine == "numba" and me["minimizer"] == "fire"
+        # numba FIRE (the minimiser's engine is jax for L-BFGS): the samples' strain paths run ahead
+        # on their own threads up to the next checkpoint
+        self.pipelined = self.minimizer.engine == "numba"
         if self.pipelined and me["threads"]:
-            import numba
-
-            if me["threads"] > numba.config.NUMBA_NUM_THREADS:
-                raise InputError(
-                    f"mechanics.threads = {me['threads']}: this machine runs at most "
-                    f"{numba.config.NUMBA_NUM_THREADS} numba threads (NUMBA_NUM_THREADS); use fewer or 0 (every core)"
-                )
+            check_threads("mechanics.threads", me["threads"])
         self._ahead = []
 
     @property

@@ -20,7 +20,7 @@ from jamjax.dem.compiled import compiled, sharded_chunk
 from jamjax.dem.forces import slot_forces
 from jamjax.dem.params import DEMParams, choose_dt
 from jamjax.dem.state import DEMState, Diagnostics, Status
-from jamjax.errors import CapacityError, InputError
+from jamjax.errors import CapacityError, InputError, check_threads
 
 _TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
 
@@ -127,12 +127,7 @@ def simulator(
         if threads is not None:
             import numba
 
-            if threads > numba.config.NUMBA_NUM_THREADS:
-                raise InputError(
-                    f"threads = {threads}: this machine runs at most {numba.config.NUMBA_NUM_THREADS} numba "
-                    "threads (NUMBA_NUM_THREADS); use fewer"
-                )
-            numba.set_num_threads(int(threads))
+            numba.set_num_threads(int(check_threads("threads", threads)))
         return kernels
 
     def grid() -> dc.Grid:
