@@ -46,6 +46,18 @@ def add_parser(subparsers):
         help="overlap above which a pair is a contact (default: the run's, else 1e-11)",
     )
     p.add_argument(
+        "--delta-m",
+        type=float,
+        default=None,
+        help="mobilized if |f_t|/|f_n| > mu - delta_m (default: the run's, else 1e-12)",
+    )
+    p.add_argument(
+        "--force-threshold",
+        type=float,
+        default=None,
+        help="contacts with |f_n| <= this x mean |f_n| carry no force and are left out (default: the run's, else 0)",
+    )
+    p.add_argument(
         "--method",
         choices=("pebble", "matrix"),
         default="pebble",
@@ -76,8 +88,11 @@ def _matrix_summary(snap, args, rule):
     else:
         pairs, branch, mob = snap.pairs, snap.branch, snap.mobilized
         if mob is None and args.mu is not None and snap.f_n is not None and snap.f_t is not None:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                mob = np.where(np.abs(snap.f_n) > 0, np.abs(snap.f_t) / np.abs(snap.f_n), np.inf) > args.mu - 1e-12
+            mob = rigidity.mobilized(snap.f_n, snap.f_t, args.mu, args.delta_m)
+        if snap.f_n is not None and args.force_threshold > 0:
+            carry = rigidity.force_carrying(snap.f_n, args.force_threshold)
+            pairs, mob = pairs[carry], None if mob is None else np.asarray(mob)[carry]
+            branch = None if branch is None else np.asarray(branch)[carry]
     if branch is None:
         raise ValueError(
             "--method matrix needs branch vectors (positions and the cell); this "
@@ -96,13 +111,14 @@ def _matrix_summary(snap, args, rule):
     return out
 
 
-GENERIC = dict(k=2, l=2, mu=None, rattlers="none", contact_tol=1e-11)
+GENERIC = dict(k=2, l=2, mu=None, rattlers="none", contact_tol=1e-11, delta_m=1e-12, force_threshold=0.0)
 
 
 def run_settings(path) -> dict:
     """The analysis settings a jamjax run used for its own rigidity columns, read from the resolved
     scene stored in its ``trajectory.h5``: k, l, mu, rattlers, contact_tol (``{}`` when the file
-    has no scene). Re-analysing a frame with them reproduces the run's steps.csv row."""
+    has no scene), delta_m, force_threshold. Re-analysing a frame with them reproduces the run's
+    steps.csv row."""
     import tomllib
 
     import h5py
@@ -123,7 +139,15 @@ def run_settings(path) -> dict:
     kind = sc.get("protocol", {}).get("kind")
     me, an = sc.get("mechanics", {}), sc.get("analysis", {})
     if kind == "aqs":
-        return dict(k=2, l=2, mu=None, rattlers="frictionless", contact_tol=float(me.get("contact_tol", 1e-11)))
+        return dict(
+            k=2,
+            l=2,
+            mu=None,
+            rattlers="frictionless",
+            contact_tol=float(me.get("contact_tol", 1e-11)),
+            delta_m=GENERIC["delta_m"],
+            force_threshold=0.0,
+        )
     if kind in ("finite-rate", "quasi-static"):
         frictional = bool(me.get("frictional", True))
         rule = an.get("rattlers", "auto")
@@ -135,6 +159,8 @@ def run_settings(path) -> dict:
             mu=float(me.get("mu", 1.0)) if frictional else None,
             rattlers=rule,
             contact_tol=1e-11,
+            delta_m=float(an.get("delta_m", 1e-12)),
+            force_threshold=float(an.get("force_threshold", 0.0)),  # runs before the key had none
         )
     return {}
 
@@ -194,6 +220,10 @@ def run(args):
         return fail(f"--contact-tol {args.contact_tol!r}: give a positive overlap (default 1e-11)")
     if args.mu is not None and not (args.mu >= 0 and np.isfinite(args.mu)):
         return fail(f"--mu {args.mu!r}: give a friction coefficient >= 0")
+    if not (args.delta_m >= 0 and np.isfinite(args.delta_m)):
+        return fail(f"--delta-m {args.delta_m!r}: give a tolerance >= 0 on |f_t|/|f_n| (default 1e-12)")
+    if not (0 <= args.force_threshold < 1):
+        return fail(f"--force-threshold {args.force_threshold!r}: give a fraction of the mean force in [0, 1)")
     if args.n is not None and args.n < 1:
         return fail(f"--n {args.n}: give the number of nodes, at least 1")
     try:
@@ -211,7 +241,16 @@ def run(args):
         if args.method == "matrix":
             out = _matrix_summary(snap, args, rule)
         else:
-            out = rigidity.analyse(snap, k=args.k, l=args.l, mu=args.mu, rattlers=rule, contact_tol=args.contact_tol)
+            out = rigidity.analyse(
+                snap,
+                k=args.k,
+                l=args.l,
+                mu=args.mu,
+                rattlers=rule,
+                contact_tol=args.contact_tol,
+                delta_m=args.delta_m,
+                force_threshold=args.force_threshold,
+            )
     except UnicodeDecodeError:
         return fail(f"{path} is not a text file (not UTF-8); for a jamjax run give its trajectory.h5")
     except (ValueError, OSError) as exc:
@@ -222,7 +261,14 @@ def run(args):
     out["file"] = str(path)
     out["format"] = fmt
     out["settings"] = dict(
-        k=args.k, l=args.l, mu=args.mu, rattlers=args.rattlers, contact_tol=args.contact_tol, source=source
+        k=args.k,
+        l=args.l,
+        mu=args.mu,
+        rattlers=args.rattlers,
+        contact_tol=args.contact_tol,
+        delta_m=args.delta_m,
+        force_threshold=args.force_threshold,
+        source=source,
     )
     if fmt == "jamjax":  # which configuration was analysed
         import h5py

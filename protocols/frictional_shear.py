@@ -57,7 +57,22 @@ COMMON_SCHEMA = {
     },
     "analysis": {
         "delta_m": Field(float, 1e-12, lo=0.0, doc="mobilized if |f_t|/|f_n| > mu - delta_m"),
+        "force_threshold": Field(
+            float,
+            1e-6,
+            lo=0.0,
+            hi=1.0,
+            hi_open=True,
+            doc="a contact with |f_n| <= force_threshold * mean |f_n| carries no force: not a contact for Z, "
+            "rattlers and the pebble game (docs/frictional-shear.md)",
+        ),
         "l": Field(int, 2, lo=0, hi=5, doc="trivial motions of the (3, l) pebble game (2: the paper)"),
+        "w_fit_rates": Field(
+            object,
+            [],
+            check=lambda v, name: _rates(v, name, empty_ok=True),
+            doc="shear rates whose W enter the power-law fit of W(gdot) (a list; [] = every rate of the run)",
+        ),
         "rattlers": Field(
             str,
             "auto",
@@ -73,8 +88,10 @@ COMMON_SCHEMA = {
 }
 
 
-def _rates(value, name):
+def _rates(value, name, empty_ok=False):
     vals = value if isinstance(value, list) else [value]
+    if empty_ok and vals == []:
+        return
     if not vals or any(
         isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0 for v in vals
     ):
@@ -152,6 +169,21 @@ def rate_scenes(scene):
         cfg["protocol"]["shear_rate"] = float(r)
         out.append((float(r), type(scene)(cfg, scene.source, scene.path, scene.overrides)))
     return out
+
+
+def signed_contact_forces(ct: dict) -> dict:
+    """Signed normal and tangential forces of a contact table (:func:`jamjax.dem.contact_forces`):
+    ``f_n = F . n`` and ``f_t = F . t`` with ``F`` the force on i from j, ``n = (x_i - x_j) / r``
+    and ``t = rot90(n) = (-n_y, n_x)``, so ``F = f_n n + f_t t`` (``f_n > 0``: repulsion), the
+    torques ``tau_i = -R_i f_t`` and ``tau_j = -R_j f_t``. Their magnitudes are the engine's
+    ``fn`` and ``ft`` to the bit (mobilization from the file is the run's)."""
+    br, f = np.asarray(ct["branch"]), np.asarray(ct["force"])
+    r = np.linalg.norm(br, axis=1) if len(br) else np.zeros(0)
+    nx, ny = (br[:, 0] / r, br[:, 1] / r) if len(br) else (r, r)
+    return dict(
+        f_n=np.copysign(ct["fn"], f[:, 0] * nx + f[:, 1] * ny),
+        f_t=np.copysign(ct["ft"], f[:, 1] * nx - f[:, 0] * ny),
+    )
 
 
 def _freeze(mask, old, new):
@@ -365,7 +397,7 @@ class FrictionalShear(Protocol):
                 n,
                 box,
                 pairs,
-                ct["branch"],
+                -ct["branch"],  # the DEM's x_i - x_j; rigidity's branch is x_j - x_i
                 ct["force"],
                 ct["fn"],
                 ct["ft"],
@@ -374,6 +406,7 @@ class FrictionalShear(Protocol):
                 k=3 if self.params.frictional else 2,
                 l=self.cfg["analysis"]["l"],
                 delta_m=self.cfg["analysis"]["delta_m"],
+                force_threshold=self.cfg["analysis"]["force_threshold"],
             )
             row = dict(
                 sample=b,
@@ -392,7 +425,7 @@ class FrictionalShear(Protocol):
                 row["relax_criterion"] = CRITERIA.index(self.relax[1][b] or "start")
             self._rows.append(row)
             self._labels.append(labels)
-            self._contacts.append(dict(pairs=pairs, f_n=ct["fn"], f_t=ct["ft"], branch=ct["branch"]))
+            self._contacts.append(dict(pairs=pairs, branch=ct["branch"], **signed_contact_forces(ct)))
         self.timing["analysis_s"] += time.perf_counter() - t0
 
     # -- outputs -------------------------------------------------------------------------------

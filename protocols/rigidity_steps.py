@@ -155,27 +155,35 @@ def contact_rigidity(
     k: int = 2,
     l: int = 2,
     delta_m: float = 1e-12,
+    force_threshold: float = 0.0,
 ) -> tuple[dict, np.ndarray]:
     """Rigidity columns of one frame from its contact list, and the cluster label of every particle.
 
     Args:
-      n: number of particles; box: (2, 2) cell matrix; pairs (M, 2); branch (M, 2) = x_i - x_j.
+      n: number of particles; box: (2, 2) cell matrix; pairs (M, 2); branch (M, 2) = x_j - x_i
+        (the convention of :class:`rigidity.Contacts`).
       force (M, 2): force on i from j (for the stress and the net forces), or None.
-      f_n, f_t (M,): normal and tangential magnitudes (frictional: mobilized where
-        |f_t| / |f_n| > mu - delta_m), or None.
+      f_n, f_t (M,): normal and tangential forces (frictional: mobilized by
+        :func:`rigidity.mobilized`, ``|f_t| / |f_n| > mu - delta_m``), or None.
+      force_threshold: with ``f_n``, a contact with ``|f_n| <= force_threshold * mean |f_n|``
+        carries no force (:func:`rigidity.force_carrying`): it is left out of Z, the rattlers and
+        the pebble game (not of the stress and net forces); ``n_weak_contacts`` counts them.
       rule: rattler rule (``frictionless``, ``frictional``, ``force_balanced``); k, l: the game.
-    Returns ``(columns, labels)``: z, z_nr, n_mobilized, z_mu, n_rattlers, largest_cluster,
-    largest_cluster_fraction (N_largest / N), largest_cluster_fraction_nr (N_largest / N_NR),
-    n_clusters, p_inf, and with ``force`` pressure, shear_stress, mean_contact_force,
-    mean_net_force, max_net_force (over non-rattlers); labels (N,) int32, -1 for none.
+    Returns ``(columns, labels)``: n_contacts (force-carrying), z, z_nr, n_mobilized, z_mu,
+    n_rattlers, largest_cluster, largest_cluster_fraction (N_largest / N),
+    largest_cluster_fraction_nr (N_largest / N_NR), n_clusters, p_inf, and with ``f_n``
+    n_weak_contacts, with ``force`` pressure, shear_stress, mean_contact_force, mean_net_force,
+    max_net_force (over non-rattlers); labels (N,) int32, -1 for none.
     """
-    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
-    branch = np.asarray(branch, np.float64).reshape(-1, 2)
+    pairs_all = np.asarray(pairs, np.int64).reshape(-1, 2)
+    branch_all = np.asarray(branch, np.float64).reshape(-1, 2)
     mob = None
-    if f_n is not None and mu is not None:
-        fn, ft = np.abs(np.asarray(f_n)), np.abs(np.asarray(f_t))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            mob = np.where(fn > 0, ft / fn, np.inf) > mu - delta_m
+    keep = np.ones(len(pairs_all), bool)
+    if f_n is not None:
+        keep = rigidity.force_carrying(f_n, force_threshold)
+        if mu is not None:
+            mob = rigidity.mobilized(f_n, f_t, mu, delta_m)[keep]
+    pairs, branch = pairs_all[keep], branch_all[keep]
     r = rigidity.Rattlers(rule, mu=mu).compute(pairs, n, branch=branch, mobilized=mob)
     act = r.active
     e, mult = rigidity.pebble_edges(pairs[act], k, None if mob is None else mob[act])
@@ -199,19 +207,21 @@ def contact_rigidity(
         n_clusters=int(g.n_clusters),
         p_inf=float(pc.p_inf),
     )
+    if f_n is not None:
+        cols["n_weak_contacts"] = int((~keep).sum())
     if force is not None:
         f = np.asarray(force, np.float64).reshape(-1, 2)
         area = abs(float(np.linalg.det(box)))
-        # W = sum r_ij (x) f_ij with r_ij = x_i - x_j and f_ij the force on i: P = tr(W) / (2V) > 0 in
-        # compression, tau = -W_yx / V = (1/V) dU/dgamma (affine shear x += gamma y)
-        cols["pressure"] = float(np.sum(branch * f)) / (2.0 * area)
-        cols["shear_stress"] = -float(np.sum(branch[:, 1] * f[:, 0])) / area
+        # W = sum r_ij (x) f_ij with r_ij = x_i - x_j = -branch and f_ij the force on i: P = tr(W) / (2V)
+        # > 0 in compression, tau = -W_yx / V = (1/V) dU/dgamma (affine shear x += gamma y)
+        cols["pressure"] = -float(np.sum(branch_all * f)) / (2.0 * area)
+        cols["shear_stress"] = float(np.sum(branch_all[:, 1] * f[:, 0])) / area
         net = np.zeros((n, 2))
-        np.add.at(net, pairs[:, 0], f)
-        np.add.at(net, pairs[:, 1], -f)
-        keep = ~r.rattler
+        np.add.at(net, pairs_all[:, 0], f)
+        np.add.at(net, pairs_all[:, 1], -f)
+        keep_p = ~r.rattler
         cols["mean_contact_force"] = float(np.mean(np.linalg.norm(f, axis=1))) if len(f) else 0.0
-        netm = np.linalg.norm(net[keep], axis=1)
+        netm = np.linalg.norm(net[keep_p], axis=1)
         cols["mean_net_force"] = float(netm.mean()) if netm.size else 0.0
         cols["max_net_force"] = float(netm.max()) if netm.size else 0.0
     return cols, np.asarray(g.node_cluster, np.int32)

@@ -6,7 +6,7 @@ NumPy arrays in, NumPy arrays out; no JAX. See docs/rigidity.md.
 
 from ._checks import NotComputedError, RigidityError, box_matrix
 from .analysis import analyse, pebble_edges
-from .contacts import Contacts, find_pairs, minimum_image
+from .contacts import Contacts, find_pairs, force_carrying, minimum_image, mobilized
 from .draw import draw_clusters, to_networkx
 from .fits import (
     FitError,
@@ -46,10 +46,12 @@ __all__ = [
     "detect_jumps",
     "draw_clusters",
     "find_pairs",
+    "force_carrying",
     "fit_logistic",
     "fit_power_law",
     "log_binned_histogram",
     "minimum_image",
+    "mobilized",
     "pebble_edges",
     "power_law_mle",
     "read_edgelist",

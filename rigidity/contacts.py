@@ -87,26 +87,57 @@ def find_pairs(positions, box, r_cut):
     return pairs[o], dr[keep][o]
 
 
+def mobilized(f_n, f_t, mu, delta_m=1e-12):
+    """The one rule for a mobilized (sliding) contact: ``|f_t| / |f_n| > mu - delta_m``.
+
+    ``f_n``, ``f_t`` (M,) normal and tangential forces (signs ignored), ``mu`` the friction
+    coefficient, ``delta_m`` an absolute tolerance on the ratio (1e-12: the Coulomb cap, reached
+    to round-off). A contact with ``f_n = 0`` counts as mobilized (it cannot resist sliding).
+    Returns (M,) bool."""
+    fn, ft = np.abs(np.asarray(f_n, np.float64)), np.abs(np.asarray(f_t, np.float64))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(fn > 0, ft / np.where(fn > 0, fn, 1.0), np.inf) > float(mu) - float(delta_m)
+
+
+def force_carrying(f_n, threshold=0.0):
+    """The one rule for a contact that carries force: ``|f_n| > threshold * mean(|f_n|)`` over the
+    contacts given (a frame's). ``threshold = 0`` keeps every contact (geometric contacts).
+    Returns (M,) bool."""
+    fn = np.abs(np.asarray(f_n, np.float64))
+    if threshold <= 0 or fn.size == 0:
+        return np.ones(fn.shape, bool)
+    return fn > float(threshold) * float(fn.mean())
+
+
 class Contacts(Computed):
-    """Contact network: ``Contacts(contact_tol=1e-11, mu=None, delta_m=1e-12).compute(...)``.
+    """Contact network:
+    ``Contacts(contact_tol=1e-11, mu=None, delta_m=1e-12, force_threshold=0.0).compute(...)``.
 
     ``compute(positions (N, 2), radii (N,), box (2, 2) or None, pairs=None, f_n=None, f_t=None)``.
     Without ``pairs``, contacts are the pairs with ``r_ij < R_i + R_j - contact_tol`` (minimum image
     in the tilted cell ``[[Lx, xy], [0, Ly]]``). With ``pairs`` (M, 2) given, they are taken as they
-    are. With ``f_n``, ``f_t`` (M,) and ``mu``, a contact is mobilized when
-    ``|f_t| / |f_n| > mu - delta_m``.
+    are. With ``f_n``, ``f_t`` (M,) and ``mu``, a contact is mobilized by :func:`mobilized`
+    (``|f_t| / |f_n| > mu - delta_m``); with ``f_n`` and ``force_threshold > 0``, the contacts that
+    do not carry force (:func:`force_carrying`: ``|f_n| <= force_threshold * mean |f_n|``) are
+    dropped.
 
-    Results: pairs (M, 2) int, branch (M, 2) vectors i -> j (length units), distance (M,),
-    mobilized (M,) bool (all False without forces), z (N,) contacts per particle, n_particles,
-    n_contacts.
+    Results: pairs (M, 2) int, branch (M, 2) vectors i -> j (x_j - x_i, length units; the sign
+    convention of the whole ``rigidity`` package), distance (M,), mobilized (M,) bool (all False
+    without forces), z (N,) contacts per particle, n_particles, n_contacts, n_weak (contacts
+    dropped by the force threshold), kept (M_given,) bool (which given pairs were kept).
     """
 
-    def __init__(self, contact_tol=1e-11, mu=None, delta_m=1e-12):
+    def __init__(self, contact_tol=1e-11, mu=None, delta_m=1e-12, force_threshold=0.0):
         self.contact_tol = float(contact_tol)
         self.mu = None if mu is None else float(mu)
         self.delta_m = float(delta_m)
+        self.force_threshold = float(force_threshold)
         if self.mu is not None and self.mu < 0:
             raise RigidityError(f"mu = {mu!r} must be >= 0")
+        if not (self.delta_m >= 0 and np.isfinite(self.delta_m)):
+            raise RigidityError(f"delta_m = {delta_m!r} must be a finite number >= 0")
+        if not (0 <= self.force_threshold < 1):
+            raise RigidityError(f"force_threshold = {force_threshold!r}: give a fraction of the mean force in [0, 1)")
 
     def compute(self, positions, radii, box=None, pairs=None, f_n=None, f_t=None, branch=None):
         x = array("positions", positions, (None, 2))
@@ -127,14 +158,18 @@ class Contacts(Computed):
                 dr = array("branch", branch, (len(p), 2))
         m = len(p)
         mob = np.zeros(m, dtype=bool)
+        kept = np.ones(m, dtype=bool)
         if f_n is not None or f_t is not None:
-            if f_n is None or f_t is None or self.mu is None:
+            if f_n is None or (f_t is not None and self.mu is None) or (f_t is None and self.mu is not None):
                 raise RigidityError("mobilization needs f_n, f_t and mu together")
             fn = array("f_n", f_n, (m,))
-            ft = np.abs(array("f_t", f_t, (m,)))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                ratio = np.where(fn != 0, ft / np.abs(fn), np.inf)
-            mob = ratio > self.mu - self.delta_m
+            kept = force_carrying(fn, self.force_threshold)
+            if f_t is not None:
+                mob = mobilized(fn, array("f_t", f_t, (m,)), self.mu, self.delta_m)
+            p, dr, mob = p[kept], dr[kept], mob[kept]
+            m = len(p)
+        self.kept = kept
+        self.n_weak = int((~kept).sum())
         self.pairs = p
         self.branch = dr
         self.distance = np.sqrt(np.einsum("ij,ij->i", dr, dr))
@@ -146,6 +181,6 @@ class Contacts(Computed):
         return self
 
     def __getattr__(self, name):
-        if name in ("pairs", "branch", "distance", "mobilized", "z", "n_particles", "n_contacts"):
+        if name in ("pairs", "branch", "distance", "mobilized", "z", "n_particles", "n_contacts", "n_weak", "kept"):
             raise NotComputedError(f"Contacts: call compute first (before reading {name})")
         raise AttributeError(name)

@@ -81,7 +81,8 @@ def read_jamjax(path, sample=0, frame=-1):
         raise _err(path, 0, f"radii has shape {radii.shape}; expected ({x.shape[0]},)")
     snap = Snapshot(n_particles=len(x), positions=x, radii=radii, box=box_matrix(side, tilt))
     if c is not None:
-        snap.pairs, snap.f_n, snap.f_t, snap.branch = c["pairs"].reshape(-1, 2), c["f_n"], c["f_t"], c["branch"]
+        # the file stores the DEM's x_i - x_j; rigidity's convention is i -> j (x_j - x_i)
+        snap.pairs, snap.f_n, snap.f_t, snap.branch = c["pairs"].reshape(-1, 2), c["f_n"], c["f_t"], -c["branch"]
     return snap
 
 

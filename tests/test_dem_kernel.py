@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import jamjax  # noqa: F401
+import rigidity
 from jamjax import dem, packing
 from jamjax.dem import contacts as dc
 
@@ -94,7 +95,9 @@ def test_time_steps_with_rebuilds_agree_with_jax(start, frictional):
     assert rel(bn.position[0], bn.position[1]) > 1e-3
     if frictional:
         ct = dem.contact_forces(sj, dem.unstack(bn)[0])
-        assert 0 < ct["mobilized"].sum() < len(ct["i"]), "need sliding and sticking contacts"
+        assert 0 < rigidity.mobilized(ct["fn"], ct["ft"], sj.params.mu).sum() < len(ct["i"]), (
+            "need sliding and sticking contacts"
+        )
 
 
 def test_affine_with_remap_and_shear_agree_with_jax(start):
@@ -197,8 +200,8 @@ def test_contact_table_of_the_numba_engine_equals_the_jax_one(start, frictional)
         assert len(cj["i"]) > N  # a dense packing: many contacts
         np.testing.assert_array_equal(cn["i"], cj["i"])
         np.testing.assert_array_equal(cn["j"], cj["j"])
-        np.testing.assert_array_equal(cn["mobilized"], cj["mobilized"])
+        np.testing.assert_array_equal(*(rigidity.mobilized(c["fn"], c["ft"], sj.params.mu) for c in (cn, cj)))
         for k in ("fn", "ft", "force", "branch"):
             assert rel(cn[k], cj[k]) < 1e-13, k
         if frictional:
-            assert 0 < cj["mobilized"].sum() and float(np.max(cj["ft"])) > 0
+            assert 0 < rigidity.mobilized(cj["fn"], cj["ft"], sj.params.mu).sum() and float(np.max(cj["ft"])) > 0

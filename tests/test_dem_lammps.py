@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import jamjax  # noqa: F401
+import rigidity
 from jamjax import dem, lammps_io, packing
 from jamjax import lammps_decks as lammps_helpers
 
@@ -83,7 +84,9 @@ def test_first_step_and_1000_steps_match_lammps(data_file, mu):
         assert rel(end.force, a["f"]) < 1e-6
         # the comparison exercised both regimes
         ct = dem.contact_forces(sim, end)
-        assert 0 < ct["mobilized"].sum() < len(ct["i"]), "need sliding and sticking contacts"
+        assert 0 < rigidity.mobilized(ct["fn"], ct["ft"], sim.params.mu).sum() < len(ct["i"]), (
+            "need sliding and sticking contacts"
+        )
     finally:
         lmp.close()
 

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import jamjax  # noqa: F401  (float64)
+import rigidity
 from jamjax import dem, packing, soft_disks
 from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian
 from jamjax.errors import InputError
@@ -53,7 +54,7 @@ def test_mu_huge_never_slides():
         ft = np.abs(np.asarray(ct["ft"]))
         k = fn > 0
         worst = max(worst, float(np.max(ft[k] / (1e6 * fn[k]))))
-        assert not np.any(np.asarray(ct["mobilized"]))
+        assert not np.any(rigidity.mobilized(ct["fn"], ct["ft"], sim.params.mu))
         loaded = max(loaded, float(np.max(ft)))
     assert int(b.status[0]) == 0
     assert worst < 1e-2, worst

@@ -157,7 +157,16 @@ def test_quasi_static_criteria_and_resume(tmp_path, capsys):
         assert cli_rigidity.run(parser.parse_args(argv)) == 0
         got = json.loads(capsys.readouterr().out)
         row = (d["sample"] == sample) & (d["step"] == got["step"])
-        assert got["settings"] == dict(k=3, l=2, mu=1.0, rattlers="force_balanced", contact_tol=1e-11, source="run")
+        assert got["settings"] == dict(
+            k=3,
+            l=2,
+            mu=1.0,
+            rattlers="force_balanced",
+            contact_tol=1e-11,
+            delta_m=1e-12,
+            force_threshold=1e-6,
+            source="run",
+        )
         assert got["largest_cluster"] == d["largest_cluster"][row][0] > 0
         assert got["n_rattlers"] == d["n_rattlers"][row][0]
         assert got["z_mu"] == pytest.approx(d["z_mu"][row][0], abs=1e-12)
@@ -204,7 +213,7 @@ def test_stress_from_contacts_is_the_strain_derivative_of_the_elastic_energy():
     st = dem.stack([sim.init(p.positions, tilt=0.05)])
     ct = dem.contact_forces(sim, st)[0]
     box = np.array([[p.side, 0.05 * p.side], [0.0, p.side]])
-    cols, _ = contact_rigidity(64, box, np.stack([ct["i"], ct["j"]], -1), ct["branch"], ct["force"])
+    cols, _ = contact_rigidity(64, box, np.stack([ct["i"], ct["j"]], -1), -ct["branch"], ct["force"])
     h = 1e-6
     e = [float(sim.diagnostics(dem.unstack(sim.affine(st, d))[0]).elastic_energy) for d in (h, -h)]
     area = p.side**2

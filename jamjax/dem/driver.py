@@ -333,13 +333,13 @@ def _slot_tables_numba(sim: Simulator, states: DEMState) -> list[np.ndarray]:
 
 
 def contact_forces(sim: Simulator, state: DEMState) -> dict | list[dict]:
-    """Host-side per-contact table: pairs i < j, f_n and f_t magnitudes, mobilized, force, branch.
+    """Host-side per-contact table: pairs i < j, f_n and f_t magnitudes, force, branch.
 
     Uses the stored history and the current velocities (no increment): the forces of a setup
     (one jitted evaluation for the whole batch). ``state`` is one sample (returns a dict) or a
     batch (returns one dict per sample). Each dict holds NumPy arrays ``i, j`` (M,) int, ``fn, ft``
-    (M,) float, ``mobilized`` (M,) bool (|f_t| > mu |f_n| (1 - 1e-12)), ``force`` (M, 2) the
-    force on i from j and ``branch`` (M, 2) the minimum-image x_i - x_j.
+    (M,) float, ``force`` (M, 2) the force on i from j and ``branch`` (M, 2) the minimum-image
+    x_i - x_j. Which contacts are mobilized is the analysis' rule (``rigidity.mobilized``).
     """
     batched = state.step.ndim == 1
     states = state if batched else jax.tree_util.tree_map(lambda a: a[None], state)
@@ -359,7 +359,6 @@ def contact_forces(sim: Simulator, state: DEMState) -> dict | list[dict]:
                 "j": partner[b][i, k],
                 "fn": fn,
                 "ft": ft,
-                "mobilized": ft > sim.params.mu * fn * (1 - 1e-12),
                 "force": np.stack([fx[i, k], fy[i, k]], -1),
                 "branch": np.stack([dx[i, k], dy[i, k]], -1),
             }
