@@ -171,7 +171,8 @@ def contact_rigidity(
       rule: rattler rule (``frictionless``, ``frictional``, ``force_balanced``); k, l: the game.
     Returns ``(columns, labels)``: n_contacts (force-carrying), z, z_nr, n_mobilized, z_mu,
     n_rattlers, largest_cluster, largest_cluster_fraction (N_largest / N),
-    largest_cluster_fraction_nr (N_largest / N_NR), n_clusters, p_inf, and with ``f_n``
+    largest_cluster_fraction_nr (N_largest / N_NR), n_clusters, p_inf, n_independent and
+    n_redundant (edges of the pebble game), and with ``f_n``
     n_weak_contacts, with ``force`` pressure, shear_stress, mean_contact_force, mean_net_force,
     max_net_force (over non-rattlers); labels (N,) int32, -1 for none.
     """
@@ -206,6 +207,8 @@ def contact_rigidity(
         largest_cluster_fraction_nr=g.largest_cluster / n_nr if n_nr else 0.0,
         n_clusters=int(g.n_clusters),
         p_inf=float(pc.p_inf),
+        n_independent=int(g.n_independent),
+        n_redundant=int(g.n_redundant),
     )
     if f_n is not None:
         cols["n_weak_contacts"] = int((~keep).sum())
