@@ -9,13 +9,13 @@ after which every sample is analysed (contacts, rattlers, the (3,2) pebble game,
   ``change_box all xy delta ... remap`` followed by ``run``) and ``round(dg / (gdot dt))`` DEM
   steps; the effective rate ``dg / (n dt)`` is recorded. A list of rates runs one batch per rate
   (see :func:`rate_scenes`).
-- ``quasi-static``: a cycle is an affine step ``dg`` and DEM until ``sum_i |F_i| < force_tol``
-  or the kinetic energy (translational, plus rotational of the disks in contact: a free disk's spin
-  is never damped) < ``ke_tol`` or ``max_relax_steps``; the
-  criteria are checked every ``check_every`` steps, per sample (a relaxed sample is frozen while
-  the others go on); which criterion ended each relaxation and after how many steps is recorded
-  (``relax_steps``, ``relax_criterion``: 0 start, 1 force, 2 kinetic energy, 3 step cap,
-  4 non-finite; see :data:`CRITERIA`).
+- ``quasi-static``: a cycle is an affine step ``dg`` and a relaxation (:mod:`protocols.relaxation`:
+  damped DEM or FIRE, ``protocol.relax``) until forces and torques balance, the contact forces
+  vanish, the kinetic energy (translational, plus rotational of the disks in contact: a free
+  disk's spin is never damped) < ``ke_tol``, or ``max_relax_steps``; which criterion ended each
+  relaxation and after how many steps is recorded (``relax_steps``, ``relax_criterion``: 0 start,
+  1 force, 2 kinetic energy, 3 step cap, 4 non-finite, 5 free; see :data:`CRITERIA`), with the
+  residuals ``sum_force``, ``sum_torque`` and ``max_force_ratio`` of the saved state.
 
 A sample whose state turns non-finite is reported with its cycle and frozen; the others go on.
 """
@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 import time
 
 import jax
@@ -34,131 +33,12 @@ import numpy as np
 from jamjax import dem
 from jamjax.dem import contacts as dc
 from jamjax.errors import InputError
-from protocols import dem_run, runner
+from protocols import dem_run, relaxation, runner
+from protocols.frictional_schema import BASE_COLUMNS, COMMON_SCHEMA, SCHEMAS, schema_for  # noqa: F401  (re-exported)
 from protocols.rigidity_steps import contact_rigidity
 from protocols.runner import Protocol
-from protocols.schema import Field, merge_schema
 
-_pos = dict(lo=0.0, lo_open=True)
-
-COMMON_SCHEMA = {
-    "system": dem_run.SCHEMA["system"],
-    "initial": dem_run.SCHEMA["initial"],
-    "mechanics": dem_run.SCHEMA["mechanics"],
-    "prepare": {
-        "minimize": Field(
-            bool,
-            True,
-            doc="FIRE-minimise the frictionless energy of the random start (an "
-            "unjammed, force-free state below phi_J; replaces system.relax_steps)",
-        ),
-        "f_tol": Field(float, 1e-12, tolerance=True, doc="FIRE stops at max_i |F_i| < f_tol"),
-        "max_iterations": Field(int, 200_000, lo=1, doc="FIRE iteration cap"),
-    },
-    "analysis": {
-        "delta_m": Field(float, 1e-12, lo=0.0, doc="mobilized if |f_t|/|f_n| > mu - delta_m"),
-        "force_threshold": Field(
-            float,
-            1e-6,
-            lo=0.0,
-            hi=1.0,
-            hi_open=True,
-            doc="a contact with |f_n| <= force_threshold * mean |f_n| carries no force: not a contact for Z, "
-            "rattlers and the pebble game (docs/frictional-shear.md)",
-        ),
-        "l": Field(int, 2, lo=0, hi=5, doc="trivial motions of the (3, l) pebble game (2: the paper)"),
-        "w_fit_rates": Field(
-            object,
-            [],
-            check=lambda v, name: _rates(v, name, empty_ok=True),
-            doc="shear rates whose W enter the power-law fit of W(gdot) (a list; [] = every rate of the run)",
-        ),
-        "rattlers": Field(
-            str,
-            "auto",
-            choices=("auto", "frictional", "force_balanced", "frictionless", "none"),
-            doc="rattler rule (auto: frictional at finite rate, force_balanced quasi-statically)",
-        ),
-    },
-    "outputs": {
-        "save_every": Field(int, 10, lo=1, doc="shear cycles between analysed and saved steps"),
-        "checkpoint_every": Field(int, 100, lo=1, doc="shear cycles between checkpoints (a multiple of save_every)"),
-        "plot": Field(bool, True, doc="write pressure and rigidity figures"),
-    },
-}
-
-
-def _rates(value, name, empty_ok=False):
-    vals = value if isinstance(value, list) else [value]
-    if empty_ok and vals == []:
-        return
-    if not vals or any(
-        isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0 for v in vals
-    ):
-        raise InputError(f"{name} = {value!r}: give a positive number or a non-empty list of positive numbers")
-
-
-SCHEMAS = {
-    "finite-rate": merge_schema(
-        COMMON_SCHEMA,
-        {
-            "protocol": {
-                "dg": Field(float, 1e-4, **_pos, hi=0.05, doc="strain of one affine step"),
-                "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
-                "shear_rate": Field(object, 1e-4, check=_rates, doc="gdot, a number or a list (one run per rate)"),
-            }
-        },
-    ),
-    "quasi-static": merge_schema(
-        COMMON_SCHEMA,
-        {
-            "protocol": {
-                "dg": Field(float, 1e-3, **_pos, hi=0.05, doc="strain of one affine step"),
-                "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
-                "force_tol": Field(float, 1e-11, **_pos, doc="relaxed when sum_i |F_i| < force_tol"),
-                "ke_tol": Field(float, 1e-19, **_pos, doc="relaxed when the kinetic energy < ke_tol"),
-                "max_relax_steps": Field(int, 200_000, lo=1, doc="DEM steps cap per relaxation"),
-                "check_every": Field(int, 100, lo=1, doc="DEM steps between checks of the criteria"),
-            }
-        },
-    ),
-}
-
-# steps.csv relax_criterion: which criterion ended the last relaxation of the saved step
-CRITERIA = ("start", "force", "kinetic", "cap", "nonfinite")
-
-BASE_COLUMNS = [
-    "sample",
-    "step",
-    "strain",
-    "tilt",
-    "time",
-    "kinetic_energy",
-    "pressure",
-    "shear_stress",
-    "n_contacts",
-    "z",
-    "z_nr",
-    "n_mobilized",
-    "z_mu",
-    "n_rattlers",
-    "largest_cluster",
-    "largest_cluster_fraction",
-    "largest_cluster_fraction_nr",
-    "n_clusters",
-    "p_inf",
-    "n_independent",
-    "n_redundant",
-    "n_weak_contacts",
-    "mean_contact_force",
-    "mean_net_force",
-    "max_net_force",
-    "status",
-]
-
-
-def schema_for(kind: str) -> dict:
-    return SCHEMAS[kind]
+CRITERIA = relaxation.CRITERIA  # steps.csv relax_criterion: the criterion that ended the step's relaxation
 
 
 def rate_scenes(scene):
@@ -218,8 +98,11 @@ class FrictionalShear(Protocol):
         rule = self.cfg["analysis"]["rattlers"]
         self.rule = {"auto": "frictional" if self.kind == "finite-rate" else "force_balanced"}.get(rule, rule)
         self.columns = BASE_COLUMNS + (
-            ["shear_rate"] if self.kind == "finite-rate" else ["relax_steps", "relax_criterion"]
+            ["shear_rate"]
+            if self.kind == "finite-rate"
+            else ["relax_steps", "relax_criterion", "sum_force", "sum_torque", "max_force_ratio"]
         )
+        self.relax_counts = {c: 0 for c in CRITERIA[1:]}
         self.timing = {"dynamics_s": 0.0, "analysis_s": 0.0}
 
     # -- state ---------------------------------------------------------------------------------
@@ -336,33 +219,14 @@ class FrictionalShear(Protocol):
         self._analyse()
 
     def _relax_cycle(self):
-        pc = self.cfg["protocol"]
         frozen = self.failed_at >= 0
-        states = self.sim.affine(self.states, self.dg)
-        states = _freeze(frozen, self.states, states)
-        steps = np.zeros(self.B, np.int64)
-        reason = np.full(self.B, "", object)
-        done = frozen.copy()
-        while True:
-            fsum = np.linalg.norm(np.asarray(states.force), axis=-1).sum(-1)
-            ke = self._kinetic(states)
-            new_force = ~done & (fsum < pc["force_tol"])
-            # right after the affine step the particles are at rest: the kinetic criterion only
-            # counts once the relaxation has run
-            new_ke = ~done & ~new_force & (ke < pc["ke_tol"]) & (steps > 0)
-            new_cap = ~done & ~new_force & ~new_ke & (steps >= pc["max_relax_steps"])
-            reason[new_force], reason[new_ke], reason[new_cap] = "force", "kinetic", "cap"
-            done |= new_force | new_ke | new_cap
-            if done.all():
-                break
-            n = int(min(pc["check_every"], pc["max_relax_steps"] - steps[~done].min()))
-            states = _freeze(done, states, self.sim.run(states, n, chunk=n))
-            steps[~done] += n
-            nonfinite = (np.asarray(states.status) & int(dem.NONFINITE)) != 0
-            reason[nonfinite & ~done] = "nonfinite"
-            done |= nonfinite
-        self.states = states
+        states = _freeze(frozen, self.states, self.sim.affine(self.states, self.dg))
+        self.states, steps, reason = relaxation.relax_cycle(
+            self.sim, states, frozen, self.cfg["protocol"], self._kinetic, _freeze
+        )
         self.relax = steps, reason
+        for r in reason[~frozen]:
+            self.relax_counts[r] += 1
 
     def _kinetic(self, states, tables=None) -> np.ndarray:
         """(B,) kinetic energy of the relaxation criterion: translational, plus rotational of the
@@ -390,6 +254,7 @@ class FrictionalShear(Protocol):
         self._rows, self._labels, self._contacts = [], [], []
         tables = dem.contact_forces(self.sim, st)  # one evaluation for the criterion KE and the rows
         ke = self._kinetic(st, tables)
+        res = relaxation.residuals(st, tables) if self.kind == "quasi-static" else None
         side, tilt, strain = np.asarray(st.side), np.asarray(st.tilt), np.asarray(st.strain)
         steps, status = np.asarray(st.step), np.asarray(st.status)
         for b, ct in enumerate(tables):
@@ -426,6 +291,7 @@ class FrictionalShear(Protocol):
             else:
                 row["relax_steps"] = int(self.relax[0][b])
                 row["relax_criterion"] = CRITERIA.index(self.relax[1][b] or "start")
+                row.update({k: float(res[k][b]) for k in ("sum_force", "sum_torque", "max_force_ratio")})
             self._rows.append(row)
             self._labels.append(labels)
             self._contacts.append(dict(pairs=pairs, branch=ct["branch"], **signed_contact_forces(ct)))
@@ -464,6 +330,7 @@ class FrictionalShear(Protocol):
             start_strain=self.start_strain,
             relax_steps=self.relax[0].tolist(),
             relax_reason=list(self.relax[1]),
+            relax_counts=self.relax_counts,
         )
         return meta, dem_run.checkpoint_states(self.states)
 
@@ -476,6 +343,7 @@ class FrictionalShear(Protocol):
         self._setup(float(meta["start_strain"]))
         self.failed_at = np.asarray(meta["failed_at"])
         self.relax = np.asarray(meta["relax_steps"], np.int64), np.asarray(meta["relax_reason"], object)
+        self.relax_counts = {c: 0 for c in CRITERIA[1:]} | meta.get("relax_counts", {})
         self._analyse()
 
     def summary(self):
@@ -493,6 +361,8 @@ class FrictionalShear(Protocol):
             timing=self.timing,
             analysis_share=self.timing["analysis_s"] / max(1e-12, sum(self.timing.values())),
         )
+        if self.kind == "quasi-static":
+            out.update(relax=self.cfg["protocol"]["relax"], relaxations=dict(self.relax_counts))
         if self.kind == "finite-rate":
             out.update(
                 shear_rate=self.effective_rate,
