@@ -81,7 +81,9 @@ def fire_steps(
             p[kn.DT] = dt
             kn._kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
             if kn._drift_and_test(pos[b], vel[b], ref[b], side[b], tilt[b], dt, p[kn.SKIN]):
-                if kn._sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, p, grid, meta, status, frictional):
+                if kn._sample_rebuild(
+                    b, pos, ref, partner, hist, side, tilt, radius, p, grid, meta, status, frictional
+                ):
                     stopped = True
                     break
             kn._forces(
@@ -90,7 +92,9 @@ def fire_steps(
             )  # fmt: skip
             kn._kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
             done[b] += 1
-            dt, alpha, n_pos = _fire_update(vel[b], omega[b], force[b], torque[b], radius, dt, alpha, n_pos, fprm, frictional)
+            dt, alpha, n_pos = _fire_update(
+                vel[b], omega[b], force[b], torque[b], radius, dt, alpha, n_pos, fprm, frictional
+            )
         fdt[b] = dt
         falpha[b] = alpha
         fnpos[b] = n_pos
