@@ -122,7 +122,7 @@ def test_saved_contact_forces_give_the_stress_net_forces_and_torques(rate_run):
                 nrm = br / np.linalg.norm(br, axis=1)[:, None]
                 t = np.stack([-nrm[:, 1], nrm[:, 0]], 1)
                 force = c["f_n"][:, None] * nrm + c["f_t"][:, None] * t  # on i from j
-                side, tilt = float(h["side"][b]), float(h["tilt"][b, f])
+                side = float(h["side"][b])
                 area = side * side
                 row = (d["sample"] == b) & (d["step"] == h["saved_steps"][f])
                 assert np.sum(br * force) / (2 * area) == pytest.approx(d["pressure"][row][0], rel=1e-10)
