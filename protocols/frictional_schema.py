@@ -68,6 +68,11 @@ def _rates(value, name, empty_ok=False):
         raise InputError(f"{name} = {value!r}: give a positive number or a non-empty list of positive numbers")
 
 
+def _counts(value, name):
+    if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, int) or v < 1 for v in value):
+        raise InputError(f"{name} = {value!r}: give a list of positive sample counts, one per shear rate (or [])")
+
+
 SCHEMAS = {
     "finite-rate": merge_schema(
         COMMON_SCHEMA,
@@ -76,6 +81,12 @@ SCHEMAS = {
                 "dg": Field(float, 1e-4, **_pos, hi=0.05, doc="strain of one affine step"),
                 "gamma_max": Field(float, 0.5, **_pos, doc="total strain (the start's included)"),
                 "shear_rate": Field(object, 1e-4, check=_rates, doc="gdot, a number or a list (one run per rate)"),
+                "rate_samples": Field(
+                    object,
+                    [],
+                    check=_counts,
+                    doc="samples per rate of a rate list (same length; [] = system.samples for every rate)",
+                ),
             }
         },
     ),

@@ -42,14 +42,30 @@ CRITERIA = relaxation.CRITERIA  # steps.csv relax_criterion: the criterion that 
 
 
 def rate_scenes(scene):
-    """For a finite-rate scene with a list of rates: ``[(rate, scene with that one rate)]``; else None."""
-    rates = scene.config["protocol"].get("shear_rate")
+    """For a finite-rate scene with a list of rates: ``[(rate, scene with that one rate)]``; else None.
+    ``protocol.rate_samples`` (if given) sets each rate's ``system.samples``."""
+    pc = scene.config["protocol"]
+    rates = pc.get("shear_rate")
     if scene.kind != "finite-rate" or not isinstance(rates, list):
+        if scene.kind == "finite-rate" and pc.get("rate_samples"):
+            raise InputError(
+                f"{scene.name('protocol', 'rate_samples')} = {pc['rate_samples']!r} needs a list of rates in "
+                f"{scene.name('protocol', 'shear_rate')}; set system.samples for a single rate"
+            )
         return None
+    counts = pc.get("rate_samples") or []
+    if counts and len(counts) != len(rates):
+        raise InputError(
+            f"{scene.name('protocol', 'rate_samples')} has {len(counts)} entries for {len(rates)} shear rates; give one "
+            "sample count per rate (or [] for system.samples at every rate)"
+        )
     out = []
-    for r in rates:
+    for k, r in enumerate(rates):
         cfg = copy.deepcopy(scene.config)
         cfg["protocol"]["shear_rate"] = float(r)
+        cfg["protocol"]["rate_samples"] = []
+        if counts:
+            cfg["system"]["samples"] = int(counts[k])
         out.append((float(r), type(scene)(cfg, scene.source, scene.path, scene.overrides)))
     return out
 
