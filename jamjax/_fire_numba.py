@@ -9,6 +9,17 @@ from numba import prange
 
 njit = numba.njit(cache=True, nogil=True)
 
+# The parameter vector ``prm`` of the FIRE kernels, built by :class:`jamjax.fire_kernel.FireKernel`
+# from these names (defaults: :data:`jamjax.fire.DEFAULTS`).
+PRM = (
+    "f_tol_sq", "half_skin_sq", "max_step", "dt_max", "f_inc", "f_dec", "alpha_start", "f_alpha", "epsilon", "n_min",
+    "dt_min", "initial_delay",
+)  # fmt: skip
+# the same names upper-cased, in the order of PRM (tests/test_engine_constants.py checks them)
+F_TOL_SQ, HALF_SKIN_SQ, MAX_STEP, DT_MAX, F_INC, F_DEC, ALPHA_START, F_ALPHA, EPSILON, N_MIN, DT_MIN, INITIAL_DELAY = (
+    range(len(PRM))
+)
+
 
 @njit
 def pair_table(x, pairs, radii, side, tilt):
@@ -123,9 +134,10 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     dx = dt v + (dt^2 / 2) F and its largest norm. ``f`` and the scratch ``fn`` trade places
     instead of being copied (the caller's ``f`` holds the forces at the end).
     """
-    f_tol_sq, half_skin_sq, max_step, dt_max, f_inc = prm[0], prm[1], prm[2], prm[3], prm[4]
-    f_dec, alpha_start, f_alpha, epsilon = prm[5], prm[6], prm[7], prm[8]
-    n_min = int(prm[9])
+    f_tol_sq, half_skin_sq, max_step = prm[F_TOL_SQ], prm[HALF_SKIN_SQ], prm[MAX_STEP]
+    dt_max, f_inc, f_dec = prm[DT_MAX], prm[F_INC], prm[F_DEC]
+    alpha_start, f_alpha, epsilon = prm[ALPHA_START], prm[F_ALPHA], prm[EPSILON]
+    n_min = int(prm[N_MIN])
     n = x.shape[0]
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
@@ -229,13 +241,14 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
     """FIRE 2.0 (Guenole et al. 2020, algorithm 2, semi-implicit Euler) on one sample.
 
     The power P = F.v decides dt/alpha/v before the Euler step. The whole iteration is a trial: if it would leave skin/2 from
-    x_ref nothing is changed. prm[10] = dt_min, prm[11] = 1 for the initial delay.
+    x_ref nothing is changed. prm[N_MIN] = N_delay, prm[DT_MIN] = dt_min, prm[INITIAL_DELAY] = 1 for the initial delay.
     """
-    f_tol_sq, half_skin_sq, max_step, dt_max, f_inc = prm[0], prm[1], prm[2], prm[3], prm[4]
-    f_dec, alpha_start, f_alpha, epsilon = prm[5], prm[6], prm[7], prm[8]
-    n_delay = int(prm[9])
-    dt_min = prm[10]
-    initial_delay = prm[11] > 0
+    f_tol_sq, half_skin_sq, max_step = prm[F_TOL_SQ], prm[HALF_SKIN_SQ], prm[MAX_STEP]
+    dt_max, f_inc, f_dec = prm[DT_MAX], prm[F_INC], prm[F_DEC]
+    alpha_start, f_alpha, epsilon = prm[ALPHA_START], prm[F_ALPHA], prm[EPSILON]
+    n_delay = int(prm[N_MIN])
+    dt_min = prm[DT_MIN]
+    initial_delay = prm[INITIAL_DELAY] > 0
     n = x.shape[0]
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]

@@ -11,9 +11,29 @@ the list at ``state.x`` and calls ``apply_fn`` again, so no step ever uses a tru
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+
+class FireDefaults(NamedTuple):
+    """FIRE's default settings (Bitzek et al. 2006; time in the minimiser's units, unit masses): the one
+    place they are written. :func:`fire`, :class:`jamjax.fire_kernel.FireKernel` and
+    :class:`jamjax.minimize.Minimizer` take their defaults from :data:`DEFAULTS`."""
+
+    f_tol: float = 1e-12
+    dt_start: float = 0.1
+    dt_max: float = 0.4
+    n_min: int = 5
+    f_inc: float = 1.1
+    f_dec: float = 0.5
+    alpha_start: float = 0.1
+    f_alpha: float = 0.99
+    max_step: float = 0.1
+
+
+DEFAULTS = FireDefaults()
 
 
 @jax.tree_util.register_dataclass
@@ -44,16 +64,16 @@ class FireState:
 
 def fire(
     force_fn,
-    f_tol: float = 1e-12,
+    f_tol: float = DEFAULTS.f_tol,
     skin: float = jnp.inf,
-    dt_start: float = 0.1,
-    dt_max: float = 0.4,
-    n_min: int = 5,
-    f_inc: float = 1.1,
-    f_dec: float = 0.5,
-    alpha_start: float = 0.1,
-    f_alpha: float = 0.99,
-    max_step: float = 0.1,
+    dt_start: float = DEFAULTS.dt_start,
+    dt_max: float = DEFAULTS.dt_max,
+    n_min: int = DEFAULTS.n_min,
+    f_inc: float = DEFAULTS.f_inc,
+    f_dec: float = DEFAULTS.f_dec,
+    alpha_start: float = DEFAULTS.alpha_start,
+    f_alpha: float = DEFAULTS.f_alpha,
+    max_step: float = DEFAULTS.max_step,
 ):
     """Build ``(init_fn, apply_fn, converged_fn)``. Unit masses; time in the minimiser's own units.
 

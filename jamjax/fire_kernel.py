@@ -28,7 +28,12 @@ import dataclasses
 
 import numpy as np
 
+from jamjax.fire import DEFAULTS
+
 VARIANTS = ("fire", "fire2")
+# FIRE 2.0's defaults where they differ from :data:`jamjax.fire.DEFAULTS` (Guenole et al. 2020): N_delay,
+# alpha_start, and dt_min as a fraction of dt_start
+FIRE2_DEFAULTS = dict(n_min=20, alpha_start=0.25, dt_min_factor=0.02)
 
 
 @dataclasses.dataclass
@@ -79,24 +84,26 @@ def forces(x, pairs, boxes, radii, epsilon: float = 1.0, fixed_images: bool = Fa
 
 
 class FireKernel:
-    """The FIRE parameters of :func:`jamjax.fire.fire` (same defaults), bound to the numba kernel.
+    """The FIRE parameters of :func:`jamjax.fire.fire` (the defaults of :data:`jamjax.fire.DEFAULTS`),
+    bound to the numba kernel.
 
-    ``variant = "fire2"`` uses FIRE 2.0's defaults where the arguments are left out: ``n_min``
-    (N_delay) 20, ``alpha_start`` 0.25, ``dt_min`` 0.02 ``dt_start``, initial delay on.
+    ``variant = "fire2"`` uses FIRE 2.0's defaults (:data:`FIRE2_DEFAULTS`) where the arguments are
+    left out: ``n_min`` (N_delay), ``alpha_start``, ``dt_min`` (a fraction of ``dt_start``); initial
+    delay on.
     """
 
     def __init__(
         self,
-        f_tol: float = 1e-12,
+        f_tol: float = DEFAULTS.f_tol,
         skin: float = np.inf,
-        dt_start: float = 0.1,
-        dt_max: float = 0.4,
+        dt_start: float = DEFAULTS.dt_start,
+        dt_max: float = DEFAULTS.dt_max,
         n_min: int | None = None,
-        f_inc: float = 1.1,
-        f_dec: float = 0.5,
+        f_inc: float = DEFAULTS.f_inc,
+        f_dec: float = DEFAULTS.f_dec,
         alpha_start: float | None = None,
-        f_alpha: float = 0.99,
-        max_step: float = 0.1,
+        f_alpha: float = DEFAULTS.f_alpha,
+        max_step: float = DEFAULTS.max_step,
         variant: str = "fire",
         dt_min: float | None = None,
         initial_delay: bool = True,
@@ -106,30 +113,31 @@ class FireKernel:
             raise ValueError(f"variant {variant!r}: use one of {VARIANTS}")
         if not max_step < 0.5 * skin:
             raise ValueError(f"max_step = {max_step} must be below skin / 2 = {0.5 * skin}")
+        from jamjax._fire_numba import PRM  # the kernels' parameter order (imports numba)
+
         two = variant == "fire2"
-        n_min = (20 if two else 5) if n_min is None else n_min
-        alpha_start = (0.25 if two else 0.1) if alpha_start is None else alpha_start
-        dt_min = 0.02 * dt_start if dt_min is None else dt_min
+        base = FIRE2_DEFAULTS if two else DEFAULTS._asdict()
+        n_min = base["n_min"] if n_min is None else n_min
+        alpha_start = base["alpha_start"] if alpha_start is None else alpha_start
+        dt_min = FIRE2_DEFAULTS["dt_min_factor"] * dt_start if dt_min is None else dt_min
         self.variant = variant
         self.fixed_images = bool(np.isfinite(skin))  # a skin-bounded list: each pair's image is fixed
         self.dt_start, self.alpha_start, self.epsilon = float(dt_start), float(alpha_start), float(epsilon)
-        self.prm = np.array(
-            [
-                f_tol * f_tol,
-                (0.5 * skin) ** 2,
-                max_step,
-                dt_max,
-                f_inc,
-                f_dec,
-                alpha_start,
-                f_alpha,
-                epsilon,
-                n_min,
-                dt_min,
-                1.0 if initial_delay else 0.0,
-            ],
-            np.float64,
+        values = dict(
+            f_tol_sq=f_tol * f_tol,
+            half_skin_sq=(0.5 * skin) ** 2,
+            max_step=max_step,
+            dt_max=dt_max,
+            f_inc=f_inc,
+            f_dec=f_dec,
+            alpha_start=alpha_start,
+            f_alpha=f_alpha,
+            epsilon=epsilon,
+            n_min=n_min,
+            dt_min=dt_min,
+            initial_delay=1.0 if initial_delay else 0.0,
         )
+        self.prm = np.array([values[k] for k in PRM], np.float64)
 
     def init(self, x, pairs, boxes, radii) -> KernelState:
         """A fresh state at x (B, N, 2): zero velocities, forces at x, x_ref = x."""

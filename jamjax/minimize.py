@@ -18,7 +18,7 @@ import numpy as np
 from jamjax import soft_disks
 from jamjax.cell import box_matrix
 from jamjax.errors import InputError, check_tolerance
-from jamjax.fire import FireState, fire
+from jamjax.fire import DEFAULTS, FireState, fire
 from jamjax.neighbors import NeighborManager
 
 
@@ -61,10 +61,10 @@ class Minimizer:
     def __init__(
         self,
         radii,
-        f_tol: float = 1e-12,
+        f_tol: float = DEFAULTS.f_tol,
         max_iterations: int = 200_000,
         neighbors: NeighborManager | None = None,
-        dt_max: float = 0.4,
+        dt_max: float = DEFAULTS.dt_max,
         method: str = "fire",
         engine: str = "jax",
         variant: str = "fire",
@@ -77,7 +77,9 @@ class Minimizer:
         numba_fire = engine == "numba" and method == "fire"
         self.neighbors = neighbors or NeighborManager(radii, builder="numba" if numba_fire else "jax")
         if not (np.isfinite(dt_max) and dt_max > 0):
-            raise InputError(f"dt_max = {dt_max!r}: FIRE's largest time step must be a positive number (default 0.4)")
+            raise InputError(
+                f"dt_max = {dt_max!r}: FIRE's largest time step must be a positive number (default {DEFAULTS.dt_max})"
+            )
         if method not in ("fire", "lbfgs"):
             raise InputError(f"minimizer = {method!r}: use 'fire' or 'lbfgs'")
         self.method = method

@@ -39,13 +39,34 @@ import numba as nb
 import numpy as np
 
 from jamjax._cells_numba import above, bin_cells, within
+from jamjax.dem.params import NUMBERS
+from jamjax.dem.state import Status
 
-OVERFLOW = 1
-LOST_CONTACT = 2
-NONFINITE = 4
+# Generated from their one definition (module-level ints: numba compiles them in as constants).
+# The status bits of :class:`jamjax.dem.state.Status`:
+OVERFLOW = int(Status.OVERFLOW)
+LOST_CONTACT = int(Status.LOST_CONTACT)
+NONFINITE = int(Status.NONFINITE)
+# indices into the parameter vector ``prm`` (:meth:`jamjax.dem.params.DEMParams.vector`, the order
+# of :data:`jamjax.dem.params.NUMBERS`):
+KN, KT, GN, GT, MU, ETA, DT, SKIN = (NUMBERS.index(k) for k in ("kn", "kt", "gn", "gt", "mu", "eta", "dt", "skin"))
 
-# indices into the parameter vector
-KN, KT, GN, GT, MU, ETA, DT, SKIN = range(8)
+
+@nb.njit(cache=True)
+def compiled_constants():
+    """The constants as the compiled kernels hold them: (KN, ..., SKIN), (OVERFLOW, LOST_CONTACT,
+    NONFINITE). numba's on-disk cache keeps the values of compile time; :class:`Model` compares."""
+    return (KN, KT, GN, GT, MU, ETA, DT, SKIN), (OVERFLOW, LOST_CONTACT, NONFINITE)
+
+
+def _check_compiled_constants() -> None:
+    held = compiled_constants()
+    want = ((KN, KT, GN, GT, MU, ETA, DT, SKIN), (OVERFLOW, LOST_CONTACT, NONFINITE))
+    if held != want:
+        raise RuntimeError(
+            f"numba's cache of jamjax/dem/kernel.py holds the constants {held}, the source {want} (the parameter "
+            f"order or the status bits changed without kernel.py): delete jamjax/dem/__pycache__/kernel.*.nbi/.nbc"
+        )
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
@@ -346,7 +367,7 @@ def run_steps(
 
     Arrays: pos, vel, ref, force (B, N, 2); omega, torque (B, N) (frictionless: any (B, 1));
     partner (B, N, K) int32; hist (B, N, K, 2) (frictionless: any (B, 1, 1, 2)); side, tilt (B,);
-    radius, mass (N,); prm (8,) = kn, kt, gn, gt, mu, eta, dt, skin; grid (2,) = nx, ny (0: all
+    radius, mass (N,); prm = DEMParams.vector() (kn, kt, gn, gt, mu, eta, dt, skin); grid (2,) = nx, ny (0: all
     pairs); meta (B, 5) int64 = max_candidates, max_cell, overflow, lost, builds (updated at
     each rebuild); status (B,) int32 (bits or-ed in); done (B,) int64: steps completed. A sample
     stops at a rebuild that overflows or loses a contact (done < n_steps)."""
@@ -402,7 +423,8 @@ class Model:
 
     def __init__(self, params, radius, mass, nx: int, ny: int):
         self.frictional = bool(params.frictional)
-        self.prm = np.array([float(getattr(params, k)) for k in ("kn", "kt", "gn", "gt", "mu", "eta", "dt", "skin")])
+        _check_compiled_constants()
+        self.prm = params.vector()
         self.radius = np.ascontiguousarray(radius, np.float64)
         self.mass = np.ascontiguousarray(mass, np.float64)
         self.grid = np.array([nx, ny], np.int64)

@@ -18,8 +18,6 @@ import numpy as np
 from jamjax.errors import InputError
 from jamjax.packing import masses
 
-NUMBERS = ("kn", "kt", "gn", "gt", "mu", "eta", "dt", "skin")
-
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -74,6 +72,15 @@ class DEMParams:
     def arrays(self) -> "DEMParams":
         """The numbers as float64 arrays (what the jitted functions receive)."""
         return dataclasses.replace(self, **{k: jnp.asarray(getattr(self, k), jnp.float64) for k in NUMBERS})
+
+    def vector(self) -> np.ndarray:
+        """The numbers as one float64 vector in the order of :data:`NUMBERS` (the numba kernels' ``prm``)."""
+        return np.array([float(getattr(self, k)) for k in NUMBERS], np.float64)
+
+
+# The numeric parameters in field order: the one definition of the parameter order (``checked``,
+# ``arrays``, and the numba kernels' ``prm`` vector, whose index constants are generated from it).
+NUMBERS = tuple(f.name for f in dataclasses.fields(DEMParams) if not f.metadata.get("static"))
 
 
 def contact_time(kn: float, gn: float, meff: float) -> float:
