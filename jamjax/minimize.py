@@ -17,6 +17,7 @@ import numpy as np
 
 from jamjax import soft_disks
 from jamjax.cell import box_matrix
+from jamjax.engines import neighbor_builder, resolve_engine
 from jamjax.errors import InputError, check_tolerance
 from jamjax.fire import DEFAULTS, FireState, fire
 from jamjax.neighbors import NeighborManager
@@ -42,15 +43,17 @@ class Minimizer:
       radii: (N,) radii.
       f_tol: force tolerance (refused below what float64 resolves for unit-size forces).
       max_iterations: iteration cap per minimisation and sample.
-      neighbors: a :class:`NeighborManager` (default: ``auto`` mode, built by the engine's builder:
-        jax-md for ``engine="jax"``, numba for ``engine="numba"``).
+      neighbors: a :class:`NeighborManager` (default: ``auto`` mode, built by the engine's builder,
+        :func:`jamjax.engines.neighbor_builder`: jax-md for the jax engine, numba for the numba one).
       dt_max: FIRE's largest time step (unit masses; default 0.4, LAMMPS's ``timestep 0.1`` with
         ``tmax 4``; the AQS scenes use 0.6, ``mechanics.fire_dt_max``).
       method: ``"fire"`` (default) or ``"lbfgs"`` (optax L-BFGS, :mod:`jamjax.lbfgs`, same result
         and per-sample convergence).
-      engine: FIRE's engine: ``"jax"`` (default; :mod:`jamjax.fire`, jitted and vmapped) or
+      engine: FIRE's engine: ``"jax"`` (default; :mod:`jamjax.fire`, jitted and vmapped),
         ``"numba"`` (:mod:`jamjax.fire_kernel`: the same iterations as a compiled CPU loop over the
-        half list, samples in parallel threads; same contract, agrees to round-off).
+        half list, samples in parallel threads; same contract, agrees to round-off) or ``"auto"``
+        (:func:`jamjax.engines.resolve_engine`). L-BFGS runs on jax whatever is asked; ``engine``
+        and ``engine_reason`` say what runs and why.
       variant: ``"fire"`` (Bitzek 2006, default) or ``"fire2"`` (FIRE 2.0, numba engine only).
     """
 
@@ -74,22 +77,20 @@ class Minimizer:
         if max_iterations < 1:
             raise InputError(f"max_iterations = {max_iterations}: must be >= 1")
         self.max_iterations = int(max_iterations)
-        numba_fire = engine == "numba" and method == "fire"
-        self.neighbors = neighbors or NeighborManager(radii, builder="numba" if numba_fire else "jax")
         if not (np.isfinite(dt_max) and dt_max > 0):
             raise InputError(
                 f"dt_max = {dt_max!r}: FIRE's largest time step must be a positive number (default {DEFAULTS.dt_max})"
             )
-        if method not in ("fire", "lbfgs"):
-            raise InputError(f"minimizer = {method!r}: use 'fire' or 'lbfgs'")
         self.method = method
-        if engine not in ("jax", "numba"):
-            raise InputError(f"engine = {engine!r}: use 'jax' or 'numba'")
+        # L-BFGS runs on jax whatever was asked: the resolver says so in engine_reason
+        self.engine, self.engine_reason = resolve_engine(engine, kind="minimize", minimizer=method)
         if variant not in ("fire", "fire2"):
             raise InputError(f"variant = {variant!r}: use 'fire' or 'fire2'")
-        if variant != "fire" and engine != "numba":
-            raise InputError(f"variant = {variant!r} needs engine = 'numba'")
-        self.engine = engine if method == "fire" else "jax"
+        if variant != "fire" and self.engine != "numba":
+            raise InputError(
+                f"variant = {variant!r} needs engine = 'numba' (got {self.engine!r}: {self.engine_reason})"
+            )
+        self.neighbors = neighbors or NeighborManager(radii, builder=neighbor_builder(self.engine))
         self.variant = variant
         self._kernel = None
         if self.engine == "numba":

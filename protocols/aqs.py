@@ -24,6 +24,7 @@ import rigidity
 from jamjax import lammps_io
 from jamjax.aqs_paths import shear_paths
 from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian, to_fractional
+from jamjax.engines import neighbor_builder, resolve_engine
 from jamjax.errors import FLOAT32_EPS, InputError, check_threads
 from jamjax.minimize import Minimizer, MinimizeResult
 from jamjax.neighbors import NeighborManager
@@ -191,7 +192,10 @@ def _check(cfg):
             f"mechanics.skin = {m['skin']:g}: FIRE moves a particle by at most 0.1 per step, which must "
             "stay below half the skin; use mechanics.skin > 0.2 (default 0.4)"
         )
-    if m["fire_variant"] != "fire" and (fire_engine(m) != "numba" or m["minimizer"] != "fire"):
+    if (
+        m["fire_variant"] != "fire"
+        and resolve_engine(m["engine"], kind="minimize", minimizer=m["minimizer"])[0] != "numba"
+    ):
         raise InputError(
             f"mechanics.fire_variant = {m['fire_variant']!r} needs mechanics.minimizer = 'fire' and "
             f"mechanics.engine = 'numba' (got {m['minimizer']!r}, {m['engine']!r})"
@@ -201,16 +205,6 @@ def _check(cfg):
             f"mechanics.contact_tol = {m['contact_tol']:g} is within 10x of mechanics.f_tol = {m['f_tol']:g}: "
             "residual overlaps of unjammed states (~f_tol) would count as contacts; raise contact_tol or lower f_tol"
         )
-
-
-def fire_engine(mechanics) -> str:
-    """The FIRE engine of ``mechanics.engine``: ``auto`` is numba where JAX runs on the CPU."""
-    e = mechanics["engine"]
-    if e == "auto":
-        import jax
-
-        e = "numba" if jax.default_backend() == "cpu" else "jax"
-    return e
 
 
 def _check_box(cfg, radii) -> None:
@@ -335,9 +329,10 @@ class AQS(Protocol):
         self.radii = bidisperse_radii(sy["n"], sy["ratio"])
         self.B = sy["samples"]
         _check_box(self.cfg, self.radii)
-        engine = fire_engine(me)
-        builder = "numba" if engine == "numba" and me["minimizer"] == "fire" else "jax"
-        self.neighbors = NeighborManager(self.radii, skin=me["skin"], mode=me["neighbor"], builder=builder)
+        engine, self.engine_reason = resolve_engine(me["engine"], kind="minimize", minimizer=me["minimizer"])
+        self.neighbors = NeighborManager(
+            self.radii, skin=me["skin"], mode=me["neighbor"], builder=neighbor_builder(engine)
+        )
         self.minimizer = Minimizer(
             self.radii,
             me["f_tol"],
@@ -371,6 +366,7 @@ class AQS(Protocol):
         return self.step >= self.n_steps or (stop > 0 and bool(np.all(self.strain - self.jam_strain >= stop - 1e-12)))
 
     def start(self, out_dir):
+        self.log(f"FIRE engine: {self.minimizer.engine} ({self.engine_reason})")
         self.s, self.side, tilt0, self.info = _prepared(
             self.cfg, self.scene.directory, self.minimizer, self.radii, self.log
         )
@@ -506,6 +502,7 @@ class AQS(Protocol):
         )
 
     def restore(self, meta, arr, out_dir):
+        self.log(f"FIRE engine: {self.minimizer.engine} ({self.engine_reason})")
         self.s, self.tilt, self.strain = jnp.asarray(arr["s"]), arr["tilt"], arr["strain"]
         self.side, self.info = float(meta["side"]), meta["info"]
         self.jam_strain, self.first_jam = arr["jam_strain"], arr["first_jam"]
@@ -524,6 +521,7 @@ class AQS(Protocol):
             jammed_since_strain=nan_none(self.jam_strain),
             unconverged_minimisations_this_session=self.n_failed.tolist(),
             engine=self.minimizer.engine,
+            engine_reason=self.engine_reason,
             neighbor_mode=self.neighbors.mode,
             neighbor_builds=self.neighbors.stats.builds,
             neighbor_reallocations=self.neighbors.stats.reallocations,

@@ -104,7 +104,7 @@ def _params(cfg) -> dem.DEMParams:
 def engine_options(cfg) -> dict:
     """``engine`` and ``threads`` arguments of :func:`jamjax.dem.simulator` from ``[mechanics]``."""
     me = cfg["mechanics"]
-    return dict(engine=None if me["engine"] == "auto" else me["engine"], threads=me["threads"] or None)
+    return dict(engine=me["engine"], threads=me["threads"] or None)
 
 
 def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=None, pair_capacity=None):
@@ -231,6 +231,7 @@ class DEMRun(Protocol):
     def start(self, out_dir):
         self.out_dir = out_dir
         self.sim, self.states = initial_states(self.scene, self.params)
+        self.log(f"engine: {self.sim.engine} ({self.sim.engine_reason})")
         if self.dumps:
             for b in range(self.states.step.shape[0]):
                 self._dump(b).write_text("")
@@ -283,6 +284,7 @@ class DEMRun(Protocol):
             cell_capacity=caps["cell"] or None,
             pair_capacity=caps["P"] or None,
         )
+        self.log(f"engine: {self.sim.engine} ({self.sim.engine_reason})")
         self.states = restore_states(template, arrays)
         for b, size in enumerate(meta["dump_sizes"]):
             with open(self._dump(b), "r+") as fh:
@@ -296,6 +298,7 @@ class DEMRun(Protocol):
             "n": int(self.sim.radii.shape[0]),
             "dt": self.sim.dt,
             "engine": self.sim.engine,
+            "engine_reason": self.sim.engine_reason,
             "time": self.step * self.sim.dt,
             "status": status,
             "all_ok": all(s == "ok" for s in status),

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from typing import Callable, NamedTuple
 
 import jax
@@ -20,18 +19,10 @@ from jamjax.dem.compiled import compiled, sharded_chunk
 from jamjax.dem.forces import slot_forces
 from jamjax.dem.params import DEMParams, choose_dt
 from jamjax.dem.state import DEMState, Diagnostics, Status
+from jamjax.engines import resolve_engine
 from jamjax.errors import CapacityError, InputError, check_threads
 
 _TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
-
-ENGINES = ("jax", "numba")
-
-
-def default_engine() -> str:
-    """The engine of a simulator built without ``engine=``: ``JAMJAX_DEM_ENGINE`` if set, else
-    ``"numba"`` where JAX runs on the CPU (1.1-1.3x LAMMPS per core against 0.4x for the jitted
-    path, docs/performance.md) and ``"jax"`` on an accelerator."""
-    return os.environ.get("JAMJAX_DEM_ENGINE", "") or ("numba" if jax.default_backend() == "cpu" else "jax")
 
 
 class Simulator(NamedTuple):
@@ -51,7 +42,8 @@ class Simulator(NamedTuple):
     params: the checked parameters with the resolved dt (float leaves); particles: the
       per-particle constants (:class:`jamjax.dem.integrate.Particles`).
     engine: ``"jax"`` or ``"numba"``, what runs init / setup / affine / shear / run (``step``,
-      ``forces`` and ``diagnostics`` are always the pure JAX functions).
+      ``forces`` and ``diagnostics`` are always the pure JAX functions); engine_reason: why
+      (:func:`jamjax.engines.resolve_engine`).
     """
 
     init: Callable
@@ -68,6 +60,7 @@ class Simulator(NamedTuple):
     capacities: Capacities
     particles: ig.Particles
     engine: str = "jax"
+    engine_reason: str = ""
 
 
 def simulator(
@@ -91,13 +84,12 @@ def simulator(
     ``engine`` picks what runs the time loop (init, setup, affine, shear, run): ``"jax"`` (the
     jitted pure functions, the reference) or ``"numba"`` (the hand-written CPU kernels of
     :mod:`jamjax.dem.kernel`, the same arithmetic to round-off, samples of a batch in parallel
-    threads); ``None``: :func:`default_engine` (numba on a CPU backend). ``threads`` (numba
+    threads); ``None`` or ``"auto"``: :func:`jamjax.engines.resolve_engine` (``JAMJAX_DEM_ENGINE``
+    if set, else numba on a CPU backend). ``threads`` (numba
     engine only): threads for the samples of a batch (default: numba's, ``NUMBA_NUM_THREADS``
     or the number of cores).
     """
-    engine = default_engine() if engine is None else engine
-    if engine not in ENGINES:
-        raise InputError(f"engine = {engine!r}: expected one of {', '.join(map(repr, ENGINES))}")
+    engine, engine_reason = resolve_engine(engine, kind="dem")
     if threads is not None and (int(threads) != threads or threads < 1):
         raise InputError(f"threads = {threads!r}: expected a positive integer")
     radii = np.asarray(radii, np.float64)
@@ -273,8 +265,9 @@ def simulator(
         return ig.forces(p_arr, q, state, update_history)
 
     return Simulator(
-        init, setup, step, affine, shear, run, diagnostics, params, params.dt, radii, forces, caps, q, engine
-    )
+        init, setup, step, affine, shear, run, diagnostics, params, params.dt, radii, forces, caps, q, engine,
+        engine_reason,
+    )  # fmt: skip
 
 
 def _slot_table(p: DEMParams, q: ig.Particles, state: DEMState):
