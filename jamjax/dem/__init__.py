@@ -13,7 +13,8 @@ Build a simulator once, use it many times (jax-md style)::
 Modules: :mod:`~jamjax.dem.params` (DEMParams, time step), :mod:`~jamjax.dem.state` (DEMState,
 Status, Diagnostics), :mod:`~jamjax.dem.forces` (the contact force law),
 :mod:`~jamjax.dem.contacts` (candidate list with tangential history), :mod:`~jamjax.dem.integrate`
-(one time step), :mod:`~jamjax.dem.compiled` (jitted batched chunk), :mod:`~jamjax.dem.driver`
+(one time step), :mod:`~jamjax.dem.compiled` (jitted batched chunk), :mod:`~jamjax.dem.engine`
+(the jax and numba engines of a simulator's batched calls), :mod:`~jamjax.dem.driver`
 (simulator and host loops), :mod:`~jamjax.dem.rollout` (differentiable short runs on a fixed list:
 ``dem.rollout.rollout``, the module keeps the name; ``stress``, ``stress_after``, ``gradient``, ``Events``).
 """

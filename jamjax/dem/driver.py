@@ -15,12 +15,12 @@ from jamjax.capacities import Capacities
 from jamjax.cell import Cell, min_image
 from jamjax.dem import contacts as dc
 from jamjax.dem import integrate as ig
-from jamjax.dem.compiled import compiled, sharded_chunk
+from jamjax.dem.engine import Engine, JaxEngine, NumbaEngine
 from jamjax.dem.forces import slot_forces
 from jamjax.dem.params import DEMParams, choose_dt
 from jamjax.dem.state import DEMState, Diagnostics, Status
 from jamjax.engines import resolve_engine
-from jamjax.errors import CapacityError, InputError, check_threads
+from jamjax.errors import CapacityError, InputError
 
 _TRANSIENT = int(Status.OVERFLOW | Status.LOST_CONTACT)
 
@@ -89,7 +89,7 @@ def simulator(
     engine only): threads for the samples of a batch (default: numba's, ``NUMBA_NUM_THREADS``
     or the number of cores).
     """
-    engine, engine_reason = resolve_engine(engine, kind="dem")
+    engine, engine_reason = resolve_engine(engine, kind="dem")  # chosen once: the engine object below
     if threads is not None and (int(threads) != threads or threads < 1):
         raise InputError(f"threads = {threads!r}: expected a positive integer")
     radii = np.asarray(radii, np.float64)
@@ -107,32 +107,10 @@ def simulator(
     caps = Capacities(K=int(capacity or 8), cell=int(cell_capacity or 0), P=int(pair_capacity or 0))
     p_arr = params.arrays()
     q = ig.particles(radii)
-    kernels = None
-
-    def nb():
-        """The numba kernels and this model's constants (imported and built on first use)."""
-        nonlocal kernels
-        if kernels is None:
-            from jamjax.dem import kernel
-
-            kernels = kernel, kernel.Model(params, radii, np.asarray(q.mass), grid0.nx, grid0.ny)
-        if threads is not None:
-            import numba
-
-            numba.set_num_threads(int(check_threads("threads", threads)))
-        return kernels
-
-    def grid() -> dc.Grid:
-        return dc.Grid(grid0.nx, grid0.ny, caps["cell"]) if grid0.nx else grid0
-
-    def fns() -> "compiled":
-        return compiled(grid(), caps["P"])
-
-    def chunk_fn(batch: int):
-        d = jax.local_device_count()
-        if d > 1 and batch >= d and batch % d == 0:
-            return sharded_chunk(grid(), caps["P"], d)
-        return fns().chunk
+    # the pure functions (step, diagnostics) are JAX's whatever the engine; the engine, chosen here
+    # once, runs the batched calls (run, affine, shear, setup)
+    jx = JaxEngine(p_arr, q, grid0, caps)
+    eng: Engine = jx if engine == "jax" else NumbaEngine(params, radii, q.mass, grid0, threads)
 
     def fit_pairs(states: DEMState) -> None:
         """Size P (flat occupied slots) for these states: 1.25 x the largest count + 16, in 64s."""
@@ -176,19 +154,13 @@ def simulator(
         done = 0
         while done < n_steps:
             m = min(int(chunk), n_steps - done)
-            if engine == "numba":
-                states = guarded(lambda st, m_: nb()[0].run(nb()[1], st, m_), states, m)
-                done += m
-                continue
-            states = guarded(lambda st, m_: chunk_fn(st.step.shape[0])(p_arr, q, st, m_), states, jnp.int32(m))
+            states = guarded(eng.run, states, m)
             done += m
         return states
 
     def affine(states: DEMState, dg) -> DEMState:
         """Affine strain step ``dg`` of a batch (positions only), remap, rebuild, setup forces."""
-        if engine == "numba":
-            return guarded(lambda st: nb()[0].affine(nb()[1], st, float(dg)), states)
-        return guarded(lambda st, d: fns().affine(p_arr, q, st, d), states, jnp.asarray(dg, jnp.float64))
+        return guarded(eng.affine, states, dg)
 
     def shear(states: DEMState, n_cycles: int, dg, n_steps: int) -> DEMState:
         """``n_cycles`` x {affine step ``dg`` + setup forces, ``n_steps`` time steps} of a batch.
@@ -197,23 +169,13 @@ def simulator(
         host round trips per cycle); an overflow redoes the whole call with larger capacities."""
         if int(n_cycles) < 0 or int(n_steps) < 0:
             raise InputError(f"n_cycles = {n_cycles}, n_steps = {n_steps}: must be >= 0")
-        if engine == "numba":
-            return guarded(lambda st: nb()[0].shear(nb()[1], st, int(n_cycles), float(dg), int(n_steps)), states)
-        return guarded(
-            lambda st: fns().cycles(
-                p_arr, q, st, jnp.int32(n_cycles), jnp.asarray(dg, jnp.float64), jnp.int32(n_steps)
-            ),
-            states,
-        )
+        return guarded(eng.shear, states, int(n_cycles), dg, int(n_steps))
 
     def setup(state: DEMState) -> DEMState:
         """Setup forces (rebuilds the list first); one sample or a batch (leading B)."""
         batched = state.step.ndim == 1
         states = state if batched else jax.tree_util.tree_map(lambda a: a[None], state)
-        if engine == "numba":
-            out = guarded(lambda st: nb()[0].setup_states(nb()[1], st), states)
-        else:
-            out = guarded(lambda st: fns().setup(p_arr, q, st), states)
+        out = guarded(eng.setup, states)
         return out if batched else jax.tree_util.tree_map(lambda a: a[0], out)
 
     def init(position, tilt=0.0, velocity=None, omega=None, strain=None) -> DEMState:
@@ -254,10 +216,10 @@ def simulator(
     def step(state: DEMState) -> DEMState:
         """One time step of one sample (jitted; a rebuild through ``lax.cond``; no overflow
         handling: check ``state.status`` or use :func:`run`)."""
-        return fns().step(p_arr, q, state)
+        return jx.fns().step(p_arr, q, state)
 
     def diagnostics(state: DEMState) -> Diagnostics:
-        return fns().diagnostics(p_arr, q, state)
+        return jx.fns().diagnostics(p_arr, q, state)
 
     def forces(state: DEMState, update_history: bool = False) -> DEMState:
         """Forces and torques of one sample on its current candidate list (pure, differentiable
