@@ -17,7 +17,9 @@ from jamjax.dem import contacts as dc
 from jamjax.dem import integrate as ig
 from jamjax.dem.engine import Engine, JaxEngine, NumbaEngine
 from jamjax.dem.forces import slot_forces
-from jamjax.dem.params import DEMParams, choose_dt
+from jamjax.dem.params import DEMParams, choose_dt, time_step_limits
+from jamjax.dem.relax import FireParams, FireState
+from jamjax.dem.relax import fire_start as _fire_start
 from jamjax.dem.state import DEMState, Diagnostics, Status
 from jamjax.engines import resolve_engine
 from jamjax.errors import CapacityError, InputError
@@ -35,6 +37,10 @@ class Simulator(NamedTuple):
     shear(states, n_cycles, dg, n_steps) -> states   finite-rate shear: n_cycles x {affine dg, n_steps
                                      time steps} in one jitted call (handles overflow)
     run(states, n_steps, chunk=...) -> states   batched host loop (handles overflow)
+    fire(states, fs, n_steps) -> (states, fs)   FIRE on the DEM dynamics (:mod:`jamjax.dem.relax`),
+                                     batched (handles overflow); fire_start(batch) -> the FIRE state
+                                     of a new relaxation; fire_params: its constants (dt_max = the
+                                     dense-packing stability limit)
     diagnostics(state) -> Diagnostics           one sample (vmap for a batch)
     forces(state, update_history=False) -> state   pure force evaluation on the current list
     capacities: the :class:`jamjax.capacities.Capacities` (``K`` slots per particle, ``cell``
@@ -61,6 +67,9 @@ class Simulator(NamedTuple):
     particles: ig.Particles
     engine: str = "jax"
     engine_reason: str = ""
+    fire: Callable = None
+    fire_start: Callable = None
+    fire_params: FireParams = None
 
 
 def simulator(
@@ -171,6 +180,25 @@ def simulator(
             raise InputError(f"n_cycles = {n_cycles}, n_steps = {n_steps}: must be >= 0")
         return guarded(eng.shear, states, int(n_cycles), dg, int(n_steps))
 
+    fire_params = FireParams(dt_max=time_step_limits(radii, params)["dt_limit"])
+
+    def fire(states: DEMState, fs: FireState, n_steps: int) -> tuple[DEMState, FireState]:
+        """``n_steps`` FIRE iterations of a batch from FIRE state ``fs`` (:func:`fire_start` at
+        the start of a relaxation); an overflow redoes the call from the same input."""
+        if int(n_steps) < 0:
+            raise InputError(f"n_steps = {n_steps}: must be >= 0")
+        out = {}
+
+        def call(st, f, m):
+            new, out["fs"] = eng.fire(st, f, fire_params, m)
+            return new
+
+        states = guarded(call, states, fs, int(n_steps))
+        return states, out["fs"]
+
+    def fire_start(batch: int) -> FireState:
+        return _fire_start(params.dt, fire_params, batch)
+
     def setup(state: DEMState) -> DEMState:
         """Setup forces (rebuilds the list first); one sample or a batch (leading B)."""
         batched = state.step.ndim == 1
@@ -228,7 +256,7 @@ def simulator(
 
     return Simulator(
         init, setup, step, affine, shear, run, diagnostics, params, params.dt, radii, forces, caps, q, engine,
-        engine_reason,
+        engine_reason, fire, fire_start, fire_params,
     )  # fmt: skip
 
 

@@ -21,6 +21,7 @@ from jamjax.dem import contacts as dc
 from jamjax.dem import integrate as ig
 from jamjax.dem.compiled import Compiled, compiled, sharded_chunk
 from jamjax.dem.params import DEMParams
+from jamjax.dem.relax import FireParams, FireState, compiled_fire
 from jamjax.dem.state import DEMState
 from jamjax.errors import check_threads
 
@@ -41,6 +42,9 @@ class Engine(Protocol):
 
     def setup(self, states: DEMState) -> DEMState:
         """Rebuild, then the run-setup forces (no history increment)."""
+
+    def fire(self, states: DEMState, fs: FireState, fp: FireParams, n_steps: int) -> tuple[DEMState, FireState]:
+        """``n_steps`` FIRE iterations on the DEM dynamics (:mod:`jamjax.dem.relax`)."""
 
 
 class JaxEngine:
@@ -83,6 +87,9 @@ class JaxEngine:
 
     def setup(self, states: DEMState) -> DEMState:
         return self.fns().setup(self.p, self.q, states)
+
+    def fire(self, states: DEMState, fs: FireState, fp: FireParams, n_steps: int) -> tuple[DEMState, FireState]:
+        return compiled_fire(self._grid(), fp)(self.p, self.q, states, fs, jnp.int32(n_steps))
 
 
 class NumbaEngine:
@@ -131,3 +138,9 @@ class NumbaEngine:
     def setup(self, states: DEMState) -> DEMState:
         kernel, model = self._kernels()
         return kernel.setup_states(model, states)
+
+    def fire(self, states: DEMState, fs: FireState, fp: FireParams, n_steps: int) -> tuple[DEMState, FireState]:
+        from jamjax.dem import relax_kernel
+
+        _, model = self._kernels()
+        return relax_kernel.fire(model, states, fs, fp, int(n_steps))

@@ -23,6 +23,7 @@ code minimises with torques and tangential history (LAMMPS' minimisers ignore bo
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -113,3 +114,10 @@ def fire_chunk(p: DEMParams, fp: FireParams, q: ig.Particles, grid: dc.Grid, sta
         return ig.finite(x), f
 
     return jax.lax.map(lambda a: one(*a), (states, fs))
+
+
+@functools.lru_cache(maxsize=None)
+def compiled_fire(grid: dc.Grid, fp: FireParams):
+    """:func:`fire_chunk` jitted for one grid and one set of FIRE constants:
+    ``(p, q, states, fs, n) -> (states, fs)``."""
+    return jax.jit(lambda p, q, states, fs, n: fire_chunk(p, fp, q, grid, states, fs, n))
