@@ -84,8 +84,8 @@ SCHEMA = {
             str,
             "auto",
             choices=("auto", "jax", "numba"),
-            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations, "
-            "~2.7x faster at N = 2000); auto = numba on a CPU",
+            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations at a "
+            "lower cost per iteration, docs/benchmarks-aqs.md); auto = numba on a CPU (jamjax.engines)",
         ),
         "threads": Field(
             int,
@@ -110,9 +110,9 @@ SCHEMA = {
             lo=0.0,
             lo_open=True,
             check=_check_fire_dt_max,
-            doc="FIRE's largest time step (unit masses): 0.6 takes 0.79x the iterations of LAMMPS's "
-            "0.4 (timestep 0.1 x tmax 4) for the same minima; velocity Verlet on these contacts is "
-            "unstable above 2 / sqrt(lambda_max) ~ 0.92",
+            doc="FIRE's largest time step (unit masses): 0.6 takes fewer iterations than LAMMPS's 0.4 "
+            "(timestep 0.1 x tmax 4) for the same minima (docs/speed-accuracy.md, knob fire_dt_max); velocity "
+            "Verlet on these contacts is unstable above 2 / sqrt(lambda_max) ~ 0.92",
         ),
     },
     "protocol": {

@@ -133,9 +133,10 @@ def test_rebuild_is_the_pure_build_bit_for_bit(start, k):
     ref = dc.build(st.position, st.side, st.tilt, sj.particles.radius, sj.params.skin, grid, st.contacts)
     model = kernel.Model(sj.params, p.radii, np.asarray(sj.particles.mass), grid.nx, grid.ny)
     a = kernel.to_arrays(model, dem.stack([st]))
-    kernel.rebuild_only(
-        True, a["pos"], a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.prm,
-        model.grid, a["meta"], a["status"],
+    # the rebuild of sample 0 alone, the one run_steps and setup call
+    kernel._sample_rebuild(
+        0, a["pos"], a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.prm, model.grid,
+        a["meta"], a["status"], True,
     )  # fmt: skip
     np.testing.assert_array_equal(a["partner"][0], np.asarray(ref.partner))
     np.testing.assert_array_equal(a["hist"][0], np.asarray(ref.history))

@@ -407,13 +407,6 @@ def setup(
             status[b] |= NONFINITE
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
-def rebuild_only(frictional, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status):
-    """The rebuild alone (for tests against :func:`jamjax.dem.contacts.build`)."""
-    for b in nb.prange(pos.shape[0]):
-        _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)
-
-
 # ---------------------------------------------------------------------------------------------
 # host side: DEMState batches <-> the kernels' NumPy arrays
 
