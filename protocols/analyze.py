@@ -5,6 +5,10 @@ A run directory holds ``steps.csv``, ``summary.json`` (key ``protocol``: "aqs", 
 directory holds ``index.json`` = {"protocol": "finite-rate", "runs": [{"shear_rate",
 "effective_rate", "dir"}, ...]}. Writes ``analysis.json`` and PNG figures next to the input (one
 set per run, and a combined set at the top of a multi-rate directory).
+
+This module reads runs and computes the numbers of one run; ``protocols.analyze_series`` the
+multi-rate ones (W per rate, W(gdot) over ``analysis.w_fit_rates``); ``protocols.analyze_figures``
+draws them. :func:`compute` gives both without writing anything (the notebooks use it).
 """
 
 from __future__ import annotations
@@ -17,10 +21,12 @@ import sys
 
 import numpy as np
 
+from protocols import analyze_binned as binned
 from protocols.outputs import read_steps, write_summary
 
 X_COLUMN = {"aqs": "z_nr", "finite-rate": "z_mu", "quasi-static": "z_mu"}
 X_LABEL = {"z_nr": "$Z_{NR}$", "z_mu": "$Z_\\mu$"}
+ISOSTATIC = {"z_nr": 4.0, "z_mu": 3.0}  # Z_NR = 2 D, Z_mu = D + 1 in D = 2
 Y_COLUMN = "largest_cluster_fraction"
 JUMP_PROTOCOLS = ("aqs", "quasi-static")
 MIN_BOOT_SAMPLES = 5  # bootstrap over samples from this many samples on
@@ -56,6 +62,12 @@ def add_parser(subparsers):
         default=None,
         help="half-width of the 'across' window in units of x (default 2 W, or 0.05 around a jump)",
     )
+    p.add_argument(
+        "--w-fit-rates",
+        default=None,
+        help="comma-separated nominal rates whose W enter the power law (default: the run's analysis.w_fit_rates; "
+        "'all': every rate)",
+    )
     p.add_argument("--no-figures", action="store_true", help="write analysis.json only")
     return p
 
@@ -63,8 +75,16 @@ def add_parser(subparsers):
 def main(args) -> int:
     """Run the subcommand; print where the results are. Returns 0, or 2 on bad input."""
     try:
+        rates = getattr(args, "w_fit_rates", None)
+        if rates is not None:
+            rates = [] if rates.strip() == "all" else [float(v) for v in rates.split(",") if v.strip()]
         out = analyze(
-            args.dir, s_min=args.s_min, n_boot=args.n_boot, half_width=args.half_width, figures=not args.no_figures
+            args.dir,
+            s_min=args.s_min,
+            n_boot=args.n_boot,
+            half_width=args.half_width,
+            figures=not args.no_figures,
+            w_fit_rates=rates,
         )
     except (ValueError, OSError) as e:
         print(f"jamjax analyze: error: {e}", file=sys.stderr)
@@ -77,7 +97,12 @@ def main(args) -> int:
 
 @dataclasses.dataclass
 class Run:
-    """One run directory, read: rows with finite x and y, and its fits once done."""
+    """One run directory, read: rows with finite x and y, and its fits once done.
+
+    sample, step, x, y, p_inf: the analysed rows (x defined: at least one non-rattler);
+    cols: every column of steps.csv, all rows; scene: the run's resolved scene (dict) or None;
+    n_particles: N or None; kn: the normal stiffness of a frictional run (units), else None.
+    """
 
     dir: pathlib.Path
     protocol: str
@@ -94,24 +119,84 @@ class Run:
     n_rows: int
     fit: "rigidity.fits.LogisticFit | None" = None  # noqa: F821  (imported lazily)
     windows: dict | None = None
+    cols: dict = dataclasses.field(default_factory=dict)
+    scene: dict | None = None
+    n_particles: int | None = None
+    kn: float | None = None
+    nominal_rate: float | None = None
+    n_undefined: int = 0
 
 
-def analyze(path, s_min=2, n_boot=200, half_width=None, figures=True) -> dict:
-    """Analyse a run or multi-rate directory; returns the analysis.json content (plus its path)."""
+@dataclasses.dataclass
+class Analysis:
+    """What :func:`compute` found: the runs, their results, and the multi-rate results (or None)."""
+
+    dir: pathlib.Path
+    runs: list[Run]
+    results: list[dict]
+    series: dict | None = None
+
+
+def compute(path, s_min=2, n_boot=200, half_width=None, w_fit_rates=None) -> Analysis:
+    """Analyse a run or multi-rate directory in memory (nothing written)."""
     d = pathlib.Path(path)
     if not d.is_dir():
         raise AnalyzeError(f"{d}: no such directory")
     if (d / "index.json").exists():
-        return _analyze_rates(d, s_min, n_boot, half_width, figures)
+        from protocols import analyze_series
+
+        return analyze_series.compute(d, s_min, n_boot, half_width, w_fit_rates)
     run = load_run(d)
-    result = _analyze_run(run, s_min, n_boot, half_width)
+    return Analysis(d, [run], [analyze_run(run, s_min, n_boot, half_width)])
+
+
+def analyze(path, s_min=2, n_boot=200, half_width=None, figures=True, w_fit_rates=None) -> dict:
+    """Analyse a run or multi-rate directory; write analysis.json (per run and at the top) and the
+    figures; returns the top analysis.json content (plus its path under "analysis")."""
+    a = compute(path, s_min, n_boot, half_width, w_fit_rates)
+    from protocols import analyze_figures
+
+    if a.series is None:
+        if figures:
+            a.results[0]["figures"] = analyze_figures.save(a.runs, a.results, a.dir)
+        return write(a.dir, a.results[0])
+    for run, r in zip(a.runs, a.results):
+        if figures:
+            r["figures"] = analyze_figures.save([run], [r], run.dir)
+        write(run.dir, r)
     if figures:
-        result["figures"] = _figures([run], d, [result])
-    return _write(d, result)
+        a.series["figures"] = analyze_figures.save(a.runs, a.results, a.dir, a.series)
+    return write(a.dir, a.series)
 
 
-def load_run(d, rate=None, label=None) -> Run:
-    """Read ``d/summary.json`` and ``d/steps.csv``; drop rows with NaN in x or y."""
+def read_scene(d) -> dict | None:
+    """The resolved scene of run directory ``d``: summary.json's "scene" when it is a table, else the
+    TOML in trajectory.h5's ``scene`` attribute; None when neither is there."""
+    d = pathlib.Path(d)
+    s = _read_json(d / "summary.json").get("scene") if (d / "summary.json").exists() else None
+    if isinstance(s, dict):
+        return s
+    if (d / "trajectory.h5").exists():
+        import tomllib
+
+        import h5py
+
+        try:
+            with h5py.File(d / "trajectory.h5") as f:
+                text = f.attrs.get("scene")
+        except OSError:
+            return None
+        if text is not None:
+            try:
+                return tomllib.loads(text.decode() if isinstance(text, bytes) else str(text))
+            except tomllib.TOMLDecodeError:
+                return None
+    return None
+
+
+def load_run(d, rate=None, label=None, nominal=None) -> Run:
+    """Read ``d/summary.json`` and ``d/steps.csv``; keep the rows with finite x and y where x is
+    defined (rows whose every particle is a rattler carry x = 0 by convention and are left out)."""
     d = pathlib.Path(d)
     if not (d / "steps.csv").exists():
         raise AnalyzeError(f"{d}: no steps.csv (nor index.json); expected a run directory written by `jamjax run`")
@@ -132,9 +217,18 @@ def load_run(d, rate=None, label=None) -> Run:
             f"{d / 'steps.csv'}: no column {', '.join(missing)} (a {protocol} run needs "
             f"sample, step, strain, {x_name}, {Y_COLUMN})"
         )
+    scene = read_scene(d)
+    n = summary.get("n") or (scene or {}).get("system", {}).get("n")
     ok = np.isfinite(cols[x_name]) & np.isfinite(cols[Y_COLUMN])
+    keep = binned.defined_rows(cols, x_name, n)
+    undefined = ok & ~keep
     if rate is None:
         rate = summary.get("shear_rate")
+    if nominal is None:
+        nominal = summary.get("nominal_shear_rate", rate)
+    kn = None
+    if protocol != "aqs":
+        kn = float((scene or {}).get("mechanics", {}).get("kn", 2.0))  # the schema's default
     pressure = cols.get("pressure", np.full(len(ok), np.nan))
     return Run(
         d,
@@ -142,14 +236,20 @@ def load_run(d, rate=None, label=None) -> Run:
         x_name,
         None if rate is None else float(rate),
         label or (f"$\\dot\\gamma$ = {rate:.3g}" if rate is not None else protocol),
-        cols["sample"][ok].astype(np.int64),
-        cols["step"][ok].astype(np.int64),
-        cols[x_name][ok],
-        cols[Y_COLUMN][ok],
-        cols["p_inf"][ok] if "p_inf" in cols else None,
+        cols["sample"][keep].astype(np.int64),
+        cols["step"][keep].astype(np.int64),
+        cols[x_name][keep],
+        cols[Y_COLUMN][keep],
+        cols["p_inf"][keep] if "p_inf" in cols else None,
         cols["strain"],
         pressure,
         len(ok),
+        cols=cols,
+        scene=scene,
+        n_particles=None if not n else int(n),
+        kn=kn,
+        nominal_rate=None if nominal is None else float(nominal),
+        n_undefined=int(undefined.sum()),
     )
 
 
@@ -163,7 +263,8 @@ def _read_json(path) -> dict:
     return v
 
 
-def _analyze_run(run: Run, s_min, n_boot, half_width) -> dict:
+def analyze_run(run: Run, s_min=2, n_boot=200, half_width=None) -> dict:
+    """The analysis.json content of one run (docs/analysis.md, Output)."""
     out = {
         "dir": str(run.dir),
         "protocol": run.protocol,
@@ -173,13 +274,15 @@ def _analyze_run(run: Run, s_min, n_boot, half_width) -> dict:
         "n_rows": run.n_rows,
         "n_points": int(run.x.size),
         "n_dropped": run.n_rows - int(run.x.size),
+        "n_undefined_x": run.n_undefined,
         "n_samples": int(np.unique(run.sample).size),
     }
     out["logistic"] = _logistic(run, n_boot)
     jumps = None
     if run.protocol in JUMP_PROTOCOLS:
         out["jumps"] = jumps = _jumps(run)
-    if run.fit is not None:
+    out["transition"] = _transition(run, out["logistic"], jumps)
+    if run.fit is not None and out["transition"]["method"] == "logistic":
         z_c, h, how = run.fit.z_c, 2 * run.fit.w, "Z_c and 2 W of the logistic fit"
     elif jumps and jumps.get("n_discontinuous"):
         z_c, h, how = jumps["x_after_median"], DEFAULT_JUMP_HALF_WIDTH, "median x after the jumps"
@@ -188,8 +291,15 @@ def _analyze_run(run: Run, s_min, n_boot, half_width) -> dict:
     if half_width is not None and z_c is not None:
         h, how = float(half_width), f"centre: {how}; half-width given"
     out["cluster_sizes"] = _cluster_windows(run, z_c, h, how, s_min)
-    out["pressure"] = _pressure(run)
+    defined = _defined(run)
+    out["pressure"] = binned.pressure(run.strain_all, run.pressure_all)
+    out["forces"] = binned.forces(run.cols, run.x_name, defined, run.kn)
+    out["redundant_fraction"] = binned.redundant_fraction(run.cols, run.x_name, defined)
     return out
+
+
+def _defined(run: Run) -> np.ndarray:
+    return binned.defined_rows(run.cols, run.x_name, run.n_particles)
 
 
 def _logistic(run: Run, n_boot) -> dict:
@@ -221,11 +331,40 @@ def _logistic(run: Run, n_boot) -> dict:
     return d
 
 
+def _transition(run: Run, logistic: dict, jumps: dict | None) -> dict:
+    """Where the transition is: the jumps in AQS and quasi-static runs whenever one sample jumps
+    (a logistic cannot place a step: with the jammed plateau below 1, the rattlers, it sits a few
+    W below the jump), else the logistic fit."""
+    if jumps and jumps.get("n_discontinuous"):
+        n = jumps["n_discontinuous"]
+        return {
+            "z_c": jumps["x_after_mean"],
+            "z_c_err": jumps["x_after_sem"],
+            "method": "jumps",
+            "note": f"mean {run.x_name} just after the jump of {n} of {len(jumps['per_sample'])} samples; "
+            "W is below the strain step (discontinuous)",
+        }
+    if "z_c" in logistic:
+        return {
+            "z_c": logistic["z_c"],
+            "z_c_err": logistic["z_c_err"],
+            "w": logistic["w"],
+            "w_err": logistic["w_err"],
+            "method": "logistic",
+            "errors": logistic["method"],
+            "n_boot": logistic.get("n_boot", 0),
+        }
+    return {"z_c": None, "method": None, "note": logistic.get("error", "no fit and no jump")}
+
+
 def _jumps(run: Run) -> dict:
     from rigidity import fits
 
+    # the unjammed rows (x undefined) belong to a sample's path: the jump starts from one of them
+    c = run.cols
+    ok = np.isfinite(c[Y_COLUMN]) & np.isfinite(c[run.x_name])
     try:
-        js = fits.detect_jumps(run.sample, run.step, run.x, run.y)
+        js = fits.detect_jumps(c["sample"][ok], c["step"][ok], c[run.x_name][ok], c[Y_COLUMN][ok])
     except fits.FitError as e:
         return {"error": str(e)}
     disc = [j for j in js if j.discontinuous]
@@ -274,82 +413,15 @@ def _cluster_windows(run: Run, z_c, h, how, s_min) -> dict:
     out = fits.window_distributions(sizes, np.array(xs), z_c, h, s_min, giant=labels.shape[2] / 2)
     out["centre"] = how
     out["n_particles"] = int(labels.shape[2])
+    out["power_law_rule"] = (
+        f"an exponent only for >= {fits.MIN_CLUSTERS} clusters spanning >= {fits.MIN_DECADES} decades of s above s_min"
+    )
     run.windows = out
     return out
 
 
-def _pressure(run: Run, n_bins=20) -> dict:
-    ok = np.isfinite(run.pressure_all) & np.isfinite(run.strain_all)
-    if not ok.any():
-        return {"skipped": "no finite pressure in steps.csv"}
-    g, p = run.strain_all[ok], run.pressure_all[ok]
-    edges = np.linspace(g.min(), g.max(), n_bins + 1) if np.ptp(g) > 0 else np.array([g[0], g[0] + 1])
-    k = np.clip(np.searchsorted(edges, g, side="right") - 1, 0, len(edges) - 2)
-    n = np.bincount(k, minlength=len(edges) - 1)
-    mean = np.bincount(k, p, len(edges) - 1) / np.maximum(n, 1)
-    var = np.bincount(k, p * p, len(edges) - 1) / np.maximum(n, 1) - mean**2
-    keep = n > 0
-    return {
-        "n_rows": int(ok.sum()),
-        "strain_range": [float(g.min()), float(g.max())],
-        "pressure_min": float(p.min()),
-        "pressure_max": float(p.max()),
-        "strain": (0.5 * (edges[:-1] + edges[1:]))[keep].tolist(),
-        "mean": mean[keep].tolist(),
-        "std": np.sqrt(np.clip(var, 0, None))[keep].tolist(),
-        "n": n[keep].tolist(),
-    }
-
-
-def _analyze_rates(d, s_min, n_boot, half_width, figures) -> dict:
-    from rigidity import fits
-
-    index = _read_json(d / "index.json")
-    entries = index.get("runs")
-    if not entries:
-        raise AnalyzeError(
-            f"{d / 'index.json'}: no 'runs' list; expected "
-            '{"protocol": ..., "runs": [{"shear_rate", "effective_rate", "dir"}, ...]}'
-        )
-    runs, results = [], []
-    for e in entries:
-        if "dir" not in e:
-            raise AnalyzeError(f"{d / 'index.json'}: run entry {e} has no 'dir'")
-        rate = e.get("effective_rate", e.get("shear_rate"))
-        run = load_run(d / e["dir"], rate=rate)
-        r = _analyze_run(run, s_min, n_boot, half_width)
-        r["shear_rate_nominal"] = e.get("shear_rate")
-        if figures:
-            r["figures"] = _figures([run], run.dir, [r])
-        _write(run.dir, r)
-        runs.append(run)
-        results.append(r)
-    out = {"protocol": index.get("protocol"), "runs": results}
-    fitted = [(r.rate, r.fit) for r in runs if r.fit is not None and r.rate is not None]
-    if len(fitted) >= 2:
-        rate = np.array([f[0] for f in fitted])
-        try:
-            out["w_vs_rate"] = fits.fit_power_law(
-                rate, [f[1].w for f in fitted], [f[1].w_err for f in fitted]
-            ).to_dict()
-        except fits.FitError as e:
-            out["w_vs_rate"] = {"error": str(e)}
-        z = np.array([f[1].z_c for f in fitted])
-        wt = 1 / np.array([f[1].z_c_err for f in fitted]) ** 2
-        zm = float(np.sum(wt * z) / wt.sum())
-        out["z_c_weighted_mean"] = {
-            "z_c": zm,
-            "z_c_err": float(1 / math.sqrt(wt.sum())),
-            "chi2_dof": float(np.sum(wt * (z - zm) ** 2) / (len(z) - 1)),
-        }
-    else:
-        out["w_vs_rate"] = {"error": f"{len(fitted)} rate(s) with a logistic fit; W(rate) needs at least 2"}
-    if figures:
-        out["figures"] = _figures(runs, d, results, w_fit=out["w_vs_rate"])
-    return _write(d, out)
-
-
-def _write(d, result) -> dict:
+def write(d, result) -> dict:
+    """Write ``d/analysis.json`` (NaN as null); returns ``result`` with its path under "analysis"."""
     path = pathlib.Path(d) / "analysis.json"
     write_summary(path, _clean(result))
     result["analysis"] = str(path)
@@ -366,182 +438,3 @@ def _clean(v):
     if isinstance(v, np.integer):
         return int(v)
     return v
-
-
-# ---------------------------------------------------------------- figures
-
-
-def _legend(ax, **kw):
-    if ax.get_legend_handles_labels()[0]:
-        ax.legend(**kw)
-
-
-def _figures(runs: list[Run], d, results, w_fit=None) -> dict:
-    """Draw the figures of ``runs`` into ``d``; returns {name: path}."""
-    import matplotlib
-
-    from rigidity import fits
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from scipy.special import zeta
-
-    d = pathlib.Path(d)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    xl = X_LABEL[runs[0].x_name]
-    out = {}
-
-    def save(fig, name):
-        fig.tight_layout()
-        fig.savefig(d / name, dpi=120)
-        plt.close(fig)
-        out[name.removesuffix(".png")] = str(d / name)
-
-    # N_largest/N (dots) and P_inf (open markers behind them) against x, one panel per run
-    n = len(runs)
-    cols = min(n, 3)
-    rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False, sharey=True)
-    for ax, run in zip(axes.flat, runs):
-        if run.p_inf is not None:
-            ax.plot(
-                run.x, run.p_inf, "o", ms=5, mfc="none", mec="C1", mew=0.7, alpha=0.6, zorder=1, label="$P_\\infty$"
-            )
-        ax.plot(run.x, run.y, "o", ms=2.2, color="C0", alpha=0.7, mew=0, zorder=2, label="$N_{largest}/N$")
-        title = run.label
-        if run.fit is not None:
-            xs = np.linspace(run.x.min(), run.x.max(), 400)
-            ax.plot(xs, run.fit(xs), "k-", lw=1.2, zorder=3, label="logistic fit")
-            ax.axvline(run.fit.z_c, color="k", lw=0.6, ls=":")
-            title += f"\n$Z_c$ = {run.fit.z_c:.4f} $\\pm$ {run.fit.z_c_err:.4f}, W = {run.fit.w:.4f} $\\pm$ {run.fit.w_err:.4f}"
-        jumps = next((r.get("jumps") for r in results if r.get("dir") == str(run.dir)), None)
-        if jumps and jumps.get("x_after_mean") is not None:
-            ax.axvline(
-                jumps["x_after_mean"],
-                color="C3",
-                lw=0.8,
-                ls="--",
-                label=f"after the jumps, mean {jumps['x_after_mean']:.3f}",
-            )
-        ax.set_title(title, fontsize=9)
-        ax.set_xlabel(xl)
-    for ax in axes.flat[n:]:
-        ax.set_visible(False)
-    axes[0, 0].set_ylabel("fraction of particles")
-    _legend(axes[0, 0], fontsize=8, loc="upper left")
-    save(fig, "largest_cluster.png")
-
-    fitted = [(i, r) for i, r in enumerate(runs) if r.fit is not None]
-    if fitted:  # the collapse against (x - Z_c) / W
-        fig, ax = plt.subplots(figsize=(4.8, 3.6))
-        for i, r in fitted:
-            ax.plot(
-                fits.collapse(r.x, r.fit.z_c, r.fit.w),
-                r.y,
-                "o",
-                ms=2.2,
-                mew=0,
-                alpha=0.6,
-                color=colors[i % len(colors)],
-                label=r.label,
-            )
-        u = np.linspace(-8, 8, 300)
-        ax.plot(u, fits.logistic(u, 0, 1), "k-", lw=1.2, label="$1/(1+e^{-u})$")
-        ax.set(xlim=(-8, 8), xlabel=f"$({xl.strip('$')} - Z_c)/W$", ylabel="$N_{largest}/N$", title="scaling collapse")
-        _legend(ax, fontsize=8)
-        save(fig, "collapse.png")
-
-    if w_fit is not None and len(fitted) >= 2:  # W against the rate, log-log
-        rate = np.array([r.rate for _, r in fitted])
-        fig, ax = plt.subplots(figsize=(4.4, 3.4))
-        ax.errorbar(
-            rate,
-            [r.fit.w for _, r in fitted],
-            yerr=[r.fit.w_err for _, r in fitted],
-            fmt="o",
-            capsize=3,
-            label="logistic W",
-        )
-        if "beta" in w_fit:
-            g = np.geomspace(rate.min() / 1.5, rate.max() * 1.5, 50)
-            be = w_fit["beta_err"]
-            lab = f"$W = A\\dot\\gamma^{{\\beta}}$, $\\beta$ = {w_fit['beta']:.3f}" + (
-                f" $\\pm$ {be:.3f}" if be is not None else " (2 rates, no error)"
-            )
-            ax.plot(g, w_fit["a"] * g ** w_fit["beta"], "k-", lw=1, label=lab)
-        ax.set(xscale="log", yscale="log", xlabel="$\\dot\\gamma$", ylabel="W", title="width of the transition")
-        _legend(ax, fontsize=8)
-        save(fig, "w_vs_rate.png")
-
-    with_windows = [(i, r) for i, r in enumerate(runs) if r.windows is not None]
-    if with_windows:  # cluster-size distributions in the three windows
-        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6), sharey=True)
-        for ax, name in zip(axes, fits.WINDOWS):
-            for i, r in with_windows:
-                w = r.windows[name]
-                h = w["histogram"]
-                if h is None:
-                    continue
-                c = colors[i % len(colors)]
-                dens = np.array(h["density"], dtype=float)
-                dens[dens == 0] = np.nan  # empty bins break the line
-                ax.plot(h["centers"], dens, "o-", ms=3, lw=0.8, color=c, label=f"{r.label} ({w['n_frames']} frames)")
-                m = w["exact"]
-                if "alpha" in m:
-                    top = min(h["edges"][-1], r.windows["giant"] or np.inf)
-                    s = np.geomspace(m["s_min"], max(top, m["s_min"] + 1), 50)
-                    frac = m["n"] / h["n"]  # fitted clusters: s >= s_min, not giant
-                    ax.plot(
-                        s,
-                        frac * s ** -m["alpha"] / zeta(m["alpha"], m["s_min"]),
-                        "--",
-                        color=c,
-                        lw=1,
-                        label=f"$\\alpha$ = {m['alpha']:.2f} $\\pm$ {m['alpha_err']:.2f}",
-                    )
-            ww = with_windows[0][1].windows
-            lo, hi = ww["z_c"] - ww["half_width"], ww["z_c"] + ww["half_width"]
-            rng = {
-                "before": f"{xl} < {lo:.3f}",
-                "across": f"{lo:.3f} $\\leq$ {xl} $\\leq$ {hi:.3f}",
-                "after": f"{xl} > {hi:.3f}",
-            }[name]
-            ax.set(
-                xscale="log",
-                yscale="log",
-                xlabel="cluster size s",
-                title=f"{name}: {rng}" if len(with_windows) == 1 else name,
-            )
-            _legend(ax, fontsize=7)
-        axes[0].set_ylabel("P(s)")
-        save(fig, "cluster_sizes.png")
-
-    with_p = [(i, r, res) for i, (r, res) in enumerate(zip(runs, results)) if "mean" in res["pressure"]]
-    fig, ax = plt.subplots(figsize=(4.8, 3.6)) if with_p else (None, None)
-    for i, r, res in with_p:  # pressure against strain, binned over samples
-        p = res["pressure"]
-        g, m, s = map(np.array, (p["strain"], p["mean"], p["std"]))
-        ax.plot(g, m, "-", color=colors[i % len(colors)], label=r.label)
-        ax.fill_between(g, m - s, m + s, color=colors[i % len(colors)], alpha=0.2, lw=0)
-    if with_p:
-        ax.set(xlabel="strain $\\gamma$", ylabel="pressure P", title="pressure (mean $\\pm$ sd in strain bins)")
-        _legend(ax, fontsize=8)
-        save(fig, "pressure_strain.png")
-
-    jump_runs = [(r, res) for r, res in zip(runs, results) if "per_sample" in res.get("jumps", {})]
-    for r, res in jump_runs[:1]:  # N_largest/N along the strain of each sample, jumps marked
-        fig, ax = plt.subplots(figsize=(4.8, 3.6))
-        for b in np.unique(r.sample):
-            k = np.flatnonzero(r.sample == b)
-            k = k[np.argsort(r.step[k])]
-            ax.plot(r.step[k], r.y[k], "-", lw=0.8, alpha=0.8)
-        for j in res["jumps"]["per_sample"]:
-            if j["discontinuous"]:
-                ax.plot(j["step"], j["y_after"], "kv", ms=4)
-        ax.set(
-            xlabel="strain step",
-            ylabel="$N_{largest}/N$",
-            title=f"{res['jumps']['n_discontinuous']} of {len(res['jumps']['per_sample'])} samples jump",
-        )
-        save(fig, "largest_cluster_steps.png")
-    return out

@@ -7,8 +7,9 @@ NumPy/SciPy only. Everything takes plain arrays and returns frozen records with 
 - :func:`fit_power_law`: W = A gdot^beta, a straight line in log-log.
 - :func:`collapse`: the scaling variable (x - Z_c) / W.
 - :func:`cluster_sizes`, :func:`log_binned_histogram`, :func:`power_law_mle`,
-  :func:`window_masks`, :func:`window_distributions`: cluster-size distributions in three
-  windows of x, with a maximum-likelihood power-law exponent.
+  :func:`window_masks`, :func:`window_distributions`, :func:`power_law_support`: cluster-size
+  distributions in three windows of x, with a maximum-likelihood power-law exponent where the
+  sizes span enough decades.
 - :func:`detect_jumps`: per sample, the largest rise of y between consecutive saved steps.
 
 Data that cannot constrain a fit raise :class:`FitError` with the reason, never a silent value.
@@ -473,15 +474,46 @@ def window_masks(x, z_c, half_width) -> dict[str, np.ndarray]:
     return {"before": x < z_c - half_width, "across": np.abs(x - z_c) <= half_width, "after": x > z_c + half_width}
 
 
-def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_decade=5, giant=None) -> dict:
+#: a power-law exponent is fitted only to sizes spanning at least this many decades ...
+MIN_DECADES = 1.5
+#: ... and at least this many clusters (s >= s_min, not giant)
+MIN_CLUSTERS = 50
+
+
+def power_law_support(sizes, s_min, min_decades=MIN_DECADES, min_clusters=MIN_CLUSTERS) -> str | None:
+    """None when the sizes >= s_min can support a power-law exponent, else the reason why not:
+    fewer than ``min_clusters`` of them, or a range max/s_min under ``min_decades`` decades."""
+    s = np.asarray(sizes, np.float64)
+    s = s[s >= s_min]
+    if s.size < min_clusters:
+        return f"{s.size} clusters of s >= {s_min} (< {min_clusters}): too few for an exponent"
+    decades = math.log10(s.max() / s_min)
+    if decades < min_decades:
+        return f"sizes span {decades:.2f} decades ({s_min} to {int(s.max())}; < {min_decades}): no power law to fit"
+    return None
+
+
+def window_distributions(
+    frame_sizes,
+    x,
+    z_c,
+    half_width,
+    s_min=2,
+    bins_per_decade=5,
+    giant=None,
+    min_decades=MIN_DECADES,
+    min_clusters=MIN_CLUSTERS,
+) -> dict:
     """Cluster sizes pooled over frames in the three windows of x.
 
     frame_sizes: list of F arrays of cluster sizes (one per frame); x: (F,) control variable
     of each frame. The histogram holds every cluster; the exponent fits leave out clusters
     larger than ``giant`` (e.g. N/2: at most one per frame, the system-spanning one), counted
-    in "n_giant". Returns {window: {"n_frames", "n_clusters", "n_giant", "histogram"
-    (Histogram dict or None), "approx", "exact" (PowerLawMLE dicts, or {"error": reason})}}
-    and "z_c", "half_width", "s_min", "giant".
+    in "n_giant". The exponents are fitted only where :func:`power_law_support` allows (at least
+    ``min_clusters`` sizes spanning ``min_decades`` decades above s_min). Returns {window:
+    {"range": [lo, hi] (None: unbounded), "n_frames", "n_clusters", "n_giant", "histogram"
+    (Histogram dict or None), "power_law_note" (None or why no exponent), "approx", "exact"
+    (PowerLawMLE dicts, or {"error": reason})}} and "z_c", "half_width", "s_min", "giant".
     """
     x = _vector("x", x, len(frame_sizes))
     masks = window_masks(x, z_c, half_width)
@@ -495,14 +527,24 @@ def window_distributions(frame_sizes, x, z_c, half_width, s_min=2, bins_per_deca
         idx = np.flatnonzero(masks[name])
         pooled = np.concatenate([np.asarray(frame_sizes[i], np.float64) for i in idx]) if idx.size else np.zeros(0)
         big = pooled > giant if giant is not None else np.zeros(pooled.shape, bool)
-        entry = {"n_frames": int(idx.size), "n_clusters": int(pooled.size), "n_giant": int(big.sum())}
+        lo, hi = z_c - half_width, z_c + half_width
+        rng = {"before": [None, lo], "across": [lo, hi], "after": [hi, None]}[name]
+        entry = {
+            "range": [None if v is None else float(v) for v in rng],
+            "n_frames": int(idx.size),
+            "n_clusters": int(pooled.size),
+            "n_giant": int(big.sum()),
+        }
         try:
             entry["histogram"] = log_binned_histogram(pooled, bins_per_decade, 1).to_dict()
         except FitError as e:
             entry["histogram"] = None
             entry["histogram_error"] = str(e)
+        entry["power_law_note"] = why = power_law_support(pooled[~big], s_min, min_decades, min_clusters)
         for method in ("approx", "exact"):
             try:
+                if why is not None:
+                    raise FitError(why)
                 entry[method] = power_law_mle(pooled[~big], s_min, method).to_dict()
             except FitError as e:
                 entry[method] = {"error": str(e)}

@@ -237,7 +237,10 @@ def test_jump_runs_report_the_jump_of_each_sample(tmp_path, capsys, protocol):
     assert rc == 0, err
     a = json.loads((d / "analysis.json").read_text())
     assert a["x"] == ("z_nr" if protocol == "aqs" else "z_mu")
-    assert "sharper than the x sampling" in a["logistic"]["error"]
+    # the unjammed rows (x = 0: every particle a rattler) are left out: the jammed ones alone
+    # cannot place a logistic, and the jumps locate the transition
+    assert "error" in a["logistic"] and a["n_undefined_x"] > 0
+    assert a["transition"]["method"] == "jumps" and a["transition"]["z_c"] == pytest.approx(x_jam)
     j = a["jumps"]
     assert [s["step"] for s in j["per_sample"]] == [10, 17, 25, 31]
     assert j["n_discontinuous"] == 4 and j["x_after_mean"] == pytest.approx(x_jam)
