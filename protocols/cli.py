@@ -129,11 +129,21 @@ def _commands(args) -> int:
     else:
         return _demo(args)
     out = pathlib.Path(args.out)
-    print(
-        f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, {out / 'summary.json'}"
-    )
+    if "runs" in summary:  # a rate series: the files are under rate_*/ (runner.run_series)
+        print(f"results: {out / 'index.json'} (the rates), {out / 'summary.json'}; per rate:")
+        for r in summary["runs"]:
+            sub = out / r["dir"]
+            print(f"  {sub / 'steps.csv'}, {sub / 'trajectory.h5'}, {sub / 'summary.json'}")
+    else:
+        print(
+            f"results: {out / 'steps.csv'} (one row per sample and step), {out / 'trajectory.h5'}, "
+            f"{out / 'summary.json'}"
+        )
     if summary.get("figure"):
         print(f"figure:  {summary['figure']}")
+    figs = summary.get("figures")
+    if figs:
+        print("figures: " + ", ".join(map(str, figs.values() if isinstance(figs, dict) else figs)))
     if summary.get("failed_samples"):
         print(
             f"jamjax: run finished with failed samples {summary['failed_samples']}: see the lines above and "

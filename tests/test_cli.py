@@ -61,3 +61,17 @@ def test_keys_lists_every_key_with_its_default(capsys):
     assert main(["keys", "quasi-static"]) == 0
     out = capsys.readouterr().out
     assert "protocol.ke_tol" in out and "1e-19" in out and "mechanics.mu" in out and "outputs.save_every" in out
+
+
+def test_a_rate_series_prints_the_files_under_each_rate(tmp_path, capsys, monkeypatch):
+    from protocols import cli
+
+    runs = [{"shear_rate": r, "effective_rate": r, "dir": f"rate_{r:g}"} for r in (1e-3, 1e-4)]
+    monkeypatch.setattr(cli, "_run_scene", lambda *a: {"protocol": "finite-rate", "runs": runs, "failed_samples": []})
+    out = tmp_path / "series"
+    assert main(["run", "frictional-rate-small", "--out", str(out), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert str(out / "index.json") in text
+    for r in runs:
+        assert str(out / r["dir"] / "steps.csv") in text and str(out / r["dir"] / "trajectory.h5") in text
+    assert str(out / "steps.csv") not in text and str(out / "trajectory.h5") not in text
