@@ -81,6 +81,19 @@ def test_double_edges_make_pairs_rigid_in_22():
     assert g.cluster_bonds.tolist() == [3]
 
 
+def test_finite_clusters_in_a_k2_game_are_found_when_they_have_one_edge_to_spare():
+    # a finite cluster needs k n - 3 independent edges to be rigid; the (k,2) game calls it tight
+    # only with k n - 2: a minimally rigid triangle is missed, an over-constrained K4 is found
+    tri = PebbleGame(2, 2).compute([[0, 1], [1, 2], [0, 2]], 3)
+    assert tri.n_clusters == 0 and tri.n_redundant == 0
+    k4 = PebbleGame(2, 2).compute(list(itertools.combinations(range(4), 2)), 4)
+    assert (k4.n_independent, k4.n_redundant, k4.n_clusters) == (2 * 4 - 2, 0, 1)
+    assert k4.clusters[0].tolist() == [0, 1, 2, 3]
+    # (3,2), the frictional game: 4 disks, 5 non-mobilized contacts (double edges) = 3 n - 2 edges
+    g = PebbleGame(3, 2).compute(list(itertools.combinations(range(4), 2))[:5], 4, multiplicity=[2] * 5)
+    assert (g.n_independent, g.n_clusters) == (3 * 4 - 2, 1) and g.clusters[0].tolist() == [0, 1, 2, 3]
+
+
 def random_simple(rng, n, z):
     m = int(z * n / 2)
     e = set()
