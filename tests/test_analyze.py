@@ -8,7 +8,7 @@ import pytest
 from scipy.special import zeta
 
 from protocols import cli
-from protocols.outputs import StepsTable
+from protocols.outputs import StepsTable, read_steps
 from rigidity import fits
 
 FRICTIONAL = [
@@ -307,3 +307,153 @@ def test_power_law_sizes_helper_is_the_truncated_law():
     assert s.min() == 2 and s.max() <= S_CAP
     assert abs(np.mean(s == 2) - p2) < 4 * np.sqrt(p2 * (1 - p2) / s.size)
     assert p2 == pytest.approx(2**-ALPHA / zeta(ALPHA, 2), rel=0.01)
+
+
+def aqs_like_run(d, rng, n=256, n_samples=3):
+    """AQS-like: unjammed rows (every particle a rattler, Z_NR written as 0, y = 0), one unrigid
+    row just below the jump, then jammed rows from Z_NR ~ 4.0 (rising) whose largest cluster holds
+    the non-rattlers only (y ~ 0.96, the plateau below 1)."""
+    cols = AQS + ["n_rattlers"]
+    d.mkdir(parents=True, exist_ok=True)
+    table = StepsTable(d / "steps.csv", cols)
+    for b in range(n_samples):
+        jump, rows = 20 + 7 * b, []
+        for t in range(60):
+            r = {c: 0.0 for c in cols}
+            r.update(sample=b, step=t, strain=5e-4 * t, n_rattlers=n)
+            if t == jump - 1:
+                r.update(z_nr=3.76, n_rattlers=200)
+            elif t >= jump:
+                r.update(
+                    z_nr=3.99 + 0.02 * rng.random() + 0.003 * (t - jump),
+                    n_rattlers=10,
+                    largest_cluster_fraction=0.96 + 0.01 * rng.random(),
+                )
+            rows.append(r)
+        table.append(rows)
+    (d / "summary.json").write_text(json.dumps({"protocol": "aqs", "n": n}))
+    return d
+
+
+def test_aqs_transition_sits_at_the_jump_not_where_a_logistic_puts_it(tmp_path, capsys):
+    d = aqs_like_run(tmp_path / "aqs", np.random.default_rng(7))
+    assert run_cli(capsys, d, "--no-figures")[0] == 0
+    a = json.loads((d / "analysis.json").read_text())
+    tr = a["transition"]
+    assert tr["method"] == "jumps" and abs(tr["z_c"] - 4.0) < 0.02
+    assert a["n_undefined_x"] == 3 * 60 - a["n_points"]  # the all-rattler rows are not fitted
+    # the cause of the old Z_c: a logistic (upper asymptote 1) through a plateau at 0.96 puts Z_c
+    # about 3 W below the jammed points, whether or not the Z_NR = 0 rows are in
+    c = read_steps(d / "steps.csv")
+    assert fits.fit_logistic(c["z_nr"], c["largest_cluster_fraction"]).z_c < 3.95
+
+
+def _scene_run(d, rng, rate, w, n_samples=6, extra_scene=None):
+    finite_rate_run(d, rng, w=w, rate=rate, n_samples=n_samples, n_steps=30, labels=False)
+    s = {"protocol": "finite-rate", "shear_rate": rate, "n": N}
+    if extra_scene is not None:
+        s["scene"] = extra_scene
+    (d / "summary.json").write_text(json.dumps(s))
+
+
+def test_w_fit_rates_selects_the_rates_of_the_power_law(tmp_path, capsys):
+    rng = np.random.default_rng(8)
+    rates, beta, amp = [1e-5, 1e-4, 1e-3, 1e-2], 0.3, 0.5
+    scene = {"analysis": {"w_fit_rates": rates[:3]}}
+    runs = []
+    for r in rates:
+        w = amp * r**beta if r < 1e-2 else 0.02  # the highest rate off the law
+        _scene_run(tmp_path / f"rate_{r:g}", rng, r, w, extra_scene=scene)
+        runs.append({"shear_rate": r, "effective_rate": r * 1.01, "dir": f"rate_{r:g}"})
+    (tmp_path / "index.json").write_text(json.dumps({"protocol": "finite-rate", "runs": runs}))
+    assert run_cli(capsys, tmp_path, "--n-boot", "60")[0] == 0
+    a = json.loads((tmp_path / "analysis.json").read_text())
+    sel = a["w_fit_rates"]
+    assert sel["setting"] == rates[:3] and sel["used"] == rates[:3] and "scene" in sel["source"]
+    wr = a["w_vs_rate"]
+    assert wr["n_rates"] == 3 and wr["draw_line"] and abs(wr["beta"] - beta) < 3 * wr["beta_err"]
+    assert [p["method"] for p in a["per_rate"]] == ["bootstrap"] * 4 and a["per_rate"][0]["n_boot"] == 60
+    # the command line overrides the scene; two rates: a slope, no line on the figure
+    assert run_cli(capsys, tmp_path, "--no-figures", "--n-boot", "0", "--w-fit-rates", "1e-5,1e-4")[0] == 0
+    a = json.loads((tmp_path / "analysis.json").read_text())
+    assert a["w_fit_rates"]["used"] == [1e-5, 1e-4] and a["w_fit_rates"]["source"] == "given"
+    assert a["w_vs_rate"]["n_rates"] == 2 and not a["w_vs_rate"]["draw_line"]
+    assert run_cli(capsys, tmp_path, "--no-figures", "--n-boot", "0", "--w-fit-rates", "all")[0] == 0
+    assert json.loads((tmp_path / "analysis.json").read_text())["w_vs_rate"]["n_rates"] == 4
+
+
+def test_bootstrap_over_samples_recovers_known_z_c_and_w(tmp_path):
+    from protocols import analyze
+
+    d = tmp_path / "run"
+    finite_rate_run(d, np.random.default_rng(9), z_c=3.01, w=0.04, n_samples=10, labels=False)
+    a = analyze.compute(d, n_boot=100)
+    tr = a.results[0]["transition"]
+    assert tr["method"] == "logistic" and tr["errors"] == "bootstrap" and tr["n_boot"] == 100
+    assert abs(tr["z_c"] - 3.01) < 3 * tr["z_c_err"] and abs(tr["w"] - 0.04) < 3 * tr["w_err"]
+    assert not (d / "analysis.json").exists()  # compute writes nothing
+
+
+def _labels(fig):
+    return [(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes if ax.get_visible()]
+
+
+def test_every_figure_has_labelled_axes_with_units(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from protocols import analyze, analyze_figures
+
+    rng = np.random.default_rng(10)
+    runs = []
+    for r in (1e-4, 1e-3, 1e-2):
+        d = tmp_path / f"rate_{r:g}"
+        finite_rate_run(d, rng, w=0.5 * r**0.3, rate=r, n_samples=6)
+        c = read_steps(d / "steps.csv")
+        table = StepsTable(d / "steps2.csv", list(c) + ["n_independent", "n_redundant"])
+        table.append(
+            [
+                {**{k: c[k][i] for k in c}, "n_independent": 900.0, "n_redundant": 40.0 * c["z_mu"][i]}
+                for i in range(len(c["step"]))
+            ]
+        )
+        (d / "steps2.csv").replace(d / "steps.csv")
+        runs.append({"shear_rate": r, "effective_rate": r, "dir": d.name})
+    (tmp_path / "index.json").write_text(json.dumps({"protocol": "finite-rate", "runs": runs}))
+    a = analyze.compute(tmp_path, n_boot=30)
+    figs = analyze_figures.build(a.runs, a.results, a.series)
+    expected = {"largest_cluster", "p_inf", "collapse", "w_vs_rate", "z_c_vs_rate", "cluster_sizes"}
+    expected |= {"pressure_strain", "forces", "redundant_fraction"}
+    assert set(figs) == expected
+    for name, fig in figs.items():
+        for xl, yl in _labels(fig):
+            assert xl and "(" in xl, (name, xl)  # a unit or "(dimensionless)" in brackets
+        assert _labels(fig)[0][1], name
+    assert "k_n" in figs["pressure_strain"].axes[0].get_ylabel()
+    assert "k_n d" in figs["forces"].axes[0].get_ylabel() and figs["forces"].axes[0].get_yscale() == "log"
+    assert "1/\\tau" in figs["w_vs_rate"].axes[0].get_xlabel()
+    # the reference lines are in the legends, and the three windows' bounds are numbers
+    legend = [t.get_text() for t in figs["largest_cluster"].axes[0].get_legend().get_texts()]
+    assert any("isostatic" in t and "= 3" in t for t in legend)
+    cs = a.results[1]["cluster_sizes"]
+    lo, hi = cs["across"]["range"]
+    texts = [t.get_text() for ax in figs["cluster_sizes"].axes for t in ax.get_legend().get_texts()]
+    assert any(f"{lo:.3f}" in t and f"{hi:.3f}" in t for t in texts)
+    assert cs["before"]["range"] == [None, lo] and cs["after"]["range"] == [hi, None]
+    plt.close("all")
+
+
+def test_two_rates_draw_no_line_and_say_so(tmp_path):
+    from protocols import analyze, analyze_figures
+
+    rng = np.random.default_rng(11)
+    runs = []
+    for r in (1e-4, 1e-3):
+        finite_rate_run(tmp_path / f"rate_{r:g}", rng, w=0.5 * r**0.3, rate=r, n_samples=4, labels=False)
+        runs.append({"shear_rate": r, "effective_rate": r, "dir": f"rate_{r:g}"})
+    (tmp_path / "index.json").write_text(json.dumps({"protocol": "finite-rate", "runs": runs}))
+    a = analyze.compute(tmp_path, n_boot=0)
+    fig = analyze_figures.w_vs_rate(a.runs, a.series)
+    ax = fig.axes[0]
+    assert len(ax.get_lines()) == 0 or all(len(line.get_xdata()) <= 2 for line in ax.get_lines())
+    assert any("no line" in t.get_text() for t in ax.texts)
+    assert "skipped" in a.results[0]["redundant_fraction"]  # a run without n_independent, n_redundant
