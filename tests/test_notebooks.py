@@ -1,7 +1,6 @@
 """Notebooks run against a real (tiny) run directory, so they cannot rot silently."""
 
 import json
-import math
 import pathlib
 import re
 
@@ -88,24 +87,38 @@ RATE_TINY = [
 ]
 
 
-def test_shear_rate_scaling_notebook_fits_every_rate(tmp_path):
-    ns = _exec_notebook("shear_rate_scaling.ipynb", tmp_path, RATE_TINY)
-    runs = ns["runs"]
-    assert [r["nominal"] for r in runs] == [3e-3, 1.5e-3] and runs[0]["rate"] > runs[1]["rate"]
-    for r in runs:
-        assert len(r["steps"]["step"]) == 2 * (1500 // 30 + 1)  # samples x (step 0 and every 30 cycles)
-        assert r["x"].shape == r["y"].shape and r["x"].size > 0
-    fitted = ns["fitted"]
-    assert len(fitted) == 2, [r["fit"] for r in runs]
-    for _, r in fitted:
-        f = r["fit"]
-        assert 2.5 < f.z_c < 3.5 and 0 < f.w < 0.5 and math.isfinite(f.z_c_err) and math.isfinite(f.w_err)
-        frames = sum(r["windows"][w]["n_frames"] for w in ("before", "across", "after"))
-        assert frames == r["x"].size  # every analysed frame falls in one window
-    assert math.isfinite(ns["power"].beta) and ns["W"].shape == (2,)
-    _figures_written(
-        ns, tmp_path, ["pressure_strain", "largest_cluster_z_mu", "collapse", "w_vs_rate", "cluster_sizes"]
-    )
+def test_analyze_and_the_rate_notebook_read_a_tiny_run(tmp_path):
+    """A tiny two-rate run: `jamjax analyze` writes every figure it supports, and the notebook,
+    pointed at the folder, shows the same figures without simulating or writing into it."""
+    from protocols import cli, runner
+    from protocols import frictional_shear as fs
+
+    sc = scene.load("frictional-rate-small", RATE_TINY)
+    run_dir = tmp_path / "run"
+    runner.run_series(fs.rate_scenes(sc), run_dir, fs.FrictionalShear, progress=False, log=lambda *a: None)
+    assert cli.main(["analyze", str(run_dir), "--n-boot", "0"]) == 0
+    top = json.loads((run_dir / "analysis.json").read_text())
+    names = set(top["figures"])
+    assert {"largest_cluster", "p_inf", "w_vs_rate", "z_c_vs_rate", "pressure_strain", "forces"} <= names
+    assert "redundant_fraction" in names  # the frictional steps.csv has n_independent, n_redundant
+    for path in top["figures"].values():
+        assert pathlib.Path(path).stat().st_size > 5000
+    for r in top["runs"]:
+        assert (pathlib.Path(r["dir"]) / "analysis.json").exists() and r["n_points"] > 0
+    before = {p: p.stat().st_mtime_ns for p in run_dir.rglob("*")}
+    code = _notebook_code("shear_rate_scaling.ipynb", RUN_DIR=str(run_dir), N_BOOT=0, FIG_DIR=str(tmp_path / "figures"))
+    ns = {}
+    import matplotlib.pyplot as plt
+
+    try:
+        exec(compile(code, "shear_rate_scaling.ipynb", "exec"), ns)
+    finally:
+        plt.close("all")
+    assert {p: p.stat().st_mtime_ns for p in run_dir.rglob("*")} == before  # read only
+    assert set(ns["FIGS"]) == names
+    for n in names:
+        assert (tmp_path / "figures" / f"{n}.png").stat().st_size > 5000
+    assert [p["shear_rate_nominal"] for p in ns["a"].series["per_rate"]] == [3e-3, 1.5e-3]
 
 
 QS_TINY = [
