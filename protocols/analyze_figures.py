@@ -35,7 +35,10 @@ def _legend(ax, **kw):
 
 def _note(ax, text):
     """A sentence on the axes (why a fit is missing)."""
-    ax.text(0.97, 0.97, text, transform=ax.transAxes, va="top", ha="right", fontsize=7, color="0.25")
+    import textwrap
+
+    lines = [textwrap.fill(t, 52) for t in text.split("\n")]
+    ax.text(0.97, 0.97, "\n".join(lines), transform=ax.transAxes, va="top", ha="right", fontsize=6.5, color="0.25")
 
 
 def _isostatic(ax, x_name):
@@ -273,7 +276,10 @@ def cluster_sizes(runs):
                     label=f"$P \\propto s^{{-\\alpha}}$, $\\alpha$ = {m['alpha']:.2f} $\\pm$ {m['alpha_err']:.2f}",
                 )
             else:
-                notes.append(f"{r.label}: no exponent: {w.get('power_law_note') or m.get('error')}")
+                why = w.get("power_law_note") or m.get("error")
+                if w["n_giant"] and w["n_clusters"] == w["n_giant"]:
+                    why = "only the spanning cluster (s > N/2) in this window"
+                notes.append(f"{r.label}: no exponent: {why}")
         ax.set(xscale="log", yscale="log", xlim=(0.8, 1.5 * n_max), xlabel="cluster size s (particles)", title=name)
         ax.xaxis.set_major_locator(mt.LogLocator(base=10, numticks=6))
         ax.xaxis.set_minor_formatter(mt.NullFormatter())

@@ -101,10 +101,14 @@ def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
     frac = np.array([r["largest_fraction"] for r in rows])
     pinf = np.array([r["p_inf"] for r in rows])
     fig, ax = plt.subplots(figsize=(4.5, 3.5))
-    ax.plot(z, frac, "o", ms=3, label="$N_{largest}/N$")
-    ax.plot(z, pinf, "x", ms=3, label="$P_\\infty$")
-    ax.axvline(4.0, color="k", lw=0.8, ls="--")
-    ax.set(xlabel="$Z_{NR}$", ylabel="fraction of particles", title="(2,2) rigid clusters, frictionless AQS")
+    ax.plot(z, pinf, "x", ms=5, color="C1", alpha=0.6, zorder=1, label="$P_\\infty$")  # behind N_largest/N
+    ax.plot(z, frac, "o", ms=2.5, color="C0", zorder=2, label="$N_{largest}/N$")
+    ax.axvline(4.0, color="k", lw=0.8, ls="--", label="isostatic $Z_{NR}$ = 4")
+    ax.set(
+        xlabel="$Z_{NR}$ (contacts per particle)",
+        ylabel="fraction of particles",
+        title="(2,2) rigid clusters, frictionless AQS",
+    )
     ax.legend()
     fig.tight_layout()
     p1 = out_dir / "largest_cluster_vs_z.png"
