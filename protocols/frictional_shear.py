@@ -238,7 +238,7 @@ class FrictionalShear(Protocol):
         frozen = self.failed_at >= 0
         states = _freeze(frozen, self.states, self.sim.affine(self.states, self.dg))
         self.states, steps, reason = relaxation.relax_cycle(
-            self.sim, states, frozen, self.cfg["protocol"], self._kinetic, _freeze
+            self.sim, states, frozen, self.cfg["protocol"], self._kinetic
         )
         self.relax = steps, reason
         for r in reason[~frozen]:

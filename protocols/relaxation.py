@@ -17,9 +17,14 @@ frozen while the others go on), in this order:
 
 from __future__ import annotations
 
+import dataclasses
+
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jamjax import dem
+from jamjax.dem import contacts as dc
 
 # steps.csv relax_criterion: the index of the criterion that ended the last relaxation of the step
 CRITERIA = ("start", "force", "kinetic", "cap", "nonfinite", "free")
@@ -41,15 +46,25 @@ def residuals(states, tables) -> dict:
     )
 
 
-def relax_cycle(sim, states, frozen, pc: dict, kinetic, freeze):
+def _take(tree, idx):
+    return jax.tree_util.tree_map(lambda a: jnp.asarray(a)[idx], tree)
+
+
+def _put(states, idx, new):
+    """``states`` with samples ``idx`` replaced by ``new`` (contact slots brought to ``new``'s)."""
+    if states.contacts.capacity != new.contacts.capacity:
+        states = dataclasses.replace(states, contacts=dc.resize(states.contacts, new.contacts.capacity))
+    return jax.tree_util.tree_map(lambda a, b: jnp.asarray(a).at[idx].set(b), states, new)
+
+
+def relax_cycle(sim, states, frozen, pc: dict, kinetic):
     """Relax a batch after its affine step.
 
     Args:
       sim: the :class:`jamjax.dem.Simulator`; states: the batch after the affine step (setup forces);
       frozen (B,): samples left as they are (failed ones); pc: the scene's ``protocol`` table
       (relax, force_tol, torque_tol, ke_tol, max_relax_steps, check_every); kinetic(states,
-      tables) -> (B,) the kinetic energy of the criterion; freeze(mask, old, new) -> the batch with
-      ``old`` where ``mask``.
+      tables) -> (B,) the kinetic energy of the criterion.
     Returns ``(states, steps (B,), reasons (B,) of CRITERIA names)``.
     """
     b = int(np.asarray(states.step).shape[0])
@@ -76,12 +91,17 @@ def relax_cycle(sim, states, frozen, pc: dict, kinetic, freeze):
         if done.all():
             return states, steps, reason
         n = int(min(pc["check_every"], pc["max_relax_steps"] - steps[~done].min()))
+        # only the samples still relaxing run (each sample's arithmetic is its own: the same bits)
+        idx = np.flatnonzero(~done)
+        sub = _take(states, idx)
         if fire:
-            new, fs_new = sim.fire(states, fs, n)
-            fs = type(fs)(*(np.where(done, a, c) for a, c in zip(fs, fs_new)))
+            new, fs_new = sim.fire(sub, _take(fs, idx), n)
+            fs = type(fs)(*(np.asarray(a).copy() for a in fs))
+            for a, c in zip(fs, fs_new):
+                a[idx] = np.asarray(c)
         else:
-            new = sim.run(states, n, chunk=n)
-        states = freeze(done, states, new)
+            new = sim.run(sub, n, chunk=n)
+        states = _put(states, idx, new)
         steps[~done] += n
         nonfinite = (np.asarray(states.status) & int(dem.NONFINITE)) != 0
         reason[nonfinite & ~done] = "nonfinite"

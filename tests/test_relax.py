@@ -118,16 +118,13 @@ def test_the_torque_criterion_holds_a_relaxation_open():
     tol = 2 * max(r["sum_force"].max(), r["sum_torque"].max())
     assert r["sum_torque"].min() > 1e-8 and r["sum_contact"].min() > tol  # torques, and no "free" state
     pc = dict(relax="fire", force_tol=tol, torque_tol=0.0, ke_tol=0.0, max_relax_steps=1000, check_every=100)
-    freeze = fs._freeze
     kinetic = lambda states, tables: np.zeros(2)  # noqa: E731
-    _, steps, reason = relaxation.relax_cycle(sim, st, np.zeros(2, bool), pc, kinetic, freeze)
+    _, steps, reason = relaxation.relax_cycle(sim, st, np.zeros(2, bool), pc, kinetic)
     assert steps.tolist() == [0, 0] and list(reason) == ["force", "force"]
-    _, steps, reason = relaxation.relax_cycle(sim, st, np.zeros(2, bool), pc | dict(torque_tol=1e-300), kinetic, freeze)
+    _, steps, reason = relaxation.relax_cycle(sim, st, np.zeros(2, bool), pc | dict(torque_tol=1e-300), kinetic)
     assert steps.tolist() == [1000, 1000] and list(reason) == ["cap", "cap"]
     # a frozen sample is left as it is
-    out, steps, reason = relaxation.relax_cycle(
-        sim, st, np.array([True, False]), pc | dict(torque_tol=1e-300), kinetic, freeze
-    )
+    out, steps, reason = relaxation.relax_cycle(sim, st, np.array([True, False]), pc | dict(torque_tol=1e-300), kinetic)
     assert steps.tolist() == [0, 1000] and reason[1] == "cap"
     np.testing.assert_array_equal(np.asarray(out.position[0]), np.asarray(st.position[0]))
 
