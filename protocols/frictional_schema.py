@@ -106,6 +106,13 @@ SCHEMAS = {
                     float, 1e-11, **_pos, doc="relaxed when sum_i |F_i| < force_tol and sum_i |T_i| < torque_tol"
                 ),
                 "torque_tol": Field(float, 0.0, lo=0.0, doc="torque tolerance (0: the same as force_tol)"),
+                "balance_tol": Field(
+                    float,
+                    0.0,
+                    lo=0.0,
+                    hi=1.0,
+                    doc="also needs max_i |F_i| < balance_tol * mean contact force to count as balanced (0: off)",
+                ),
                 "ke_tol": Field(float, 1e-19, lo=0.0, doc="also relaxed when the kinetic energy < ke_tol (0: off)"),
                 "max_relax_steps": Field(int, 200_000, lo=1, doc="DEM steps cap per relaxation"),
                 "check_every": Field(int, 100, lo=1, doc="DEM steps between checks of the criteria"),

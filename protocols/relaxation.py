@@ -5,7 +5,9 @@ The criteria are checked every ``protocol.check_every`` steps, per sample (a rel
 frozen while the others go on), in this order:
 
 - ``force``: ``sum_i |F_i| < force_tol`` and ``sum_i |T_i| < torque_tol`` (mechanical equilibrium
-  of forces and torques; ``F_i`` is the total force of the last evaluation, contacts plus drag);
+  of forces and torques; ``F_i`` is the total force of the last evaluation, contacts plus drag),
+  and, with ``balance_tol > 0``, ``max_i |F_i| < balance_tol <|f_c|>`` (balance relative to the
+  contact forces, which an absolute tolerance does not give a barely jammed state);
 - ``free``: ``sum_c |f_c| < force_tol`` over the contacts (no contact forces left: an unjammed
   packing whose overlaps are gone);
 - ``kinetic``: kinetic energy below ``ke_tol`` (after at least one check interval; off with 0);
@@ -63,7 +65,7 @@ def relax_cycle(sim, states, frozen, pc: dict, kinetic):
     Args:
       sim: the :class:`jamjax.dem.Simulator`; states: the batch after the affine step (setup forces);
       frozen (B,): samples left as they are (failed ones); pc: the scene's ``protocol`` table
-      (relax, force_tol, torque_tol, ke_tol, max_relax_steps, check_every); kinetic(states,
+      (relax, force_tol, torque_tol, balance_tol, ke_tol, max_relax_steps, check_every); kinetic(states,
       tables) -> (B,) the kinetic energy of the criterion.
     Returns ``(states, steps (B,), reasons (B,) of CRITERIA names)``.
     """
@@ -79,6 +81,8 @@ def relax_cycle(sim, states, frozen, pc: dict, kinetic):
         r = residuals(states, tables)
         open_ = ~done
         new_force = open_ & (r["sum_force"] < pc["force_tol"]) & (r["sum_torque"] < torque_tol)
+        if pc.get("balance_tol", 0.0) > 0:
+            new_force &= r["max_force_ratio"] < pc["balance_tol"]
         new_free = open_ & ~new_force & (r["sum_contact"] < pc["force_tol"])
         rest = open_ & ~new_force & ~new_free
         # right after the affine step the particles are at rest: the kinetic criterion only counts
