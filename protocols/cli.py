@@ -50,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
         description="Run a scene. Protocols ([protocol] kind): " + registry.describe(),
     )
     r.add_argument("scene", help="path to a scene .toml or a bundled scene name (see `jamjax scenes`)")
-    r.add_argument("--out", required=True, help="output directory")
+    r.add_argument("--out", help="output directory (required unless --dry-run)")
     r.add_argument(
         "--set",
         action="append",
@@ -63,7 +63,12 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--overwrite", action="store_true", help="replace a run already in DIR")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.add_argument(
-        "--dry-run", action="store_true", help="print the resolved scene and the estimated cost; run nothing"
+        "--dry-run",
+        action="store_true",
+        help="print the resolved scene, the estimated time and peak memory (docs/cost-model.md); prepare and write nothing",
+    )
+    r.add_argument(
+        "--force", action="store_true", help="run even if the estimated peak memory exceeds what is available"
     )
     d = sub.add_parser(
         "demo",
@@ -83,23 +88,39 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _run_scene(name, out, overrides, resume, progress, overwrite=False, dry_run=False) -> dict:
+def _run_scene(name, out, overrides, resume, progress, overwrite=False, dry_run=False, force=False) -> dict:
     import jamjax  # noqa: F401  (float64 on)
-    from protocols import registry, runner
+    from jamjax.errors import InputError
+    from protocols import cost, registry, runner
     from protocols import scene as scene_mod
+    from protocols.folder import check_folder
 
     sc = scene_mod.load(name, overrides)
     module = registry.module(sc.kind)
     split = module.rate_scenes(sc) if hasattr(module, "rate_scenes") else None
-    if dry_run:
-        for _, one in split or [(None, sc)]:
-            runner.dry_run(registry.protocol(one.kind)(one))
+    if dry_run:  # the cost model only: nothing is prepared, compiled or written
+        ests = cost.dry_run(sc)
+        if max((e.peak_bytes for e in ests), default=0) <= cost.available_bytes()[0]:
+            for _, one in split or [(None, sc)]:
+                registry.protocol(one.kind)(one)  # the rules across keys (cheap: nothing is prepared)
         return {"dry_run": True}
+    if not out:
+        raise InputError("jamjax run: --out DIR is required (or ask for --dry-run)")
+    check_folder(pathlib.Path(out))
+    cost.check_memory(sc, force)  # before a protocol allocates anything
     if split is None:
         protocol = registry.protocol(sc.kind)(sc)
-        return runner.run(protocol, pathlib.Path(out), resume=resume, overwrite=overwrite, progress=progress)
+        return runner.run(
+            protocol, pathlib.Path(out), resume=resume, overwrite=overwrite, progress=progress, force=force
+        )
     return runner.run_series(
-        split, pathlib.Path(out), registry.protocol(sc.kind), resume=resume, overwrite=overwrite, progress=progress
+        split,
+        pathlib.Path(out),
+        registry.protocol(sc.kind),
+        resume=resume,
+        overwrite=overwrite,
+        progress=progress,
+        force=force,
     )
 
 
@@ -122,7 +143,7 @@ def _commands(args) -> int:
         return tradeoff.main(args)
     if args.command == "run":
         summary = _run_scene(
-            args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite, args.dry_run
+            args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite, args.dry_run, args.force
         )
         if summary.get("dry_run"):
             return 0

@@ -160,6 +160,53 @@ class TrajectoryFile:
         self.n_frames += 1
 
 
+def check_resumable(out_dir, columns: list[str], rows: int, frames: int) -> None:
+    """Refuse (InputError) a resume whose ``steps.csv`` or ``trajectory.h5`` lacks what the checkpoint
+    counts (``rows`` rows, ``frames`` frames) or cannot be read; reads only, so a refused resume
+    leaves the folder as it was."""
+    from jamjax.errors import InputError
+
+    out_dir = pathlib.Path(out_dir)
+    again = "start again with --overwrite (or restore the file)"
+    steps = out_dir / "steps.csv"
+    try:
+        with open(steps) as f:
+            header = f.readline().strip().split(",")
+            n = sum(1 for line in f if line.strip())
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"--resume: {steps} cannot be read ({type(e).__name__}: {e}); {again}") from None
+    if header != list(columns):
+        raise InputError(f"--resume: {steps} has the header {header}, the protocol writes {list(columns)}; {again}")
+    if n < rows:
+        raise InputError(f"--resume: {steps} has {n} rows, the checkpoint counts {rows}; {again}")
+    traj = out_dir / "trajectory.h5"
+    try:
+        import h5py
+
+        with h5py.File(traj, "r", locking=False) as h:
+            if h.attrs.get("format") != TRAJECTORY_FORMAT:
+                raise InputError(f"--resume: {traj} is not a jamjax trajectory; {again}")
+            for name, d in h.items():
+                if isinstance(d, h5py.Dataset) and name not in ("radii", "side"):
+                    axis = 0 if name == "saved_steps" else 1
+                    if d.shape[axis] < frames:
+                        raise InputError(
+                            f"--resume: {traj}: {name} has {d.shape[axis]} frames, the checkpoint counts {frames}; {again}"
+                        )
+                    if frames:  # read the last frame counted: a truncated file fails here
+                        _ = d[frames - 1] if axis == 0 else d[:, frames - 1]
+            for b, grp in h["contacts"].items() if "contacts" in h else []:
+                for f in range(frames):
+                    if str(f) not in grp:
+                        raise InputError(f"--resume: {traj}: the contacts of sample {b} lack frame {f}; {again}")
+                    for d in grp[str(f)].values():
+                        _ = d[()]
+    except InputError:
+        raise
+    except (OSError, KeyError, ValueError) as e:
+        raise InputError(f"--resume: {traj} cannot be read ({type(e).__name__}: {e}); {again}") from None
+
+
 def save_checkpoint(path, meta: dict, **arrays):
     """Atomically write arrays plus a JSON ``meta`` dict (write to a temp file, then rename)."""
     path = pathlib.Path(path)

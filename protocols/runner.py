@@ -4,14 +4,19 @@ A protocol (:class:`Protocol`) holds the physics of a run and nothing else: ``st
 step 0, ``advance`` does one unit of work, ``rows``/``frame`` say what to write, ``checkpoint``/
 ``restore`` give and take back the complete state. :func:`run` owns the rest:
 
-- the run folder: a lock (a second run into the same ``--out`` is refused while one is running),
-  a finished or started run is never overwritten without ``overwrite=True`` (which clears it);
+- the run folder (:mod:`protocols.folder`): checked before it is created, a lock (a second run into
+  the same ``--out`` is refused while one is running; removed when the run ends), a finished or
+  started run is never overwritten without ``overwrite=True`` (which clears it once the preparation
+  has succeeded); a run refused before its first step leaves no folder, lock or log behind;
+- the peak memory of the cost model (:mod:`protocols.cost`) checked against the memory available
+  before anything is allocated (``force=True`` runs anyway);
 - ``steps.csv`` (``protocol.rows()`` after every unit), ``trajectory.h5`` (every
   ``outputs.save_every`` steps and the last), ``checkpoint.npz`` (right after the preparation,
   every ``outputs.checkpoint_every`` steps and at the last; atomic), ``summary.json``, ``run.log``;
 - ``resume=True``: continues from the checkpoint with bit-for-bit the same rows and frames; it
   refuses a checkpoint written by a different scene and names the keys that differ (only the
-  protocol's ``extendable`` keys, such as the end of the run, may change);
+  protocol's ``extendable`` keys, such as the end of the run, may change), and a ``steps.csv`` or
+  ``trajectory.h5`` that lacks the rows or frames the checkpoint counts, before it cuts anything;
 - Ctrl-C (SIGINT) stops at the next unit boundary, writes a checkpoint and raises
   ``KeyboardInterrupt`` (the CLI exits 130 and says how to resume); a protocol whose units run
   long polls ``protocol.stop_requested()`` to cut them short;
@@ -21,10 +26,7 @@ step 0, ``advance`` does one unit of work, ``rows``/``frame`` say what to write,
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
-import os
 import pathlib
 import signal
 import threading
@@ -32,7 +34,17 @@ import time
 import zipfile
 
 from jamjax.errors import InputError, JamjaxError
-from protocols.outputs import StepsTable, TrajectoryFile, load_checkpoint, save_checkpoint, versions, write_summary
+from protocols import cost
+from protocols.folder import RunLog, created_folder, run_lock
+from protocols.outputs import (
+    StepsTable,
+    TrajectoryFile,
+    check_resumable,
+    load_checkpoint,
+    save_checkpoint,
+    versions,
+    write_summary,
+)
 
 RUN_FILES = ("steps.csv", "trajectory.h5", "summary.json", "checkpoint.npz")  # a run has started here
 CHECKPOINT_FORMAT = "jamjax-checkpoint-2"
@@ -97,8 +109,8 @@ class Protocol:
         raise NotImplementedError
 
     def estimate(self) -> dict | None:
-        """After :meth:`start`: the expected cost from a quick timing (``steps``, ``particle_steps``,
-        ``seconds``, ``text``), or None when the protocol cannot tell."""
+        """After :meth:`start`: the protocol's own timing of its work, or None. Neither the runner nor
+        ``--dry-run`` calls it: both use the cost model of :mod:`protocols.cost`."""
         return None
 
     def summary(self) -> dict:
@@ -111,30 +123,6 @@ class Protocol:
     def finish(self, out_dir: pathlib.Path) -> dict:
         """After the last step: figures etc.; returns entries for the summary."""
         return {}
-
-
-@contextlib.contextmanager
-def run_lock(out_dir: pathlib.Path):
-    """Exclusive lock on the run folder (``.jamjax.lock``) for the length of a run."""
-    path = out_dir / ".jamjax.lock"
-    fh = open(path, "a+")
-    try:
-        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        fh.seek(0)
-        who = fh.read().strip() or "another process"
-        fh.close()
-        raise InputError(
-            f"{out_dir} is being written by another jamjax run ({who}); wait for it to end or choose another --out"
-        ) from None
-    fh.seek(0)
-    fh.truncate()
-    fh.write(f"pid {os.getpid()}")
-    fh.flush()
-    try:
-        yield
-    finally:
-        fh.close()
 
 
 class _Interrupt:
@@ -159,17 +147,6 @@ class _Interrupt:
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
         return False
-
-
-def _tee(log, path: pathlib.Path):
-    """``log`` that also appends each message, time-stamped, to ``path`` (the run's log file)."""
-
-    def both(msg):
-        log(msg)
-        with open(path, "a") as fh:
-            fh.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {msg}\n")
-
-    return both
 
 
 def _config_diff(old: dict, new: dict, allowed: frozenset[str]) -> list[str]:
@@ -200,26 +177,24 @@ def read_checkpoint(path: pathlib.Path) -> tuple[dict, dict]:
     return meta, arrays
 
 
-def _prepare_folder(out_dir: pathlib.Path) -> None:
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"--out {out_dir} is a file; give a directory")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"--out {out_dir}: cannot create the directory ({e.strerror})") from None
-    if not os.access(out_dir, os.W_OK):
-        raise InputError(f"--out {out_dir} is not writable; choose another directory")
+def check_memory(protocol: Protocol, force: bool = False):
+    """The cost model's estimate of a bundled protocol's run (None for others); refuses a run whose
+    peak memory would not fit (:func:`protocols.cost.check_memory`) unless ``force``."""
+    return cost.check_memory(protocol.scene, force)
 
 
-def run(protocol: Protocol, out_dir, *, resume: bool = False, overwrite: bool = False, progress: bool = True) -> dict:
-    """Run ``protocol`` into ``out_dir`` (see the module docstring); returns the summary."""
+def run(
+    protocol: Protocol, out_dir, *, resume: bool = False, overwrite: bool = False, progress: bool = True, force=False
+) -> dict:
+    """Run ``protocol`` into ``out_dir`` (see the module docstring); returns the summary. A run refused
+    before its first step (bad input, too little memory, a damaged resume) leaves nothing behind."""
     out_dir = pathlib.Path(out_dir)
-    _prepare_folder(out_dir)
-    with run_lock(out_dir), _Interrupt() as interrupt:
-        return _run_locked(protocol, out_dir, resume, overwrite, progress, interrupt)
+    est = check_memory(protocol, force)
+    with created_folder(out_dir), run_lock(out_dir), _Interrupt() as interrupt:
+        return _run_locked(protocol, out_dir, resume, overwrite, progress, interrupt, est)
 
 
-def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interrupt) -> dict:
+def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interrupt, est) -> dict:
     scene, cfg = protocol.scene, protocol.cfg
     oc = cfg["outputs"]
     save_every, ck_every = oc["save_every"], oc["checkpoint_every"]
@@ -231,21 +206,14 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
             f"{out_dir} already holds a run ({', '.join(existing)}); use --resume to continue it, "
             "--overwrite to replace it, or another --out"
         )
-    if not resume:
-        for f in (
-            existing
-            + ["run.log"] * (out_dir / "run.log").exists()
-            + [p.name for p in out_dir.glob("final_sample*.data")]
-        ):
-            (out_dir / f).unlink()
-    log = protocol.log = _tee(protocol.log, out_dir / "run.log")
+    log = protocol.log = RunLog(protocol.log, out_dir / "run.log")  # to the file from log.commit() on
     log(
         f"jamjax {versions().get('jamjax', '?')}: {protocol.kind} scene {cfg['scene']['name']!r} into {out_dir}"
         + (" (resumed)" if resume else "")
     )
     for note in scene.notes:
         log(f"note: {note}")
-    if resume:
+    if resume:  # every file the resume depends on is checked before anything is cut or written
         if not ck_path.exists():
             raise InputError(
                 f"--resume: {out_dir} has no checkpoint.npz to resume from; run without --resume "
@@ -261,8 +229,10 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
                 + "; ".join(diff)
                 + ". Resume with the scene (and --set values) of the checkpoint, or start again with --overwrite"
             )
+        check_resumable(out_dir, protocol.columns, meta["rows"], meta["frames"])
         protocol.step = int(meta["step"])
         protocol.restore(meta["protocol"], arrays, out_dir)
+        log.commit()
         layout = protocol.trajectory()
         table = StepsTable(out_dir / "steps.csv", protocol.columns, keep_rows=meta["rows"])
         traj = TrajectoryFile(
@@ -275,10 +245,17 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
         )
         log(f"resuming at step {protocol.step} from {ck_path}")
     else:
+        if est is not None:
+            log(f"estimated cost: {est.line()}")
         protocol.start(out_dir)
-        est = protocol.estimate()
-        if est:
-            log(f"estimated cost: {est['text']}")
+        # the preparation succeeded: the run replaces what --overwrite was asked to replace
+        for f in (
+            existing
+            + ["run.log"] * (out_dir / "run.log").exists()
+            + [p.name for p in out_dir.glob("final_sample*.data")]
+        ):
+            (out_dir / f).unlink()
+        log.commit()
         layout = protocol.trajectory()
         table = StepsTable(out_dir / "steps.csv", protocol.columns)
         traj = TrajectoryFile(
@@ -355,30 +332,27 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
     return summary
 
 
-def dry_run(protocol: Protocol, log=print) -> dict:
-    """Prepare step 0 without writing anything; print the resolved scene and the estimated cost."""
-    log(protocol.scene.to_toml())
-    protocol.start(None)
-    est = protocol.estimate() or {"text": "no estimate for this protocol"}
-    log(f"estimated cost: {est['text']}")
-    return est
-
-
-def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, progress=True, log=print) -> dict:
+def run_series(
+    scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, progress=True, log=print, force=False
+) -> dict:
     """One complete run per ``(rate, scene)`` into ``out_dir/rate_<rate>/``, and ``out_dir/index.json``
-    listing them (the input of ``jamjax analyze out_dir``). Returns the combined summary."""
+    listing them (the input of ``jamjax analyze out_dir``). Returns the combined summary. Every rate's
+    memory is checked before the first starts; a series refused at its first rate leaves no folder."""
     out_dir = pathlib.Path(out_dir)
-    _prepare_folder(out_dir)
+    protocols = [(rate, protocol_cls(sc, log)) for rate, sc in scenes]
+    for _, p in protocols:
+        check_memory(p, force)
     runs, failed, summaries = [], [], []
-    for rate, sc in scenes:
-        sub = f"rate_{rate:g}"
-        log(f"shear rate {rate:g} -> {out_dir / sub}")
-        # a series killed part-way: the rates it had not started yet start now
-        again = resume and (out_dir / sub / "checkpoint.npz").exists()
-        s = run(protocol_cls(sc, log), out_dir / sub, resume=again, overwrite=overwrite, progress=progress)
-        summaries.append(s)
-        runs.append(dict(shear_rate=rate, effective_rate=s.get("shear_rate", rate), dir=sub))
-        failed += [f"{sub}: sample {b}" for b in s["failed_samples"]]
+    with created_folder(out_dir):
+        for rate, p in protocols:
+            sub = f"rate_{rate:g}"
+            log(f"shear rate {rate:g} -> {out_dir / sub}")
+            # a series killed part-way: the rates it had not started yet start now
+            again = resume and (out_dir / sub / "checkpoint.npz").exists()
+            s = run(p, out_dir / sub, resume=again, overwrite=overwrite, progress=progress, force=force)
+            summaries.append(s)
+            runs.append(dict(shear_rate=rate, effective_rate=s.get("shear_rate", rate), dir=sub))
+            failed += [f"{sub}: sample {b}" for b in s["failed_samples"]]
     index = dict(protocol=scenes[0][1].kind, runs=runs)
     write_summary(out_dir / "index.json", index)
     summary = dict(
@@ -399,4 +373,13 @@ def run_series(scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, 
     return summary
 
 
-__all__ = ["CHECKPOINT_FORMAT", "JamjaxError", "Protocol", "read_checkpoint", "run", "run_lock", "run_series"]
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "JamjaxError",
+    "Protocol",
+    "check_memory",
+    "read_checkpoint",
+    "run",
+    "run_lock",
+    "run_series",
+]

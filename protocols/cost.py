@@ -1,0 +1,297 @@
+"""Cost model of a scene: wall time and peak memory predicted from the scene alone.
+
+Nothing is prepared, compiled or allocated: the model counts the work a scene asks for
+(particle-steps of the DEM, FIRE iterations of the AQS minimisations, Brownian steps of the
+annealing, rigidity analyses of the saved frames) and multiplies it by throughputs measured on
+this machine (two cores of an Intel Xeon, the bundled small scenes; how and how close:
+docs/cost-model.md). ``jamjax run SCENE --dry-run`` prints it (:func:`dry_run`); every run checks
+its peak memory against the memory available before anything is allocated (:func:`check_memory`).
+
+What the model cannot know in advance is stated as an estimate with its basis: the DEM steps of a
+quasi-static relaxation (a measured typical value per ``protocol.relax``, capped by
+``protocol.max_relax_steps``), the FIRE iterations of an AQS strain step and of the jamming
+search, and where an AQS run's stop rule ends it (the model runs to ``gamma_max``: an upper bound).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import pathlib
+
+import numpy as np
+
+from jamjax.errors import InputError
+
+# -- throughputs and counts measured on this machine (docs/cost-model.md) ----------------------------
+# 2 cores of an Intel Xeon (Sapphire Rapids) shared with another job (load average 4-7). Start-up:
+# interpreter, imports (JAX, numba, h5py), numba kernels loaded from the on-disk cache and the JAX
+# traces of the preparation, per protocol. The first run after an install or a change of the
+# kernels compiles them (COMPILE_FIRST_S more; not in the estimate).
+STARTUP_S = {"dem-run": 5.0, "finite-rate": 12.0, "quasi-static": 12.0, "aqs": 6.0}
+COMPILE_FIRST_S = 25.0
+# numba DEM, one thread: ns per particle-step against N (benchmarks/results/dem_scale.json, ordered
+# starts, a quiet core) times DEM_LOAD, the protocols' measured cost over the bench's
+DEM_NS = ((128, 52.0), (1024, 52.3), (4096, 60.2), (16384, 73.2), (65536, 79.4), (262144, 97.6))
+DEM_LOAD = 1.5
+# each call into the DEM kernels from the host: one finite-rate shear cycle (affine step, setup
+# forces), one check of a quasi-static relaxation (contact tables, kinetic energy, criteria)
+CYCLE_S = 0.012
+CHECK_S = 0.03
+# the rigidity analysis (contacts, rattlers, (3,2) pebble game, percolation) of one saved frame of
+# one sample, seconds per particle (N = 128)
+ANALYSIS_S_PER_PARTICLE = 6.0e-5
+# quasi-static: DEM steps of one relaxation (damped DEM, FIRE on the DEM), N = 128, mu = 1, phi = 0.81
+RELAX_STEPS = {"damped": 1.0e5, "fire": 1.0e4}
+# frictionless AQS, numba FIRE, one thread per sample: seconds per pair-iteration of the all-pairs
+# evaluation (below N = 256, N^2 / 2 pairs; measured at N = 128) and per particle-iteration of the
+# cell lists (benchmarks/results/aqs_lammps.json, N = 2000: 4.04e-5 s an iteration, x DEM_LOAD)
+FIRE_S_PER_PAIR_ITER = 2.7e-8
+FIRE_S_PER_PARTICLE_ITER = 3.0e-8
+FIRE_ITERATIONS_PER_STEP = 1400.0  # mean of an AQS strain step (N = 128, dg = 2e-3, to f_tol = 1e-12)
+SEARCH_ITERATIONS = 2000.0  # mean of one minimisation of the O'Hern search (same scene)
+PHI_J_GUESS = 0.846  # where the search of the 1 : 1.4 mixture ends (phi_j of the small scene)
+# Brownian annealing (JAX, one jitted step of the batch): seconds per step up to N B = 256, then x N B / 256
+BROWNIAN_S_PER_STEP = 4.4e-4
+# memory: the process with its imports, and bytes per particle of one sample (peak RSS measured)
+BASE_BYTES = 600e6
+DEM_BYTES = 2600.0  # dem-run: the DEM state (240 B), the relaxation's copy, packings, output buffers
+FRICTIONAL_BYTES = 4000.0  # + the state kept for frozen samples, the contact tables and the analysis
+AQS_BYTES = 3000.0  # FIRE's arrays, the half list, the observables and the analysis
+ALL_PAIRS_BYTES = 48.0  # per pair of an all-pairs evaluation (below N = 256): (N, N) temporaries
+
+
+def cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def available_bytes() -> tuple[int, str]:
+    """Memory a run can use: ``MemAvailable`` of /proc/meminfo, else the free physical pages."""
+    try:
+        for line in pathlib.Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024, "MemAvailable in /proc/meminfo"
+    except OSError:
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"), "free physical pages (sysconf)"
+
+
+def fmt_bytes(b: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6)):
+        if b >= size:
+            return f"{b / size:.3g} {unit}"
+    return f"{b / 1e3:.3g} kB"
+
+
+def fmt_seconds(s: float) -> str:
+    for unit, size in (("years", 3.156e7), ("days", 86400.0), ("h", 3600.0), ("min", 60.0)):
+        if s >= size:
+            return f"{s / size:.3g} {unit}"
+    return f"{s:.3g} s"
+
+
+@dataclasses.dataclass
+class Estimate:
+    """Predicted wall time (``parts``: (what, seconds)) and peak memory of one run."""
+
+    label: str
+    parts: list
+    peak_bytes: float
+    basis: list
+
+    @property
+    def seconds(self) -> float:
+        return sum(s for _, s in self.parts)
+
+    def line(self) -> str:
+        parts = ", ".join(f"{what} {fmt_seconds(s)}" for what, s in self.parts)
+        return f"{self.label}: {fmt_seconds(self.seconds)} ({parts}); peak memory {fmt_bytes(self.peak_bytes)}"
+
+
+def _dem_s_per_particle_step(n: int) -> float:
+    xs, ys = zip(*DEM_NS)
+    return float(np.interp(math.log(max(n, 1)), np.log(xs), ys)) * 1e-9 * DEM_LOAD
+
+
+def _threads(cfg) -> int:
+    asked = cfg["mechanics"].get("threads") or cores()
+    return max(1, min(cfg["system"]["samples"], cores(), asked))
+
+
+def _rounds(cfg) -> int:
+    """Passes of the thread pool over the samples: ceil(samples / threads)."""
+    return math.ceil(cfg["system"]["samples"] / _threads(cfg))
+
+
+def data_file_n(scene) -> int | None:
+    """N of ``initial.lammps_data`` from its header (None without one, or if it cannot be read)."""
+    path = scene.config.get("initial", {}).get("lammps_data")
+    if not path:
+        return None
+    f = pathlib.Path(path)
+    f = f if f.is_absolute() else scene.directory / f
+    try:
+        with open(f, errors="replace") as fh:
+            for _, line in zip(range(50), fh):
+                words = line.split()
+                if len(words) >= 2 and words[1] == "atoms":
+                    return int(words[0])
+    except (OSError, ValueError):
+        return None
+    return None
+
+
+def _n(scene) -> int:
+    return data_file_n(scene) or scene.config["system"]["n"]
+
+
+def _dem_dt(cfg) -> float:
+    from jamjax.dem.params import time_step_limits
+    from protocols.dem_run import _params
+
+    p = _params(cfg)
+    if p.dt > 0:
+        return float(p.dt)
+    return time_step_limits(np.array([0.5, 0.7]), p)["dt_default"]
+
+
+def _dem_preparation(scene, n: int) -> tuple[str, float]:
+    cfg = scene.config
+    pr = cfg.get("prepare", {})
+    per = _dem_s_per_particle_step(n) * n * _rounds(cfg)
+    if cfg["initial"]["lammps_data"]:
+        return "start from the data file", 0.0
+    if pr.get("minimize"):
+        return "FIRE preparation", SEARCH_ITERATIONS * FIRE_S_PER_PARTICLE_ITER * n * _rounds(cfg)
+    return f"{cfg['system']['relax_steps']} relaxation steps", cfg["system"]["relax_steps"] * per
+
+
+def _estimate_dem(scene, label: str) -> Estimate:
+    cfg, kind = scene.config, scene.kind
+    n, b = _n(scene), cfg["system"]["samples"]
+    per_step = _dem_s_per_particle_step(n) * n * _rounds(cfg)  # one DEM step of the batch
+    parts = [("start-up", STARTUP_S[kind]), _dem_preparation(scene, n)]
+    basis = [
+        f"N = {n} x {b} samples on {_threads(cfg)} threads; numba DEM at "
+        f"{1 / _dem_s_per_particle_step(n):.3g} particle-steps/s per thread"
+    ]
+    if kind == "dem-run":
+        steps = cfg["protocol"]["steps"]
+        parts.append((f"{steps} DEM steps", steps * per_step))
+        return Estimate(label, parts, BASE_BYTES + DEM_BYTES * n * b, basis)
+    pc, oc = cfg["protocol"], cfg["outputs"]
+    cycles = int(math.floor(pc["gamma_max"] / pc["dg"] + 1e-9))  # from strain 0 (a data file may start later)
+    if kind == "finite-rate":
+        dt = _dem_dt(cfg)
+        spc = max(1, round(pc["dg"] / (float(pc["shear_rate"]) * dt)))
+        parts.append((f"{cycles} cycles x {spc} DEM steps", cycles * (spc * per_step + CYCLE_S)))
+    else:
+        relax = RELAX_STEPS[pc.get("relax", "damped")]
+        steps = min(relax, pc["max_relax_steps"])
+        checks = math.ceil(steps / pc["check_every"])
+        parts.append(
+            (f"{cycles} relaxations x ~{steps:.3g} DEM steps", cycles * (steps * per_step + checks * CHECK_S + CYCLE_S))
+        )
+        basis.append(
+            f"~{relax:.3g} DEM steps per {pc.get('relax', 'damped')} relaxation (measured at N = 128; not known in "
+            f"advance), at most protocol.max_relax_steps = {pc['max_relax_steps']}"
+        )
+    frames = cycles // oc["save_every"] + 2
+    parts.append((f"{frames} analyses", frames * b * n * ANALYSIS_S_PER_PARTICLE))
+    return Estimate(label, parts, BASE_BYTES + FRICTIONAL_BYTES * n * b, basis)
+
+
+def _search_minimisations(pr) -> float:
+    approach = max(0.0, PHI_J_GUESS - pr["search_phi_start"]) / pr["search_dphi"] + 1
+    return approach + 2 * max(0.0, math.log2(pr["search_dphi"] / pr["search_dphi_min"]))
+
+
+def _estimate_aqs(scene, label: str) -> Estimate:
+    cfg = scene.config
+    sy, pr, me, pc = cfg["system"], cfg["prepare"], cfg["mechanics"], cfg["protocol"]
+    n, b = _n(scene), sy["samples"]
+    all_pairs = me["neighbor"] == "all-pairs" or (me["neighbor"] == "auto" and n < 256)
+    fire = FIRE_S_PER_PAIR_ITER * n * n / 2 if all_pairs else FIRE_S_PER_PARTICLE_ITER * n  # one iteration
+    parts = [("start-up", STARTUP_S["aqs"])]
+    if not cfg["initial"]["lammps_data"]:
+        if pr["anneal"] and pr["anneal_steps"]:
+            per = BROWNIAN_S_PER_STEP * max(1.0, n * b / 256)
+            parts.append((f"{pr['anneal_steps']} annealing steps", pr["anneal_steps"] * per))
+        m = _search_minimisations(pr)
+        parts.append((f"~{m:.0f} search minimisations", m * SEARCH_ITERATIONS * fire * _rounds(cfg)))
+    steps = int(math.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
+    parts.append((f"{steps} strain steps", steps * FIRE_ITERATIONS_PER_STEP * fire * _rounds(cfg)))
+    basis = [
+        f"N = {n} x {b} samples on {_threads(cfg)} threads; ~{FIRE_ITERATIONS_PER_STEP:.3g} FIRE iterations per strain "
+        f"step and ~{SEARCH_ITERATIONS:.3g} per search minimisation (typical values, not known in advance)",
+    ]
+    if pc["stop_after_jammed"] > 0:
+        basis.append(f"runs to gamma_max = {pc['gamma_max']:g}; the stop rule (stop_after_jammed) may end it earlier")
+    peak = BASE_BYTES + AQS_BYTES * n * b + (ALL_PAIRS_BYTES * n * n * b if all_pairs else 0.0)
+    return Estimate(label, parts, peak, basis)
+
+
+def estimate(scene, label: str | None = None) -> Estimate:
+    """The cost of one run of ``scene`` (a single rate for finite-rate)."""
+    label = label or f"{scene.kind} {scene.config['scene']['name']}"
+    if scene.kind == "aqs":
+        return _estimate_aqs(scene, label)
+    return _estimate_dem(scene, label)
+
+
+def estimates(scene) -> list[Estimate]:
+    """One estimate per run the scene makes: one per shear rate of a rate list, else one."""
+    from protocols import registry
+
+    if scene.kind not in STARTUP_S:  # a protocol without a cost model (tests' fake protocols)
+        return []
+    module = registry.module(scene.kind)
+    split = module.rate_scenes(scene) if hasattr(module, "rate_scenes") else None
+    if not split:
+        return [estimate(scene)]
+    return [estimate(sc, f"rate {rate:g} ({sc.config['system']['samples']} samples)") for rate, sc in split]
+
+
+def check_memory(scene, force: bool = False) -> Estimate | None:
+    """Refuse (InputError) a scene whose estimated peak memory exceeds the memory available,
+    unless ``force``; the runs of a rate list run one after the other (their largest counts)."""
+    ests = estimates(scene)
+    if not ests:
+        return None
+    est = max(ests, key=lambda e: e.peak_bytes)
+    avail, source = available_bytes()
+    if est.peak_bytes > avail and not force:
+        n, b = _n(scene), scene.config["system"]["samples"]
+        raise InputError(
+            f"system.n = {n} x system.samples = {b}: estimated peak memory {fmt_bytes(est.peak_bytes)}, "
+            f"{fmt_bytes(avail)} available ({source}); lower system.n or system.samples, or add --force to run anyway"
+        )
+    return est
+
+
+def dry_run(scene, log=print) -> list[Estimate]:
+    """Print the resolved scene and the cost of each run; prepares, compiles and writes nothing."""
+    log(scene.to_toml())
+    ests = estimates(scene)
+    if not ests:
+        log(f"estimated cost: no cost model for protocol {scene.kind!r}")
+        return ests
+    avail, source = available_bytes()
+    for e in ests:
+        log(f"estimated cost: {e.line()}")
+        for line in e.basis:
+            log(f"  basis: {line}")
+    if len(ests) > 1:
+        peak = max(e.peak_bytes for e in ests)
+        log(
+            f"estimated cost: total {fmt_seconds(sum(e.seconds for e in ests))} for {len(ests)} runs one after the "
+            f"other; peak memory {fmt_bytes(peak)}"
+        )
+    peak = max(e.peak_bytes for e in ests)
+    fits = "fits in" if peak <= avail else "does NOT fit in"
+    log(f"memory: {fmt_bytes(peak)} {fits} the {fmt_bytes(avail)} available ({source})")
+    return ests
