@@ -5,7 +5,8 @@ A scene is validated against the schema of its protocol (``[protocol] kind``, se
 :mod:`protocols.registry`): unknown sections or keys, wrong types and impossible values are
 refused with a message naming ``section.key``. ``jamjax run SCENE`` takes a path or the name of a
 bundled scene in ``protocols/scenes/``; ``--set section.key=value`` overrides single values (the
-value is parsed as TOML).
+value is parsed as TOML). A file named in a scene file is relative to that file; one given with
+``--set`` is relative to the working directory (:data:`PATH_KEYS`).
 """
 
 from __future__ import annotations
@@ -37,6 +38,9 @@ __all__ = [
 ]
 
 SCENES_DIR = pathlib.Path(__file__).parent / "scenes"
+# keys that name a file: inside a scene file relative to that file, given with --set relative to
+# the working directory (made absolute when the override is applied)
+PATH_KEYS = (("initial", "lammps_data"),)
 
 
 def bundled_scenes() -> list[str]:
@@ -123,6 +127,8 @@ def loads(text: str, path: pathlib.Path | None = None, overrides=()) -> Scene:
         raise InputError(f"{where}: not valid TOML: {e}") from None
     for o in overrides:
         sec, key, value = parse_override(o)
+        if (sec, key) in PATH_KEYS and isinstance(value, str) and value:
+            value = str(pathlib.Path.cwd() / pathlib.Path(value).expanduser())
         body = raw.setdefault(sec, {})
         if not isinstance(body, dict):
             raise InputError(f"--set {o!r}: {sec} is not a section of the scene")

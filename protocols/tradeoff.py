@@ -761,6 +761,7 @@ def run_one(scene: str, overrides: list[str], work: pathlib.Path, cache: dict) -
     if key in cache:
         return cache[key]
     out = work / f"run{len(cache)}"
+    t0 = time.perf_counter()
     env = dict(os.environ)
     root = str(pathlib.Path(__file__).resolve().parents[1])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
@@ -778,6 +779,7 @@ def run_one(scene: str, overrides: list[str], work: pathlib.Path, cache: dict) -
         res = json.loads((out / "bench.json").read_text())
         res["steps"] = {k: v.tolist() for k, v in read_steps(out / "steps.csv").items()}
         res["work"] = work_of(res)
+    res["total_s"] = time.perf_counter() - t0  # with the interpreter's start-up
     cache[key] = res
     return res
 
@@ -934,7 +936,7 @@ def run_knob(
     kind = scene_mod.load(scene).kind
     if kind != kb.kind:
         raise InputError(f"--knob {knob} applies to {kb.kind} scenes; {scene!r} is {kind}")
-    work = pathlib.Path(work or tempfile.mkdtemp(prefix="jamjax-bench-"))
+    work = pathlib.Path(work or tempfile.mkdtemp(prefix="jamjax-bench-")).resolve()  # --work may be relative
     work.mkdir(parents=True, exist_ok=True)
     cache = {} if cache is None else cache
     base = list(BENCH[kind]) + list(kb.bench)
@@ -947,7 +949,6 @@ def run_knob(
     rows = []
     for v in [kb.reference] + values:
         ov = overrides_for(knob, v)
-        t0 = time.perf_counter()
         res = run_one(scene, base + ov, work, cache)
         row = dict(
             value=v,
@@ -980,7 +981,7 @@ def run_knob(
             + (
                 f"error: {row['error']}"
                 if row.get("error")
-                else f"{row['wall_s']:7.2f} s ({time.perf_counter() - t0:5.1f} s with start-up), "
+                else f"{row['wall_s']:7.2f} s ({res.get('total_s', float('nan')):5.1f} s with start-up), "
                 + ", ".join(f"{k[4:]} {row[k]:.2g}" for k in row if k.startswith("err_"))
             )
         )

@@ -54,3 +54,45 @@ def test_a_skin_too_thin_for_fire_names_the_key():
     sc = scene.load("frictionless-aqs-small", ["mechanics.skin=0.2", 'mechanics.neighbor="cell-list"'])
     with pytest.raises(jamjax.InputError, match=r"mechanics\.skin = 0\.2: .* use mechanics\.skin > 0\.2"):
         registry.protocol(sc.kind)(sc)
+
+
+def test_paths_given_with_set_are_relative_to_the_working_directory(tmp_path, monkeypatch):
+    """--set initial.lammps_data=start.data is the working directory's start.data (not protocols/scenes/);
+    a path inside a scene file is relative to that file."""
+    from jamjax import lammps_io, packing
+    from protocols import cost
+    from protocols.cli import main
+
+    work, elsewhere = tmp_path / "work", tmp_path / "scenes"
+    work.mkdir(), elsewhere.mkdir()
+    lammps_io.write_data(work / "start.data", packing.random_packing(64, 0.8, seed=2))
+    lammps_io.write_data(elsewhere / "start.data", packing.random_packing(80, 0.8, seed=2))
+    monkeypatch.chdir(work)
+    sc = scene.load("dem-run-small", ["initial.lammps_data=start.data"])
+    assert sc.config["initial"]["lammps_data"] == str(work / "start.data") and cost.data_file_n(sc) == 64
+    (elsewhere / "s.toml").write_text('[initial]\nlammps_data = "start.data"\n[protocol]\nkind = "dem-run"\n')
+    assert cost.data_file_n(scene.load(str(elsewhere / "s.toml"))) == 80  # the scene file's neighbour
+    set_ = ["--set", "initial.lammps_data=start.data", "--set", "protocol.steps=10", "--set", "outputs.dumps=false"]
+    set_ += ["--set", "protocol.save_every=10", "--set", "protocol.checkpoint_every=10"]
+    assert main(["run", "dem-run-small", *set_, "--out", "out", "--no-progress"]) == 0
+    import h5py
+
+    with h5py.File(work / "out" / "trajectory.h5") as h:
+        assert h["radii"].shape == (64,)
+
+
+def test_bench_takes_a_relative_work_folder(tmp_path, monkeypatch):
+    from protocols import tradeoff
+
+    seen = []
+
+    def fake_run_one(scene_name, overrides, work, cache):
+        seen.append((work, overrides))
+        return dict(error="stop here")
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(tradeoff, "run_one", fake_run_one)
+    with pytest.raises(ValueError, match="failed: stop here"):
+        tradeoff.run_knob("frictionless-aqs-small", "aqs_dg", work="runs/bench", log=lambda *a: None)
+    assert seen and seen[0][0] == tmp_path / "runs" / "bench" and seen[0][0].is_absolute()
+    assert (tmp_path / "runs" / "bench").is_dir()
