@@ -25,39 +25,58 @@ import numpy as np
 from jamjax.errors import InputError
 
 # -- throughputs and counts measured on this machine (docs/cost-model.md) ----------------------------
-# 2 cores of an Intel Xeon (Sapphire Rapids) shared with another job (load average 4-7). Start-up:
-# interpreter, imports (JAX, numba, h5py), numba kernels loaded from the on-disk cache and the JAX
-# traces of the preparation, per protocol. The first run after an install or a change of the
-# kernels compiles them (COMPILE_FIRST_S more; not in the estimate).
-STARTUP_S = {"dem-run": 5.0, "finite-rate": 12.0, "quasi-static": 12.0, "aqs": 6.0}
-COMPILE_FIRST_S = 25.0
+# 2 cores of an Intel Xeon (Sapphire Rapids) shared with another job (load average 5-7), numba
+# kernels loaded from the on-disk cache. The first run after an install or a change of the kernels
+# compiles them: COMPILE_FIRST_S more (measured 20-45 s; not in the estimate).
+COMPILE_FIRST_S = 30.0
+# interpreter and imports (JAX, numba, h5py) before the run starts
+STARTUP_S = {"dem-run": 5.5, "finite-rate": 3.0, "quasi-static": 3.0, "aqs": 4.0}
+# the JAX traces of a frictional FIRE preparation (prepare.minimize): all pairs below N = 256, the
+# jax-md cell list from N = 256; the first run of a process only
+PREPARE_TRACE_S = (6.5, 12.0)
+# the frictional FIRE preparation itself (JAX engine, random positions at phi = 0.81 to f_tol), seconds
+# per particle of the batch (measured at N = 16384, 2 samples); random packings (and their Morton
+# order), seconds per particle of the batch (measured at N = 65536, 2 samples)
+FIRE_PREP_S_PER_PARTICLE = 6.4e-4
+PACKING_S_PER_PARTICLE = 3.0e-5
+# after the last step: final data files, summary (FINISH_S[0]) and with outputs.plot the figures and
+# fits of a frictional run (FINISH_S[1]); a rate list adds one analysis of the series
+FINISH_S = (1.0, 4.0)
+SERIES_ANALYSIS_S = 4.5
 # numba DEM, one thread: ns per particle-step against N (benchmarks/results/dem_scale.json, ordered
-# starts, a quiet core) times DEM_LOAD, the protocols' measured cost over the bench's
+# starts, a quiet core) times DEM_LOAD, the protocols' measured cost over the bench's here
 DEM_NS = ((128, 52.0), (1024, 52.3), (4096, 60.2), (16384, 73.2), (65536, 79.4), (262144, 97.6))
-DEM_LOAD = 1.5
+DEM_LOAD = 2.5
 # each call into the DEM kernels from the host: one finite-rate shear cycle (affine step, setup
-# forces), one check of a quasi-static relaxation (contact tables, kinetic energy, criteria)
-CYCLE_S = 0.012
-CHECK_S = 0.03
+# forces) or one dem-run chunk of outputs.save_every steps (CYCLE_S), one check of a quasi-static
+# relaxation (contact tables, kinetic energy, criteria: CHECK_S)
+CYCLE_S = 0.0095
+CHECK_S = 0.016
 # the rigidity analysis (contacts, rattlers, (3,2) pebble game, percolation) of one saved frame of
-# one sample, seconds per particle (N = 128)
-ANALYSIS_S_PER_PARTICLE = 6.0e-5
+# one sample, seconds per particle (N = 128-256)
+ANALYSIS_S_PER_PARTICLE = 3.0e-5
 # quasi-static: DEM steps of one relaxation (damped DEM, FIRE on the DEM), N = 128, mu = 1, phi = 0.81
 RELAX_STEPS = {"damped": 1.0e5, "fire": 1.0e4}
-# frictionless AQS, numba FIRE, one thread per sample: seconds per pair-iteration of the all-pairs
-# evaluation (below N = 256, N^2 / 2 pairs; measured at N = 128) and per particle-iteration of the
-# cell lists (benchmarks/results/aqs_lammps.json, N = 2000: 4.04e-5 s an iteration, x DEM_LOAD)
-FIRE_S_PER_PAIR_ITER = 2.7e-8
-FIRE_S_PER_PARTICLE_ITER = 3.0e-8
+# frictionless AQS, numba FIRE, one thread per sample. Seconds per iteration: all pairs (below
+# N = 256) FIRE_S_PER_PAIR_ITER x N^2 / 2 (measured at N = 128); cell lists the larger of
+# FIRE_S_MIN_ITER (measured at N = 256) and FIRE_S_PER_PARTICLE_ITER x N (
+# measured at N = 4096; benchmarks/results/aqs_lammps.json: 2.0e-8 on a quiet core at N = 2000)
+FIRE_S_PER_PAIR_ITER = 1.13e-8
+FIRE_S_MIN_ITER = 4.3e-5
+FIRE_S_PER_PARTICLE_ITER = 8.7e-8
 FIRE_ITERATIONS_PER_STEP = 1400.0  # mean of an AQS strain step (N = 128, dg = 2e-3, to f_tol = 1e-12)
-SEARCH_ITERATIONS = 2000.0  # mean of one minimisation of the O'Hern search (same scene)
+SEARCH_ITERATIONS = 1700.0  # mean of one minimisation of the O'Hern search (same scene)
 PHI_J_GUESS = 0.846  # where the search of the 1 : 1.4 mixture ends (phi_j of the small scene)
-# Brownian annealing (JAX, one jitted step of the batch): seconds per step up to N B = 256, then x N B / 256
-BROWNIAN_S_PER_STEP = 4.4e-4
+# Brownian annealing (JAX, one jitted step of the batch), seconds per step: all pairs
+# BROWNIAN_PAIRS_S x (N / 128)^2 x B / 2 (measured at N = 128, B = 2); cell lists BROWNIAN_CELLS_S
+# x max(1, N B / 512) (measured at N = 256, B = 2)
+BROWNIAN_PAIRS_S = 2.8e-4
+BROWNIAN_CELLS_S = 1.4e-4
 # memory: the process with its imports, and bytes per particle of one sample (peak RSS measured)
-BASE_BYTES = 600e6
+BASE_BYTES = {"dem-run": 600e6, "finite-rate": 850e6, "quasi-static": 850e6, "aqs": 770e6}
 DEM_BYTES = 2600.0  # dem-run: the DEM state (240 B), the relaxation's copy, packings, output buffers
 FRICTIONAL_BYTES = 4000.0  # + the state kept for frozen samples, the contact tables and the analysis
+TRACE_BYTES = 300e6  # the jax-md cell list traced for a frictional FIRE preparation from N = 256
 AQS_BYTES = 3000.0  # FIRE's arrays, the half list, the observables and the analysis
 ALL_PAIRS_BYTES = 48.0  # per pair of an all-pairs evaluation (below N = 256): (N, N) temporaries
 
@@ -166,8 +185,18 @@ def _dem_preparation(scene, n: int) -> tuple[str, float]:
     if cfg["initial"]["lammps_data"]:
         return "start from the data file", 0.0
     if pr.get("minimize"):
-        return "FIRE preparation", SEARCH_ITERATIONS * FIRE_S_PER_PARTICLE_ITER * n * _rounds(cfg)
-    return f"{cfg['system']['relax_steps']} relaxation steps", cfg["system"]["relax_steps"] * per
+        fire = FIRE_PREP_S_PER_PARTICLE * n * cfg["system"]["samples"]
+        return "FIRE preparation", PREPARE_TRACE_S[n >= 256] + fire + PACKING_S_PER_PARTICLE * n * cfg["system"][
+            "samples"
+        ]
+    packing = PACKING_S_PER_PARTICLE * n * cfg["system"]["samples"]
+    return f"{cfg['system']['relax_steps']} relaxation steps", cfg["system"]["relax_steps"] * per + packing
+
+
+def _fire_s_per_iteration(n: int, all_pairs: bool) -> float:
+    if all_pairs:
+        return FIRE_S_PER_PAIR_ITER * n * n / 2
+    return max(FIRE_S_MIN_ITER, FIRE_S_PER_PARTICLE_ITER * n)
 
 
 def _estimate_dem(scene, label: str) -> Estimate:
@@ -181,8 +210,10 @@ def _estimate_dem(scene, label: str) -> Estimate:
     ]
     if kind == "dem-run":
         steps = cfg["protocol"]["steps"]
-        parts.append((f"{steps} DEM steps", steps * per_step))
-        return Estimate(label, parts, BASE_BYTES + DEM_BYTES * n * b, basis)
+        calls = math.ceil(steps / cfg["outputs"]["save_every"])
+        parts.append((f"{steps} DEM steps", steps * per_step + calls * CYCLE_S))
+        parts.append(("outputs", FINISH_S[0]))
+        return Estimate(label, parts, BASE_BYTES[kind] + DEM_BYTES * n * b, basis)
     pc, oc = cfg["protocol"], cfg["outputs"]
     cycles = int(math.floor(pc["gamma_max"] / pc["dg"] + 1e-9))  # from strain 0 (a data file may start later)
     if kind == "finite-rate":
@@ -202,7 +233,9 @@ def _estimate_dem(scene, label: str) -> Estimate:
         )
     frames = cycles // oc["save_every"] + 2
     parts.append((f"{frames} analyses", frames * b * n * ANALYSIS_S_PER_PARTICLE))
-    return Estimate(label, parts, BASE_BYTES + FRICTIONAL_BYTES * n * b, basis)
+    parts.append(("outputs" + (" and figures" if oc["plot"] else ""), FINISH_S[bool(oc["plot"])]))
+    trace = TRACE_BYTES if cfg["prepare"]["minimize"] and not cfg["initial"]["lammps_data"] and n >= 256 else 0.0
+    return Estimate(label, parts, BASE_BYTES[kind] + trace + FRICTIONAL_BYTES * n * b, basis)
 
 
 def _search_minimisations(pr) -> float:
@@ -215,23 +248,27 @@ def _estimate_aqs(scene, label: str) -> Estimate:
     sy, pr, me, pc = cfg["system"], cfg["prepare"], cfg["mechanics"], cfg["protocol"]
     n, b = _n(scene), sy["samples"]
     all_pairs = me["neighbor"] == "all-pairs" or (me["neighbor"] == "auto" and n < 256)
-    fire = FIRE_S_PER_PAIR_ITER * n * n / 2 if all_pairs else FIRE_S_PER_PARTICLE_ITER * n  # one iteration
+    fire = _fire_s_per_iteration(n, all_pairs)
     parts = [("start-up", STARTUP_S["aqs"])]
     if not cfg["initial"]["lammps_data"]:
         if pr["anneal"] and pr["anneal_steps"]:
-            per = BROWNIAN_S_PER_STEP * max(1.0, n * b / 256)
+            if all_pairs:
+                per = BROWNIAN_PAIRS_S * (n / 128) ** 2 * b / 2
+            else:
+                per = BROWNIAN_CELLS_S * max(1.0, n * b / 512)
             parts.append((f"{pr['anneal_steps']} annealing steps", pr["anneal_steps"] * per))
         m = _search_minimisations(pr)
         parts.append((f"~{m:.0f} search minimisations", m * SEARCH_ITERATIONS * fire * _rounds(cfg)))
     steps = int(math.floor(pc["gamma_max"] / pc["dg"] + 1e-9))
     parts.append((f"{steps} strain steps", steps * FIRE_ITERATIONS_PER_STEP * fire * _rounds(cfg)))
+    parts.append(("outputs and figures" if cfg["outputs"]["plot"] else "outputs", FINISH_S[0]))
     basis = [
         f"N = {n} x {b} samples on {_threads(cfg)} threads; ~{FIRE_ITERATIONS_PER_STEP:.3g} FIRE iterations per strain "
         f"step and ~{SEARCH_ITERATIONS:.3g} per search minimisation (typical values, not known in advance)",
     ]
     if pc["stop_after_jammed"] > 0:
         basis.append(f"runs to gamma_max = {pc['gamma_max']:g}; the stop rule (stop_after_jammed) may end it earlier")
-    peak = BASE_BYTES + AQS_BYTES * n * b + (ALL_PAIRS_BYTES * n * n * b if all_pairs else 0.0)
+    peak = BASE_BYTES["aqs"] + AQS_BYTES * n * b + (ALL_PAIRS_BYTES * n * n * b if all_pairs else 0.0)
     return Estimate(label, parts, peak, basis)
 
 
@@ -253,7 +290,15 @@ def estimates(scene) -> list[Estimate]:
     split = module.rate_scenes(scene) if hasattr(module, "rate_scenes") else None
     if not split:
         return [estimate(scene)]
-    return [estimate(sc, f"rate {rate:g} ({sc.config['system']['samples']} samples)") for rate, sc in split]
+    out = [estimate(sc, f"rate {rate:g} ({sc.config['system']['samples']} samples)") for rate, sc in split]
+    for e in out[1:]:  # one process runs the rates one after the other: one start-up, one trace
+        e.parts = [
+            p if p[0] != "FIRE preparation" else (p[0], p[1] - PREPARE_TRACE_S[_n(scene) >= 256]) for p in e.parts
+        ]
+        e.parts = [p for p in e.parts if p[0] != "start-up"]
+    if scene.config["outputs"]["plot"]:
+        out[-1].parts.append(("analysis of the series", SERIES_ANALYSIS_S))
+    return out
 
 
 def check_memory(scene, force: bool = False) -> Estimate | None:

@@ -62,9 +62,10 @@ def test_the_model_counts_the_work_of_each_protocol():
     assert any("not known in advance" in b for b in qs.basis)
     big = cost.estimate(scene_mod.load("dem-run-small", ["system.n=25600"]))
     small = cost.estimate(scene_mod.load("dem-run-small"))
-    assert big.peak_bytes - cost.BASE_BYTES == pytest.approx(100 * (small.peak_bytes - cost.BASE_BYTES))
+    base = cost.BASE_BYTES["dem-run"]
+    assert big.peak_bytes - base == pytest.approx(100 * (small.peak_bytes - base))
     aqs = cost.estimate(scene_mod.load("frictionless-aqs-small"))
-    assert [w.split()[-1] for w, _ in aqs.parts] == ["start-up", "steps", "minimisations", "steps"]
+    assert [w.split()[-1] for w, _ in aqs.parts] == ["start-up", "steps", "minimisations", "steps", "figures"]
 
 
 def test_threads_are_the_samples_up_to_the_cores(monkeypatch):
@@ -78,7 +79,10 @@ def test_threads_are_the_samples_up_to_the_cores(monkeypatch):
 def test_memory_refusal_names_the_estimate_and_what_is_available(monkeypatch, tmp_path):
     monkeypatch.setattr(cost, "available_bytes", lambda: (int(1e9), "MemAvailable in /proc/meminfo"))
     sc = scene_mod.load("dem-run-small", ["system.n=1000000"])
-    with pytest.raises(InputError, match=r"system\.n = 1000000 x system\.samples = 3: estimated peak memory 8\.4 GB, 1 GB available .*--force"):
+    with pytest.raises(
+        InputError,
+        match=r"system\.n = 1000000 x system\.samples = 3: estimated peak memory 8\.4 GB, 1 GB available .*--force",
+    ):
         cost.check_memory(sc)
     assert cost.check_memory(sc, force=True).peak_bytes > 1e9
     from protocols.dem_run import DEMRun
