@@ -57,7 +57,9 @@ def test_the_model_counts_the_work_of_each_protocol():
     ]
     steps = [d - 10000 * cost.CYCLE_S for d in dyn]
     assert steps[1] / steps[0] == pytest.approx(268 / 27) and dyn[1] > dyn[0]
-    qs = cost.estimate(scene_mod.load("frictional-quasistatic-small", ["protocol.relax=damped"]))
+    qs = cost.estimate(
+        scene_mod.load("frictional-quasistatic-small", ["protocol.relax=damped", "protocol.max_relax_steps=20000"])
+    )
     assert any("~2e+04 DEM steps" in what for what, _ in qs.parts)  # min(typical 1e5, the cap 2e4)
     assert any("not known in advance" in b for b in qs.basis)
     big = cost.estimate(scene_mod.load("dem-run-small", ["system.n=25600"]))
