@@ -60,7 +60,8 @@ def measure(run: pathlib.Path) -> dict:
         f"{t:g}": dict(
             contacts_left_out=r["left_out"],
             frames_changed=r["frames_changed"],
-            max_abs_dz_mu=float(np.max(np.abs(r["dz_mu"]))) if r["dz_mu"] else 0.0,
+            max_abs_dz_mu=float(np.nanmax(np.abs(r["dz_mu"]))) if np.isfinite(r["dz_mu"]).any() else 0.0,
+            frames_with_other_z_mu=int(np.sum(np.abs(np.nan_to_num(r["dz_mu"])) > 0)),
             max_extra_rattlers=int(np.max(r["drattlers"])) if r["drattlers"] else 0,
         )
         for t, r in rows.items()
