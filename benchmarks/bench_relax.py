@@ -48,7 +48,7 @@ max_relax_steps = {cap}
 check_every = 500
 [outputs]
 save_every = 1
-checkpoint_every = 10
+checkpoint_every = 1
 plot = false
 """
 
@@ -81,7 +81,7 @@ def run_mode(mode: str, args, out: pathlib.Path) -> dict:
     )  # fmt: skip
     proto = fs.FrictionalShear(scene.loads(text), log=lambda *a: None)
     t0 = time.perf_counter()
-    summary = runner.run(proto, out, overwrite=True, progress=False)
+    summary = runner.run(proto, out, resume=args.resume, overwrite=not args.resume, progress=False)
     wall = time.perf_counter() - t0
     d = read_steps(out / "steps.csv")
     relaxed = d["step"] > 0
@@ -131,6 +131,7 @@ def main():
     ap.add_argument("--force-tol", type=float, default=1e-11)
     ap.add_argument("--cap", type=int, default=5_000_000)
     ap.add_argument("--modes", default="damped,fire")
+    ap.add_argument("--resume", action="store_true", help="continue the runs in --work (e.g. with other --threads)")
     ap.add_argument("--work", default="runs/bench_relax")
     ap.add_argument("--out", default=str(RESULTS / "relax_compare.json"))
     args = ap.parse_args()

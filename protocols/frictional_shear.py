@@ -96,7 +96,8 @@ def _freeze(mask, old, new):
 class FrictionalShear(Protocol):
     """``finite-rate`` and ``quasi-static`` shear of frictional disks (see the module docstring)."""
 
-    extendable = Protocol.extendable | {"protocol.gamma_max"}
+    # the numba engine gives every sample its own thread: the thread count changes no result bit
+    extendable = Protocol.extendable | {"protocol.gamma_max", "mechanics.threads"}
 
     def __init__(self, scene, log=print):
         super().__init__(scene, log)

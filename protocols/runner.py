@@ -149,12 +149,19 @@ class _Interrupt:
         return False
 
 
-def _config_diff(old: dict, new: dict, allowed: frozenset[str]) -> list[str]:
+def _config_diff(old: dict, new: dict, allowed: frozenset[str], defaults: dict | None = None) -> list[str]:
+    """The keys whose values differ (as ``"key (old in the checkpoint, new now)"``), except the
+    ``allowed`` ones and a key the checkpoint predates (added to the schema later) that holds its
+    default now: a new key's default keeps the behaviour the checkpoint was written with."""
     keys = sorted({f"{s}.{k}" for cfg in (old, new) for s, body in cfg.items() for k in body})
+    defaults = defaults or {}
     out = []
     for key in keys:
         s, k = key.split(".", 1)
         a, b = old.get(s, {}).get(k, "<unset>"), new.get(s, {}).get(k, "<unset>")
+        field = defaults.get(s, {}).get(k)
+        if a == "<unset>" and field is not None and b == field.default:
+            continue
         if a != b and key not in allowed:
             out.append(f"{key} ({a!r} in the checkpoint, {b!r} now)")
     return out
@@ -222,7 +229,14 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
         meta, arrays = read_checkpoint(ck_path)
         if meta.get("kind") != protocol.kind:
             raise InputError(f"{ck_path}: written by protocol {meta.get('kind')!r}, the scene is {protocol.kind!r}")
-        diff = _config_diff(meta["config"], cfg, protocol.extendable)
+        from protocols import registry, schema
+
+        defaults = (
+            schema.merge_schema(schema.COMMON, registry.schema(protocol.kind))
+            if protocol.kind in registry.KINDS
+            else {}
+        )
+        diff = _config_diff(meta["config"], cfg, protocol.extendable, defaults)
         if diff:
             raise InputError(
                 f"{ck_path}: written by a different scene: "
