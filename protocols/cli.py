@@ -223,8 +223,12 @@ def _demo(args) -> int:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "analyze":  # NumPy/SciPy only: no jamjax (JAX) import
-        from protocols import analyze
+        from protocols import analyze, run_folders
 
+        problem = run_folders.analyze_problem(args)  # before anything is read or written
+        if problem:
+            print(f"jamjax analyze: error: {problem}", file=sys.stderr)
+            return 2
         return analyze.main(args)
     from jamjax.errors import JamjaxError
 

@@ -15,7 +15,9 @@ def add_parser(subparsers):
         description="Play the (k,l) pebble game on a contact network and print one JSON object.",
     )
     p.add_argument(
-        "file", metavar="FILE", help="trajectory.h5, LAMMPS dump, edge list or RigidLibrary Contact<snap>.dat"
+        "file",
+        metavar="FILE",
+        help="trajectory.h5 (or its run folder), LAMMPS dump, edge list or RigidLibrary Contact<snap>.dat",
     )
     p.add_argument(
         "--k",
@@ -207,14 +209,25 @@ def run(args):
         print(f"jamjax rigidity: error: {msg}", file=sys.stderr)
         return 2
 
+    from protocols import run_folders
+
     path = args.file
     if not Path(path).exists():
         return fail(f"{path}: no such file")
+    if Path(path).is_dir() and (Path(path) / "trajectory.h5").exists():  # a run folder: its trajectory
+        problem = run_folders.run_problem(path, "read")
+        if problem:
+            return fail(problem)
+        path = args.file = str(Path(path) / "trajectory.h5")
     if Path(path).is_dir():
         return fail(f"{path} is a directory; give a file (a run's trajectory.h5, a LAMMPS dump, an edge list)")
     if Path(path).stat().st_size == 0:
         return fail(f"{path} is empty: there is no network to analyse")
     fmt = args.format if args.format != "auto" else _detect(path)
+    if fmt == "jamjax":
+        problem = run_folders.trajectory_problem(path, args.sample, args.frame)
+        if problem:
+            return fail(problem)
     source = _settings(args, fmt)
     if not (args.contact_tol > 0 and np.isfinite(args.contact_tol)):
         return fail(f"--contact-tol {args.contact_tol!r}: give a positive overlap (default 1e-11)")

@@ -33,7 +33,7 @@ import numpy as np
 from jamjax import dem
 from jamjax.dem import contacts as dc
 from jamjax.errors import InputError
-from protocols import dem_run, relaxation, runner
+from protocols import dem_run, frictional_checks, relaxation, runner
 from protocols.frictional_schema import BASE_COLUMNS, COMMON_SCHEMA, SCHEMAS, schema_for  # noqa: F401  (re-exported)
 from protocols.rigidity_steps import contact_rigidity
 from protocols.runner import Protocol
@@ -43,7 +43,8 @@ CRITERIA = relaxation.CRITERIA  # steps.csv relax_criterion: the criterion that 
 
 def rate_scenes(scene):
     """For a finite-rate scene with a list of rates: ``[(rate, scene with that one rate)]``; else None.
-    ``protocol.rate_samples`` (if given) sets each rate's ``system.samples``."""
+    ``protocol.rate_samples`` (if given) sets each rate's ``system.samples``. The scene's rules across
+    keys, and a rate list as a whole, are checked first (:mod:`protocols.frictional_checks`)."""
     pc = scene.config["protocol"]
     rates = pc.get("shear_rate")
     if scene.kind != "finite-rate" or not isinstance(rates, list):
@@ -52,6 +53,7 @@ def rate_scenes(scene):
                 f"{scene.name('protocol', 'rate_samples')} = {pc['rate_samples']!r} needs a list of rates in "
                 f"{scene.name('protocol', 'shear_rate')}; set system.samples for a single rate"
             )
+        frictional_checks.check_scene(scene)
         return None
     counts = pc.get("rate_samples") or []
     if counts and len(counts) != len(rates):
@@ -59,6 +61,7 @@ def rate_scenes(scene):
             f"{scene.name('protocol', 'rate_samples')} has {len(counts)} entries for {len(rates)} shear rates; give one "
             "sample count per rate (or [] for system.samples at every rate)"
         )
+    frictional_checks.check_rates(scene, [float(r) for r in rates])
     out = []
     for k, r in enumerate(rates):
         cfg = copy.deepcopy(scene.config)

@@ -190,6 +190,13 @@ def run(
     before its first step (bad input, too little memory, a damaged resume) leaves nothing behind."""
     out_dir = pathlib.Path(out_dir)
     est = check_memory(protocol, force)
+    from protocols.series import is_series
+
+    if out_dir.is_dir() and is_series(out_dir):
+        raise InputError(
+            f"{out_dir} holds a rate series (series.json, index.json or rate_*/); a single run is never written "
+            "into a series folder: choose another --out"
+        )
     with created_folder(out_dir), run_lock(out_dir), _Interrupt() as interrupt:
         return _run_locked(protocol, out_dir, resume, overwrite, progress, interrupt, est)
 
@@ -332,45 +339,11 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
     return summary
 
 
-def run_series(
-    scenes, out_dir, protocol_cls, *, resume=False, overwrite=False, progress=True, log=print, force=False
-) -> dict:
-    """One complete run per ``(rate, scene)`` into ``out_dir/rate_<rate>/``, and ``out_dir/index.json``
-    listing them (the input of ``jamjax analyze out_dir``). Returns the combined summary. Every rate's
-    memory is checked before the first starts; a series refused at its first rate leaves no folder."""
-    out_dir = pathlib.Path(out_dir)
-    protocols = [(rate, protocol_cls(sc, log)) for rate, sc in scenes]
-    for _, p in protocols:
-        check_memory(p, force)
-    runs, failed, summaries = [], [], []
-    with created_folder(out_dir):
-        for rate, p in protocols:
-            sub = f"rate_{rate:g}"
-            log(f"shear rate {rate:g} -> {out_dir / sub}")
-            # a series killed part-way: the rates it had not started yet start now
-            again = resume and (out_dir / sub / "checkpoint.npz").exists()
-            s = run(p, out_dir / sub, resume=again, overwrite=overwrite, progress=progress, force=force)
-            summaries.append(s)
-            runs.append(dict(shear_rate=rate, effective_rate=s.get("shear_rate", rate), dir=sub))
-            failed += [f"{sub}: sample {b}" for b in s["failed_samples"]]
-    index = dict(protocol=scenes[0][1].kind, runs=runs)
-    write_summary(out_dir / "index.json", index)
-    summary = dict(
-        protocol=index["protocol"],
-        runs=runs,
-        failed_samples=failed,
-        problems=[f"{r['dir']}: {p}" for r, s in zip(runs, summaries) for p in s["problems"]],
-    )
-    if scenes[0][1].config["outputs"].get("plot", False):
-        from protocols import analyze
+def run_series(scenes, out_dir, protocol_cls, **kw) -> dict:
+    """A rate series run as one run (:func:`protocols.series.run_series`)."""
+    from protocols import series
 
-        try:
-            res = analyze.analyze(out_dir, n_boot=50)
-            summary["figures"] = res.get("figures", [])
-        except Exception as e:  # the runs are written; a failed fit must not fail them
-            summary["analysis_error"] = f"{type(e).__name__}: {e}"
-    write_summary(out_dir / "summary.json", summary)
-    return summary
+    return series.run_series(scenes, out_dir, protocol_cls, **kw)
 
 
 __all__ = [

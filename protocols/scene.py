@@ -140,4 +140,28 @@ def loads(text: str, path: pathlib.Path | None = None, overrides=()) -> Scene:
     if kind not in registry.KINDS:
         raise InputError(f"{where}: protocol.kind = {kind!r} is unknown; choose one of {kinds}")
     schema = merge_schema(COMMON, registry.schema(kind))
+    _other_protocols_keys(raw, schema, kind)
     return Scene(validate(raw, schema), text, path, tuple(overrides))
+
+
+def _other_protocols_keys(raw: dict, schema, kind: str) -> None:
+    """Refuse a key (or section) this protocol does not know but another one does, naming both."""
+    from protocols.schema import translate
+
+    raw = translate(raw)[0]
+    for sec, body in raw.items():
+        keys = (
+            [None] if sec not in schema else [k for k in body if k not in schema[sec]] if isinstance(body, dict) else []
+        )
+        for key in keys:
+            owners = []
+            for other in registry.KINDS:
+                theirs = merge_schema(COMMON, registry.schema(other)) if other != kind else {}
+                if sec in theirs and (key is None or key in theirs[sec]):
+                    owners.append(other)
+            if owners:
+                what = f"section [{sec}]" if key is None else f"{sec}.{key}"
+                raise InputError(
+                    f"{what} belongs to the {' and '.join(owners)} protocol{'s' * (len(owners) > 1)}, not to {kind} "
+                    f"(protocol.kind): remove it, or set protocol.kind = {owners[0]!r}"
+                )
