@@ -13,9 +13,11 @@ import pathlib
 import sys
 
 DEMO_SCENE = "frictionless-aqs-small"
-# the demo stops both runs at strain 0.2 (past the jamming of every sample seen) to stay within
-# minutes; the frictional part is frictional-rate-small at half the size, saved every 10 cycles
-DEMO_AQS = ["protocol.gamma_max=0.2"]
+# the demo shears both runs to strain 0.2 to stay within minutes. AQS without the scene's stop rule:
+# at N = 128 the samples first jam at strain 0.07-0.15 and unjam again (a small system jams
+# intermittently), so "every sample jammed for 0.04 at once" is not met by 0.2 and each sample
+# would warn. The frictional part is frictional-rate-small at half the size, saved every 10 cycles
+DEMO_AQS = ["protocol.gamma_max=0.2", "protocol.stop_after_jammed=0"]
 DEMO_FRICTIONAL = (
     "frictional-rate-small",
     [
