@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(VENV)/bin/jamjax demo --out out/demo
 
 test: $(STAMP) lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -rs
 
 # under a minute: schemas, runner, CLI messages, force law, rigidity on small networks
 test-fast: $(STAMP)

@@ -285,6 +285,8 @@ def _prepared(cfg, scene_dir: pathlib.Path, minimizer: Minimizer, radii, log):
         start="random" + (" + anneal" if pr["anneal"] else ""),
     )
     log(f"phi_j per sample: {np.array2string(jr.phi_j, precision=5)}; decompressing to phi = {phi}")
+    for b in np.flatnonzero(jr.phi_j <= phi):
+        log(f"note: sample {b} starts jammed (phi_j = {jr.phi_j[b]:.5f} <= phi = {phi}; summary.json starts_jammed)")
     return jnp.asarray(jr.s), box_side(radii, phi), 0.0, info
 
 

@@ -238,7 +238,7 @@ def main(argv=None) -> int:
         return _commands(args)
     except KeyboardInterrupt:
         print(
-            "jamjax: interrupted; a run that had started wrote a checkpoint: continue it with the same "
+            "\njamjax: interrupted; a run that had started wrote a checkpoint: continue it with the same "
             "command and --resume",
             file=sys.stderr,
         )

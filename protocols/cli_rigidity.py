@@ -1,4 +1,5 @@
-"""``jamjax rigidity FILE``: pebble-game summary of one snapshot as JSON."""
+"""``jamjax rigidity FILE``: pebble-game summary of one snapshot: readable lines on a terminal (or with
+``--text``), one JSON object with ``--json`` or when the output is piped (scripts read it)."""
 
 import json
 import sys
@@ -30,7 +31,9 @@ def add_parser(subparsers):
     )
     p.add_argument("--n", type=int, default=None, help="number of nodes (edge lists, pair dumps)")
     p.add_argument("--format", choices=FORMATS, default="auto")
-    p.add_argument("--json", action="store_true", help="print JSON (the only output format)")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("--json", action="store_true", help="print one JSON object (the default when piped)")
+    out.add_argument("--text", action="store_true", help="print a readable summary (the default on a terminal)")
     p.add_argument("--sample", type=int, default=0, help="sample of a jamjax trajectory")
     p.add_argument("--frame", type=int, default=-1, help="frame of a jamjax or LAMMPS file")
     p.add_argument("--contacts", default=None, help="LAMMPS pair/local dump of the contacts")
@@ -294,5 +297,33 @@ def run(args):
                 step=int(h["saved_steps"][f]),
                 strain=float(h["strain"][args.sample, f]),
             )
-    print(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}))
+    out = {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in out.items()}
+    print(json.dumps(out) if args.json or not (args.text or sys.stdout.isatty()) else readable(out))
     return 0
+
+
+def readable(out: dict) -> str:
+    """A few lines a person reads: what was analysed, the counts, the clusters, the settings."""
+    g = out.get
+    where = str(g("file"))
+    if g("sample") is not None:
+        where += f", sample {g('sample')}, frame {g('frame')} (step {g('step')}, strain {g('strain'):.6g})"
+    k, l = g("k", out["settings"]["k"]), g("l", out["settings"]["l"])
+    z = g("z")
+    lines = [
+        where,
+        f"  ({k},{l}) {'rigidity matrix' if g('method') == 'matrix' else 'pebble game'} on {g('n_nodes')} nodes, {g('n_edges')} contacts"
+        + (f" (Z = {z:.4g})" if isinstance(z, (int, float)) else ""),
+        f"  {g('n_independent')} independent, {g('n_redundant')} redundant, {g('n_free')} floppy modes",
+    ]
+    if g("n_rattlers") is not None:
+        zs = ", ".join(f"{a} = {g(a):.4g}" for a in ("z_nr", "z_mu") if isinstance(g(a), (int, float)))
+        lines.append(f"  {g('n_rattlers')} rattlers" + (f"; {zs}" if zs else ""))
+    if g("n_clusters") is not None:
+        big = g("largest_cluster")
+        frac = f" ({big / g('n_nodes'):.3g} of the nodes)" if big is not None and g("n_nodes") else ""
+        lines.append(f"  {g('n_clusters')} rigid clusters; the largest {big} nodes{frac}")
+    st = out["settings"]
+    lines.append("  settings (" + st["source"] + "): " + ", ".join(f"{a} = {st[a]}" for a in st if a != "source"))
+    lines.append("  (--json for every number)")
+    return "\n".join(lines)

@@ -310,6 +310,8 @@ def _run_locked(protocol: Protocol, out_dir, resume, overwrite, progress, interr
             if bar is not None:
                 bar.update(protocol.step - before)
             if interrupt.requested and not done:
+                if bar is not None:
+                    bar.close()  # the message on its own line, not glued to the bar
                 log(
                     f"interrupted at step {protocol.step}: checkpoint written; continue with the same command "
                     f"and --resume"
