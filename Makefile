@@ -3,7 +3,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast lint format setup bench clean
+.PHONY: demo test test-fast lint format setup bench clean notebooks
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "need $(PYTHON) (set PYTHON=python3.x, 3.11 or newer)"; exit 1; }
@@ -24,6 +24,14 @@ test: $(STAMP) lint
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow" tests/test_imports.py tests/test_runner.py tests/test_scene.py tests/test_cli.py \
 		tests/test_rigidity_network.py tests/test_lammps_io.py
+
+# every notebook executed headless into out/notebooks/ (two read the outputs of `make demo`: run first if missing)
+notebooks: $(STAMP)
+	$(PY) -m pip install -q -e ".[notebooks]"
+	test -f out/demo/aqs/summary.json -a -f out/demo/frictional/index.json || $(VENV)/bin/jamjax demo --out out/demo
+	cd notebooks && for nb in *.ipynb; do \
+		../$(PY) -m jupyter nbconvert --to notebook --execute --ExecutePreprocessor.timeout=3600 \
+			--output-dir ../out/notebooks "$$nb" || exit 1; done
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
