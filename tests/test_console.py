@@ -92,3 +92,15 @@ def test_make_test_shows_the_skip_reasons():
     make = (ROOT / "Makefile").read_text()
     test = make[make.index("\ntest:") :].split("\n\n")[0]
     assert "pytest -q -rs" in test
+
+
+def test_make_notebooks_installs_the_pinned_extra_and_executes_every_notebook():
+    import tomllib
+
+    extra = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]["notebooks"]
+    assert sorted(e.split("==")[0] for e in extra) == ["ipykernel", "nbconvert"] and all("==" in e for e in extra)
+    make = (ROOT / "Makefile").read_text()
+    target = make[make.index("\nnotebooks:") :].split("\n\n")[0]
+    assert '".[notebooks]"' in target and "nbconvert --to notebook --execute" in target and "*.ipynb" in target
+    readme = (ROOT / "README.md").read_text()
+    assert "source .venv/bin/activate" in readme and "make notebooks" in readme and "rigidity.PebbleGame" in readme
