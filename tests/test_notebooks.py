@@ -136,7 +136,7 @@ def test_quasistatic_jump_notebook_finds_the_jump_and_the_forces(tmp_path):
     ns = _exec_notebook("quasistatic_jump.ipynb", tmp_path, QS_TINY)
     steps = ns["steps"]
     assert len(steps["step"]) == 2 * 7  # 2 samples x (step 0 .. 6)
-    assert set(ns["crit"].tolist()) <= {1, 2, 3}  # every relaxation ended by a criterion
+    assert set(ns["crit"].tolist()) <= {1, 2, 3, 5}  # every relaxation ended by a criterion (5: "free")
     jumps = ns["jumps"]
     assert [j.sample for j in jumps] == [0, 1]
     assert ns["disc"] and all(2.5 < j.x_after < 3.6 for j in ns["disc"])  # a rise > 0.5 at Z_mu ~ 3
