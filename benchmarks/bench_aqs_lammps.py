@@ -23,7 +23,7 @@ FIRE iterations per step against dt_max alone, ``benchmarks/results/aqs_dt_scan.
 
 The batch row (goal 4): B samples on all cores against B serial LAMMPS runs packed onto the same
 cores. ``numba-dt0.6-paths`` is what the AQS scenes do (each sample's strain path on its own host
-loop, 20 steps ahead, ``jamjax.aqs_paths``); the plain engines synchronise the batch at every step.
+loop, 20 steps ahead, ``jamjax.minimize.paths``); the plain engines synchronise the batch at every step.
 """
 
 from __future__ import annotations
@@ -288,7 +288,7 @@ def force_profile(pk, minimizer, repeats=500):
     jax.block_until_ready(loop(x))
     wall = time.perf_counter() - t
     n_pairs = int(soft_disks.count_contacts(soft_disks.contacts(x, r, box, idx, 0.0), idx))
-    from jamjax import fire_kernel
+    from jamjax.minimize import fire_kernel
 
     xb, ib, bb, rn = np.asarray(x)[None], np.asarray(idx)[None], np.asarray(box)[None], np.asarray(r)
     fire_kernel.forces(xb, ib, bb, rn)
@@ -407,7 +407,7 @@ def _lammps_worker(data_file, pk_n, side, tilt, f_tol, steps, dg, workdir, tmax=
 def _jamjax_paths(radii, side, x, g, a, engine):
     """The AQS scenes' way: each sample's strain path on its own host loop, ``a.segment`` steps at a time
     (the scenes run ahead to the next checkpoint, ``outputs.checkpoint_every`` = 20 by default)."""
-    from jamjax.aqs_paths import shear_paths
+    from jamjax.minimize import shear_paths
 
     B = x.shape[0]
     sides = np.full(B, side)
@@ -450,16 +450,16 @@ def _jamjax_batch(radii, side, x, g, a, engine):
     sides = np.full(B, side)
     mz, nm, bt = make_minimizer(radii, a.ftol, **ENGINES[engine.removesuffix("-batch-call")])
     # "-batch-call": the whole batch in each kernel call, rebuilt together (before per-sample threads)
-    mz.per_sample_threads = not engine.endswith("-batch-call")
-    mz.minimize(x, sides, np.full(B, g))  # compile; the state is relaxed
+    minimize = mz.backend.minimize_together if engine.endswith("-batch-call") else mz.minimize
+    minimize(x, sides, np.full(B, g))  # compile; the state is relaxed
     # and the single-sample rebuilds of a strain step (compiled here, not in the timed steps)
-    mz.minimize(to_cartesian(to_fractional(x, side, g), side, g + a.dg), sides, np.full(B, g + a.dg))
+    minimize(to_cartesian(to_fractional(x, side, g), side, g + a.dg), sides, np.full(B, g + a.dg))
     rows = []
     for k in range(a.steps):
         t, c = time.perf_counter(), time.process_time()
         s = to_fractional(x, side, g)
         g = g + a.dg
-        res = mz.minimize(to_cartesian(s, side, g), sides, np.full(B, g))
+        res = minimize(to_cartesian(s, side, g), sides, np.full(B, g))
         x = res.x
         wall, cpu = time.perf_counter() - t, time.process_time() - c
         obs = batched_observables(x, mz.radii, box_matrix(jnp.asarray(sides), jnp.full(B, g)), res.idx, 1e-11)

@@ -22,11 +22,10 @@ import numpy as np
 
 import rigidity
 from jamjax import lammps_io
-from jamjax.aqs_paths import shear_paths
 from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian, to_fractional
 from jamjax.engines import neighbor_builder, resolve_engine
 from jamjax.errors import FLOAT32_EPS, InputError, check_threads
-from jamjax.minimize import Minimizer, MinimizeResult
+from jamjax.minimize import Minimizer, MinimizeResult, shear_paths
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
 from jamjax.packing import Packing, bidisperse_radii, box_side, random_packing
@@ -79,12 +78,12 @@ SCHEMA = {
         "e_tol": Field(float, 1e-16, lo=0.0, lo_open=True, doc="jammed if E/N > e_tol"),
         "neighbor": Field(str, "auto", choices=("auto", "all-pairs", "cell-list"), doc="pair search"),
         "skin": Field(float, 0.4, **_pos, doc="neighbour-list skin (cell-list mode)"),
-        "minimizer": Field(str, "fire", choices=("fire", "lbfgs"), doc="FIRE or optax L-BFGS (jamjax.lbfgs)"),
+        "minimizer": Field(str, "fire", choices=("fire", "lbfgs"), doc="FIRE or optax L-BFGS (jamjax.minimize.lbfgs)"),
         "engine": Field(
             str,
             "auto",
             choices=("auto", "jax", "numba"),
-            doc="FIRE engine: jax (jamjax.fire, jitted) or numba (jamjax.fire_kernel, CPU, same iterations at a "
+            doc="FIRE engine: jax (jamjax.minimize.fire, jitted) or numba (jamjax.minimize.fire_kernel, CPU, same iterations at a "
             "lower cost per iteration, docs/benchmarks-aqs.md); auto = numba on a CPU (jamjax.engines)",
         ),
         "threads": Field(
@@ -397,7 +396,7 @@ class AQS(Protocol):
 
     def _segment(self, dg):
         """The steps from this one to the next checkpoint (or the end), each sample on its own
-        host loop (:func:`jamjax.aqs_paths.shear_paths`); the same bits as step by step."""
+        host loop (:func:`jamjax.minimize.paths.shear_paths`); the same bits as step by step."""
         every = self.cfg["outputs"]["checkpoint_every"]
         steps = min(every - (self.step - 1) % every, self.n_steps - self.step + 1)
         threads = self.cfg["mechanics"]["threads"] or None

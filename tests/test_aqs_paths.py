@@ -1,4 +1,4 @@
-"""Each sample's AQS path on its own host loop (jamjax.aqs_paths) and the numba half lists under it."""
+"""Each sample's AQS path on its own host loop (jamjax.minimize.paths) and the numba half lists under it."""
 
 import os
 import signal
@@ -8,9 +8,8 @@ import numpy as np
 import pytest
 
 import jamjax
-from jamjax.aqs_paths import shear_paths
 from jamjax.cell import Cell, shear_cell, to_cartesian, to_fractional
-from jamjax.minimize import Minimizer
+from jamjax.minimize import Minimizer, shear_paths
 from jamjax.neighbors import NeighborManager
 from protocols import aqs
 from protocols.outputs import StepsTable

@@ -1,6 +1,6 @@
 """The numba engines' constants equal their one definition: the DEM parameter order
 (``DEMParams`` / ``params.NUMBERS``), the status bits (``Status``), FIRE's defaults
-(``jamjax.fire.DEFAULTS``) and the FIRE kernels' parameter vector. Each test fails if one side is
+(``jamjax.minimize.fire.DEFAULTS``) and the FIRE kernels' parameter vector. Each test fails if one side is
 edited alone, and the compiled values (numba's on-disk cache) are checked as well as the source."""
 
 import dataclasses
@@ -9,9 +9,10 @@ import inspect
 import numpy as np
 import pytest
 
-from jamjax import fire, fire_kernel, minimize
+from jamjax import minimize
 from jamjax.dem import DEMParams, Status, kernel
 from jamjax.dem.params import NUMBERS
+from jamjax.minimize import fire, fire_kernel
 
 # distinct values, so that a wrong index reads a wrong number
 DISTINCT = DEMParams(kn=2.5, kt=1.75, gn=3.25, gt=1.125, mu=0.625, eta=2.875, dt=0.0075, skin=0.3125)
@@ -58,7 +59,7 @@ def test_fire_defaults_are_written_once():
 
 @pytest.mark.parametrize("variant", ["fire", "fire2"])
 def test_the_fire_kernel_vector_holds_the_defaults_at_their_indices(variant):
-    from jamjax import _fire_numba as fn
+    from jamjax.minimize import _fire_numba as fn
 
     d = fire.DEFAULTS
     k = fire_kernel.FireKernel(skin=0.4, variant=variant)

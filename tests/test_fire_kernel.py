@@ -1,13 +1,13 @@
-"""The numba FIRE engine (jamjax.fire_kernel) against the JAX FIRE of jamjax.fire."""
+"""The numba FIRE engine (jamjax.minimize.fire_kernel) against the JAX FIRE of jamjax.minimize.fire."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import jamjax
-from jamjax import fire_kernel, soft_disks
+from jamjax import soft_disks
 from jamjax.cell import box_matrix
-from jamjax.minimize import Minimizer
+from jamjax.minimize import Minimizer, fire_kernel
 from jamjax.neighbors import NeighborManager
 
 
@@ -82,7 +82,7 @@ def test_a_stale_trial_step_is_not_taken():
     mz = Minimizer(radii, 1e-12, 1000, nm)
     idx = nm.build(x, sides, tilts)
     boxes = box_matrix(sides, tilts)
-    st = mz._apply(mz._init(x, idx, boxes), 1000, idx, boxes)
+    st = mz.backend.apply(mz.backend.init(x, idx, boxes), 1000, idx, boxes)
     k = fire_kernel.FireKernel(1e-12, skin=nm.skin)
     args = (np.asarray(idx), np.asarray(boxes), np.asarray(radii))
     ks = k.apply(k.init(np.asarray(x), *args), 1000, *args)

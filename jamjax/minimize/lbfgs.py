@@ -23,6 +23,7 @@ import optax
 
 from jamjax import soft_disks
 from jamjax.cell import box_matrix
+from jamjax.minimize.result import MinimizeResult
 
 
 @jax.tree_util.register_dataclass
@@ -78,9 +79,7 @@ class LBFGS:
         self._init = jax.jit(jax.vmap(init))
         self._run = jax.jit(jax.vmap(run, in_axes=(0, None, 0, 0)))
 
-    def minimize(self, x, sides, tilts):
-        from jamjax.minimize import MinimizeResult
-
+    def minimize(self, x, sides, tilts) -> MinimizeResult:
         x = jnp.asarray(x, jnp.float64)
         sides = jnp.asarray(sides, jnp.float64)
         tilts = jnp.asarray(tilts, jnp.float64)

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 class FireDefaults(NamedTuple):
     """FIRE's default settings (Bitzek et al. 2006; time in the minimiser's units, unit masses): the one
-    place they are written. :func:`fire`, :class:`jamjax.fire_kernel.FireKernel` and
+    place they are written. :func:`fire`, :class:`jamjax.minimize.fire_kernel.FireKernel` and
     :class:`jamjax.minimize.Minimizer` take their defaults from :data:`DEFAULTS`."""
 
     f_tol: float = 1e-12

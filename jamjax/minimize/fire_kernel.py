@@ -1,17 +1,17 @@
 """FIRE on harmonic soft disks as a numba kernel: the CPU engine of :class:`jamjax.minimize.Minimizer`.
 
 ``run_fire(state, pairs, boxes, radii, ...)`` advances a batch of FIRE states in place with exactly
-the contract of :func:`jamjax.fire.fire`'s ``apply_fn``: per sample, iterate until
+the contract of :func:`jamjax.minimize.fire.fire`'s ``apply_fn``: per sample, iterate until
 ``max_i |F_i| < f_tol``, until ``it`` reaches ``max_iterations``, or until a trial step would move
 some particle more than ``skin / 2`` from ``x_ref`` (then the step is not taken and ``stale`` is
 set; the host rebuilds the list and calls again). Samples run in parallel (``numba.prange``), each
 one sequentially, so results do not depend on the batch size or the thread count.
 
-The arithmetic is that of :mod:`jamjax.fire` (Bitzek et al. 2006, velocity Verlet) and of
+The arithmetic is that of :mod:`jamjax.minimize.fire` (Bitzek et al. 2006, velocity Verlet) and of
 :func:`jamjax.soft_disks.forces` (minimum image of the tilted cell, analytic pair forces on the
 half list), operation by operation, with two differences: the order of the per-particle and
 global sums, and, on a skin-bounded list, each pair's periodic image, taken once per kernel call
-(a shift per pair, :func:`jamjax._fire_numba.pair_table`) instead of a minimum image per
+(a shift per pair, :func:`jamjax.minimize._fire_numba.pair_table`) instead of a minimum image per
 evaluation (25-40 % of the force loop at N = 2000). The two engines agree to round-off over the
 first iterations and reach the same minimum.
 
@@ -28,17 +28,17 @@ import dataclasses
 
 import numpy as np
 
-from jamjax.fire import DEFAULTS
+from jamjax.minimize.fire import DEFAULTS
 
 VARIANTS = ("fire", "fire2")
-# FIRE 2.0's defaults where they differ from :data:`jamjax.fire.DEFAULTS` (Guenole et al. 2020): N_delay,
+# FIRE 2.0's defaults where they differ from :data:`jamjax.minimize.fire.DEFAULTS` (Guenole et al. 2020): N_delay,
 # alpha_start, and dt_min as a fraction of dt_start
 FIRE2_DEFAULTS = dict(n_min=20, alpha_start=0.25, dt_min_factor=0.02)
 
 
 @dataclasses.dataclass
 class KernelState:
-    """FIRE state of a batch, as contiguous NumPy arrays (the fields of :class:`jamjax.fire.FireState`)."""
+    """FIRE state of a batch, as contiguous NumPy arrays (the fields of :class:`jamjax.minimize.fire.FireState`)."""
 
     x: np.ndarray  # (B, N, 2)
     v: np.ndarray  # (B, N, 2)
@@ -52,7 +52,7 @@ class KernelState:
 
 
 def _build():
-    from jamjax import _fire_numba
+    from jamjax.minimize import _fire_numba
 
     return _fire_numba.run_batch, _fire_numba.forces_batch
 
@@ -84,7 +84,7 @@ def forces(x, pairs, boxes, radii, epsilon: float = 1.0, fixed_images: bool = Fa
 
 
 class FireKernel:
-    """The FIRE parameters of :func:`jamjax.fire.fire` (the defaults of :data:`jamjax.fire.DEFAULTS`),
+    """The FIRE parameters of :func:`jamjax.minimize.fire.fire` (the defaults of :data:`jamjax.minimize.fire.DEFAULTS`),
     bound to the numba kernel.
 
     ``variant = "fire2"`` uses FIRE 2.0's defaults (:data:`FIRE2_DEFAULTS`) where the arguments are
@@ -113,7 +113,7 @@ class FireKernel:
             raise ValueError(f"variant {variant!r}: use one of {VARIANTS}")
         if not max_step < 0.5 * skin:
             raise ValueError(f"max_step = {max_step} must be below skin / 2 = {0.5 * skin}")
-        from jamjax._fire_numba import PRM  # the kernels' parameter order (imports numba)
+        from jamjax.minimize._fire_numba import PRM  # the kernels' parameter order (imports numba)
 
         two = variant == "fire2"
         base = FIRE2_DEFAULTS if two else DEFAULTS._asdict()
@@ -185,7 +185,7 @@ class FireKernel:
     def apply_one(self, st: KernelState, b: int, max_iterations: int, pairs, box, radii) -> None:
         """Iterate sample ``b`` of ``st`` in place on the calling thread (``pairs`` (2, P) and ``box``
         (2, 2) of that sample); the same iterations as :meth:`apply` gives that sample."""
-        from jamjax import _fire_numba
+        from jamjax.minimize import _fire_numba
 
         st_f = np.array([st.dt[b], st.alpha[b]])
         st_i = np.array([st.n_pos[b], st.it[b], int(st.stale[b])], np.int64)

@@ -1,4 +1,4 @@
-"""numba kernels of :mod:`jamjax.fire_kernel` (imported lazily there: importing numba costs a second).
+"""numba kernels of :mod:`jamjax.minimize.fire_kernel` (imported lazily there: importing numba costs a second).
 
 Module-level functions so that numba's on-disk cache (``cache=True``) holds across processes.
 """
@@ -9,8 +9,8 @@ from numba import prange
 
 njit = numba.njit(cache=True, nogil=True)
 
-# The parameter vector ``prm`` of the FIRE kernels, built by :class:`jamjax.fire_kernel.FireKernel`
-# from these names (defaults: :data:`jamjax.fire.DEFAULTS`).
+# The parameter vector ``prm`` of the FIRE kernels, built by :class:`jamjax.minimize.fire_kernel.FireKernel`
+# from these names (defaults: :data:`jamjax.minimize.fire.DEFAULTS`).
 PRM = (
     "f_tol_sq", "half_skin_sq", "max_step", "dt_max", "f_inc", "f_dec", "alpha_start", "f_alpha", "epsilon", "n_min",
     "dt_min", "initial_delay",
@@ -126,10 +126,10 @@ def max_f2(f):
 
 @njit
 def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_iterations):
-    """Bitzek FIRE (jamjax.fire.step) on one sample. st_f = [dt, alpha], st_i = [n_pos, it, stale].
+    """Bitzek FIRE (jamjax.minimize.fire.step) on one sample. st_f = [dt, alpha], st_i = [n_pos, it, stale].
 
     Four passes over the particles per iteration (same arithmetic, same order of every sum as
-    jamjax.fire): the trial step's skin test, the move, the velocity half kick with the sums of
+    jamjax.minimize.fire): the trial step's skin test, the move, the velocity half kick with the sums of
     F.v, |v|^2, |F|^2, and the FIRE mixing fused with the next trial displacement
     dx = dt v + (dt^2 / 2) F and its largest norm. ``f`` and the scratch ``fn`` trade places
     instead of being copied (the caller's ``f`` holds the forces at the end).
