@@ -24,7 +24,7 @@ import rigidity
 from jamjax import lammps_io
 from jamjax.cell import Cell, box_matrix, shear_cell, to_cartesian, to_fractional
 from jamjax.engines import neighbor_builder, resolve_engine
-from jamjax.errors import FLOAT32_EPS, InputError, check_threads
+from jamjax.errors import InputError, check_threads
 from jamjax.minimize import Minimizer, MinimizeResult, shear_paths
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
@@ -96,13 +96,6 @@ SCHEMA = {
         "fire_variant": Field(
             str, "fire", choices=("fire", "fire2"), doc="fire (Bitzek 2006) or fire2 (FIRE 2.0; engine = numba only)"
         ),
-        "dtype": Field(
-            str,
-            "float64",
-            choices=("float64", "float32"),
-            doc="floating-point type of the physics; float32 is refused with the tolerance it could reach "
-            "(docs/speed-accuracy.md, table f_tol)",
-        ),
         "fire_dt_max": Field(
             float,
             FIRE_DT_MAX,
@@ -166,18 +159,6 @@ RIGIDITY_COLUMNS = ["largest_cluster", "largest_cluster_fraction", "largest_clus
 
 def _check(cfg):
     p, m = cfg["protocol"], cfg["mechanics"]
-    if m["dtype"] == "float32":
-        reach = 10 * FLOAT32_EPS  # forces of size 1 (eps = 1, unit diameters) summed in float32
-        if m["f_tol"] < reach:
-            raise InputError(
-                f"mechanics.dtype = 'float32' cannot reach mechanics.f_tol = {m['f_tol']:g}: float32 resolves "
-                f"forces of size 1 to about {reach:.1e}; use mechanics.f_tol >= {reach:.1e} or mechanics.dtype = 'float64'"
-            )
-        raise InputError(
-            f"mechanics.dtype = 'float32' is not built: at the force tolerances float32 reaches (>= {reach:.1e}) "
-            "the contacts of an unjammed state cannot be told from residual overlaps and the f_tol = 1e-6 row "
-            "of docs/speed-accuracy.md loses the rigid cluster (Z_NR off by 4); use mechanics.dtype = 'float64'"
-        )
     if p["dg"] > 0.05:
         raise InputError(f"protocol.dg = {p['dg']}: a strain step above 0.05 is not quasistatic; use dg <= 0.05")
     pr = cfg["prepare"]

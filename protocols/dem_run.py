@@ -18,23 +18,12 @@ import jax
 import numpy as np
 
 from jamjax import dem, lammps_io, packing
-from jamjax.errors import FLOAT32_EPS, InputError
+from jamjax.errors import InputError
 from protocols import runner
 from protocols.runner import Protocol
 from protocols.schema import Field
 
 DT_DEFAULT = 0.0373  # t_c / 50 of the paper's parameters
-
-
-def _check_dtype(value, name):
-    """float32 is refused: a particle moves ~gdot dt / 4 of the box a step (mean affine speed gdot L / 4)."""
-    if value == "float32":
-        ulp = FLOAT32_EPS / 2  # a fractional coordinate in [1/2, 1) in float32
-        raise InputError(
-            f"{name} = 'float32' is not built for the DEM: float32 resolves a fractional position to "
-            f"{ulp:.1e} of the box, and below a shear rate of about {ulp * 4 / DT_DEFAULT:.0e} one time step "
-            f"(t_c / 50) moves a particle less than that, so slow shear would be lost to rounding; use {name} = 'float64'"
-        )
 
 
 SCHEMA = {
@@ -65,13 +54,6 @@ SCHEMA = {
             doc="what runs the time loop: numba kernels (CPU) or the jitted JAX step; auto = numba on a CPU",
         ),
         "threads": Field(int, 0, lo=0, doc="numba engine: threads for the samples of a batch (0 = every core)"),
-        "dtype": Field(
-            str,
-            "float64",
-            choices=("float64", "float32"),
-            check=_check_dtype,
-            doc="floating-point type of the physics; float32 is refused (slow shear is below its resolution)",
-        ),
     },
     "protocol": {
         "steps": Field(int, 1000, lo=0, doc="time steps to run"),

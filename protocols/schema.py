@@ -2,8 +2,10 @@
 
 Every protocol module declares ``SCHEMA`` (section -> key -> :class:`Field`); :data:`COMMON` holds
 the sections every scene shares (``[scene]``, ``protocol.kind`` and the runner's cadence keys in
-``[outputs]``). Old spellings in :data:`RENAMED` are still read, with a note that names the new
-one. This module imports no protocol (the registry does), so there is no import circle.
+``[outputs]``). Old spellings in :data:`RENAMED_SECTIONS` and :data:`RENAMED_KEYS` are still read,
+with a note that names the new one; keys that are gone (:data:`RETIRED_KEYS`) are still read by a
+rule of their own (a note, or a one-line refusal that says why). This module imports no protocol at
+module level (the registry does), so there is no import circle.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import dataclasses
 import math
 from typing import Any, Callable
 
-from jamjax.errors import InputError, check_tolerance
+from jamjax.errors import FLOAT32_EPS, InputError, check_tolerance
 
 
 @dataclasses.dataclass(frozen=True)
@@ -87,6 +89,47 @@ RENAMED_KEYS = {
 }
 
 
+def _retired_dtype(value, name: str, cfg: dict) -> str:
+    """``mechanics.dtype``: jamjax runs in float64 only (docs/physics.md, "Floating point"). "float64"
+    is read with a note; "float32" is refused with the reason for the scene's protocol: the FIRE
+    force tolerance (a scene with ``mechanics.f_tol``) or the DEM's slow shear."""
+    if value == "float64":
+        return (
+            f"{name} is no longer a key: jamjax runs in float64 only; ignored (remove it: it goes in the next release)"
+        )
+    if value != "float32":
+        raise InputError(f"{name} = {value!r}: no longer a key (jamjax runs in float64 only); remove it")
+    mech = cfg.get("mechanics", {})
+    if "f_tol" in mech:  # a minimisation to a force tolerance (the frictionless AQS)
+        reach = 10 * FLOAT32_EPS  # forces of size 1 (eps = 1, unit diameters) summed in float32
+        if mech["f_tol"] < reach:
+            raise InputError(
+                f"{name} = 'float32' cannot reach mechanics.f_tol = {mech['f_tol']:g}: float32 resolves forces "
+                f"of size 1 to about {reach:.1e}; use mechanics.f_tol >= {reach:.1e} or remove {name} (float64)"
+            )
+        raise InputError(
+            f"{name} = 'float32' is not built: at the force tolerances float32 reaches (>= {reach:.1e}) the "
+            "contacts of an unjammed state cannot be told from residual overlaps and the f_tol = 1e-6 row of "
+            f"docs/speed-accuracy.md loses the rigid cluster (Z_NR off by 4); remove {name} (float64)"
+        )
+    from protocols.dem_run import DT_DEFAULT  # only when asked (dem_run imports this module)
+
+    ulp = FLOAT32_EPS / 2  # a fractional coordinate in [1/2, 1) in float32
+    raise InputError(
+        f"{name} = 'float32' is not built for the DEM: float32 resolves a fractional position to {ulp:.1e} of "
+        f"the box, and below a shear rate of about {ulp * 4 / DT_DEFAULT:.0e} one time step (t_c / 50) moves a "
+        f"particle less than that, so slow shear would be lost to rounding; remove {name} (float64)"
+    )
+
+
+# Keys that are gone but still read (scene keys are a user contract): (section, key) ->
+# rule(value, name, config) -> a note, or an InputError that says why. ``config`` holds the other
+# keys, validated; the key itself does not enter the Config.
+RETIRED_KEYS: dict[tuple[str, str], Callable[[Any, str, dict], str]] = {
+    ("mechanics", "dtype"): _retired_dtype,
+}
+
+
 class Config(dict):
     """A validated scene, ``config[section][key]``. ``spelling`` maps ``(section, key)`` to the
     name the user wrote where an old spelling was used; ``notes`` say what was renamed."""
@@ -153,7 +196,7 @@ def validate(raw: dict, schema: Schema) -> Config:
         if not isinstance(body, dict):
             raise InputError(f"[{sec}] must be a table of keys")
         for key in body:
-            if key not in schema[sec]:
+            if key not in schema[sec] and (sec, key) not in RETIRED_KEYS:
                 raise InputError(f"unknown key {sec}.{key}; [{sec}] knows: {', '.join(schema[sec])}")
     for sec, fields in schema.items():
         body = raw.get(sec, {})
@@ -166,6 +209,10 @@ def validate(raw: dict, schema: Schema) -> Config:
                 raise InputError(f"missing required key {name}")
             else:
                 out[sec][key] = copy.deepcopy(field.default)
+    for (sec, key), rule in RETIRED_KEYS.items():
+        body = raw.get(sec, {})
+        if key in body and key not in schema.get(sec, {}):
+            out.notes.append(rule(body[key], out.name(sec, key), out))
     return out
 
 

@@ -37,13 +37,6 @@ import time
 
 import numpy as np
 
-
-def InputError(msg):  # noqa: N802  (jamjax.errors.InputError, imported late: `jamjax bench --help` needs no JAX)
-    from jamjax.errors import InputError as E
-
-    return E(msg)
-
-
 # bench sizes: small enough for tens of seconds a run, big enough to jam within the strain
 BENCH = {
     "aqs": [
@@ -702,6 +695,8 @@ def overrides_for(knob: str, value: str, radii=None) -> list[str]:
         return [f'mechanics.engine="{value}"']
     if knob == "save_every":
         return [f"outputs.save_every={value}", "outputs.checkpoint_every=1000"]
+    from jamjax.errors import InputError  # here, not at the top: `jamjax bench --help` needs no JAX
+
     raise InputError(f"--knob {knob!r}: one of {', '.join(KNOBS)}")
 
 
@@ -911,6 +906,8 @@ def aqs_start(work: pathlib.Path, scene: str, cache: dict, extra=()) -> str:
     if not path.exists():
         res = run_one(scene, BENCH["aqs"] + list(extra) + AQS_PREPARE, work, cache)
         if "error" in res:
+            from jamjax.errors import InputError
+
             raise InputError(f"preparing the AQS bench start failed: {res['error']}")
         src = work / f"run{len(cache) - 1}" / "final_sample0.data"
         path.write_bytes(src.read_bytes())
@@ -926,6 +923,7 @@ def run_knob(
     log=print,
 ) -> dict:
     """Reference and one run per value of ``knob`` on the bench-sized ``scene``: a dict with ``rows``."""
+    from jamjax.errors import InputError
     from protocols import scene as scene_mod
 
     if knob not in KNOBS:

@@ -25,11 +25,12 @@ def edge_input(edges, n_nodes, multiplicity=None):
 class PebbleGame(Computed):
     """(k, l) pebble game on a multigraph, with Lee & Streinu component detection.
 
-    ``PebbleGame(k=2, l=2, order="random", seed=0).compute(edges, n_nodes, multiplicity=None)``.
-    Edges are played in a seeded random order (``order="given"``: as listed; ``"local"``: by a
-    breadth-first numbering of the nodes, so that consecutive edges are neighbours, about twice
-    as fast on large networks as memory is reached in order); counts and clusters do not depend
-    on it, which copies are called redundant does. Each row of ``edges``
+    ``PebbleGame(k=2, l=2, order="local", seed=0).compute(edges, n_nodes, multiplicity=None)``.
+    Edges are played in the order of a breadth-first numbering of the nodes, so that consecutive
+    edges are neighbours and memory is reached in order (the default, ``"local"``: the fastest on
+    large networks, docs/rigidity.md); ``order="random"``: a seeded random order (``seed``);
+    ``"given"``: as listed. Counts and clusters do not depend on the order, which copies are
+    called redundant does. Each row of ``edges``
     stands for ``multiplicity`` parallel edges (default 1). Rigid clusters are the maximal
     (k, l)-tight subgraphs with two or more nodes; they are disjoint for ``l <= k`` and may share
     single nodes (hinges) for ``k < l < 2k``. Clusters are numbered by size, largest first
@@ -50,7 +51,7 @@ class PebbleGame(Computed):
         bool; n_clusters; largest_cluster (0 when there is none).
     """
 
-    def __init__(self, k=2, l=2, order="random", seed=0, method="auto"):
+    def __init__(self, k=2, l=2, order="local", seed=0, method="auto"):
         k, l = int(k), int(l)
         if order not in ("random", "given", "local"):
             raise RigidityError(f"order = {order!r}; expected 'random', 'given' or 'local'")

@@ -163,4 +163,4 @@ def test_float32_asked_for_a_tolerance_it_cannot_reach_is_refused_with_the_reach
     # the DEM: slow shear moves a particle less than float32 resolves (the rate in the message)
     with pytest.raises(InputError, match=r"mechanics\.dtype = 'float32' is not built for the DEM.*6e-06"):
         scene.load("frictional-rate-small", ['mechanics.dtype="float32"'])
-    assert scene.load("frictional-rate-small").config["mechanics"]["dtype"] == "float64"
+    assert "dtype" not in scene.load("frictional-rate-small").config["mechanics"]

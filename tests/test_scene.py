@@ -17,6 +17,18 @@ def test_old_dem_section_and_cadence_keys_are_read_with_a_note():
         scene.loads(text + "[mechanics]\nmu = 0.5\n")
 
 
+@pytest.mark.parametrize("name", ["frictionless-aqs-small", "frictional-rate-small"])
+def test_the_retired_dtype_key_reads_float64_with_a_note_and_refuses_float32_in_one_line(name):
+    sc = scene.load(name, ['mechanics.dtype="float64"'])
+    assert "dtype" not in sc["mechanics"]
+    assert any("mechanics.dtype is no longer a key: jamjax runs in float64 only" in n for n in sc.notes)
+    with pytest.raises(jamjax.InputError, match="float32") as e:
+        scene.load(name, ['mechanics.dtype="float32"'])
+    assert "\n" not in str(e.value) and "float64" in str(e.value)
+    with pytest.raises(jamjax.InputError, match=r"mechanics\.dtype = 'float16': no longer a key"):
+        scene.load(name, ['mechanics.dtype="float16"'])
+
+
 @pytest.mark.parametrize(
     "override, key",
     [
