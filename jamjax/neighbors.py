@@ -6,10 +6,10 @@ Two modes, chosen per scene (``auto`` picks by N, see :data:`ALL_PAIRS_BELOW`):
 * cell-list: jax-md's ``partition.neighbor_list`` (dense format, fractional coordinates,
   cutoff = 2 R_max + skin, always rebuilt when asked: staleness is tracked by the minimiser),
   compacted into a half list of pairs (2, P), each pair once, padded with N. The pair loop then
-  touches each pair once instead of twice and skips the dense list's padding (2.2x faster
-  force evaluations at N = 2000, measured). ``builder = "numba"`` (the numba FIRE engine's
-  lists) builds the same half lists (pairs within R_i + R_j + skin, sorted by i then j) with a
-  compiled cell search (:mod:`jamjax._cells_numba`): 0.9 ms instead of 7.4 ms at N = 2000.
+  touches each pair once instead of twice and skips the dense list's padding.
+  ``builder = "numba"`` (the numba FIRE engine's lists) builds the same half lists (pairs within
+  R_i + R_j + skin, sorted by i then j) with a compiled cell search (:mod:`jamjax._cells_numba`).
+  What each choice buys is measured in docs/performance.md ("Measured choices").
 
 After every (vmapped, jitted) rebuild the host checks jax-md's overflow and cell-size flags and
 the pair count against the half-list capacity P; on any of them it reallocates with a larger
@@ -29,8 +29,7 @@ from jamjax.capacities import Capacities
 from jamjax.cell import box_matrix
 from jamjax.errors import CapacityError, InputError
 
-# benchmarks/bench_neighbors.py (B = 4, phi = 0.86, 2 shared cores): the two cost the same near
-# N = 128-256 (e.g. N = 192: cell list 0.77x, N = 256: 1.5x of all-pairs); cell lists win by 7x at 512.
+# where the two cost the same (benchmarks/bench_neighbors.py; the figures: docs/performance.md, "Measured choices")
 ALL_PAIRS_BELOW = 256
 
 

@@ -1,5 +1,7 @@
 """The import rule: protocols -> jamjax, rigidity; rigidity never imports JAX; jamjax never imports
-protocols. Checked on the source (every import statement) and in a fresh interpreter."""
+protocols; inside jamjax, the DEM (jamjax.dem) and the minimisation (jamjax.minimize) never import
+each other, and the flat modules below them import neither. Checked on the source (every import
+statement) and in a fresh interpreter."""
 
 import ast
 import pathlib
@@ -33,6 +35,43 @@ def _imports(package: str) -> dict[str, set[str]]:
 )
 def test_packages_import_only_downstream(package, forbidden):
     bad = {f: sorted(names & forbidden) for f, names in _imports(package).items() if names & forbidden}
+    assert bad == {}
+
+
+def _dotted_imports(folder: str, flat: bool = False) -> dict[str, set[str]]:
+    """file -> every module named by its import statements (dotted, absolute or resolved relative)."""
+    out = {}
+    for path in (ROOT / folder).glob("*.py") if flat else (ROOT / folder).rglob("*.py"):
+        package = ".".join(path.relative_to(ROOT).parent.parts)
+        names = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names |= {a.name for a in node.names}
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join(up + ([base] if base else []))
+                names |= {base} | {f"{base}.{a.name}" for a in node.names}
+        out[str(path.relative_to(ROOT))] = names
+    return out
+
+
+@pytest.mark.parametrize(
+    "folder, flat, forbidden",
+    [
+        ("jamjax/dem", False, ("jamjax.minimize", "protocols", "rigidity")),
+        ("jamjax/minimize", False, ("jamjax.dem", "protocols", "rigidity")),
+        ("jamjax", True, ("jamjax.dem", "jamjax.minimize", "protocols", "rigidity")),
+    ],
+)
+def test_sub_packages_import_only_downstream(folder, flat, forbidden):
+    def hit(name):
+        return any(name == f or name.startswith(f + ".") for f in forbidden)
+
+    files = _dotted_imports(folder, flat)
+    assert files
+    bad = {f: sorted(n for n in names if hit(n)) for f, names in files.items() if any(map(hit, names))}
     assert bad == {}
 
 

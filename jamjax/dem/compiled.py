@@ -73,10 +73,10 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
     it is recomputed at every rebuild (and at the start of a chunk) and carried in the loop.
 
     The samples of a batch are evaluated one after the other, so that the working set of one
-    sample's pair list stays in the cache (one flat list over the batch, or a vmap, does not,
-    and cost 2x per particle at B = 4, N = 2000). The forces are unrolled over the samples,
-    chained by optimization barriers (a lax.map body runs ~1.6x slower on XLA:CPU than the
-    same code unrolled), in lax.map groups of up to UNROLL samples; rebuilds go through
+    sample's pair list stays in the cache (one flat list over the batch, or a vmap, does not).
+    The forces are unrolled over the samples, chained by optimization barriers (a lax.map body
+    runs slower on XLA:CPU than the same code unrolled; docs/performance.md, "Measured
+    choices"), in lax.map groups of up to UNROLL samples; rebuilds go through
     lax.map. Between two rebuilds the history lives only in the pair layout (B, P, 2), carried
     in the loop; the (B, N, K, 2) slot history is rebuilt from it at a rebuild (which needs it)
     and at the end of the chunk, so a time step touches no (B, N, K) array.
