@@ -20,10 +20,11 @@ demo: $(STAMP)
 test: $(STAMP) lint
 	$(PY) -m pytest -q
 
-# under a minute: schemas, runner, CLI messages, force law, rigidity on small networks
+# every test of `make test` except those marked lammps (they load the lammps wheel) or notebook
+# (tests/test_notebooks.py), and no lint; the markers are registered in pyproject.toml.
+# MEASURED_TIME
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -m "not slow" tests/test_imports.py tests/test_runner.py tests/test_scene.py tests/test_cli.py \
-		tests/test_rigidity_network.py tests/test_lammps_io.py
+	$(PY) -m pytest -q -m "not slow and not lammps and not notebook"
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -20,7 +20,7 @@ from jamjax import lammps_io, packing, soft_disks
 from jamjax.cell import box_matrix, to_cartesian
 from jamjax.minimize import Minimizer
 
-pytestmark = pytest.mark.skipif(not lammps_helpers.available(), reason="LAMMPS cannot be loaded")
+pytestmark = [pytest.mark.lammps, pytest.mark.skipif(not lammps_helpers.available(), reason="LAMMPS cannot be loaded")]
 
 N = 64
 TILT = 0.3

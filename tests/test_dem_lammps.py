@@ -14,7 +14,10 @@ import rigidity
 from jamjax import dem, lammps_io, packing
 from jamjax import lammps_decks as lammps_helpers
 
-pytestmark = pytest.mark.skipif(not lammps_helpers.available(), reason="the lammps wheel is not installed")
+pytestmark = [
+    pytest.mark.lammps,
+    pytest.mark.skipif(not lammps_helpers.available(), reason="the lammps wheel is not installed"),
+]
 
 N = 256
 TILT = 0.1

@@ -27,6 +27,7 @@ def test_round_trip(tmp_path):
     np.testing.assert_allclose(d.omega, w, rtol=1e-15)
 
 
+@pytest.mark.lammps
 @pytest.mark.skipif(not available(), reason="LAMMPS wheel not loadable")
 def test_lammps_reads_our_file_and_writes_one_we_read(tmp_path):
     p = _packing()

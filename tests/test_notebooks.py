@@ -6,10 +6,13 @@ import re
 
 import matplotlib
 import numpy as np
+import pytest
 
 matplotlib.use("Agg")
 
 from protocols import aqs, scene
+
+pytestmark = pytest.mark.notebook
 
 NOTEBOOKS = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
 
