@@ -4,7 +4,7 @@
     PYTHONPATH=. python benchmarks/bench_tradeoff.py --doc-only # rewrite the doc from the saved JSON
     PYTHONPATH=. python benchmarks/bench_tradeoff.py --knobs f_tol,dt
 
-Each knob is `jamjax bench SCENE --knob NAME` (protocols/tradeoff.py): a reference run and one run
+Each knob is `jamjax bench SCENE --knob NAME` (protocols/tradeoff/): a reference run and one run
 per value, each in a fresh interpreter, on a bench-sized copy of a bundled scene. Results:
 benchmarks/results/tradeoff_<knob>.json and .png; the doc: docs/speed-accuracy.md.
 """
@@ -303,7 +303,7 @@ def recommendations(by_knob):
         "## Recommended defaults per bundled scene",
         "",
         "One line per bundled scene and per default key the harness measures (the list is "
-        "`protocols/tradeoff.py` `RECOMMENDED`; tests/test_tradeoff.py fails when a scene's value "
+        "`protocols/tradeoff/recommended.json`, `RECOMMENDED`; tests/test_tradeoff.py fails when a scene's value "
         "drifts from it). *Basis*: `tables` = the tables recommend this value; `paper` = the paper's "
         "value, the row says what it costs; `model` = set by the physics; `output` = output cadence "
         "only, no effect on the measured series; `not measured` = no knob covers it. The numbers are "
@@ -339,7 +339,7 @@ def write_doc(results, load):
         "The defaults of every bundled scene and the rows that back them: "
         "[Recommended defaults per bundled scene](#recommended-defaults-per-bundled-scene), after the tables.",
         "",
-        "Method (protocols/tradeoff.py): every knob runs a bench-sized copy of a bundled scene (N = 64, one "
+        "Method (protocols/tradeoff/): every knob runs a bench-sized copy of a bundled scene (N = 64, one "
         "sample, unless the knob is the batch size; the `samples_*_256` tables run N = 256) once at a tight reference setting and once per value, "
         "each in a fresh interpreter: wall time is `runner.run` with compilation (JAX import excluded), "
         "peak RSS the child's. Errors are against the reference, on the reference's strains: pressure and "
