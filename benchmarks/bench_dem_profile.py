@@ -40,7 +40,7 @@ from bench_dem import PARAMS, start  # noqa: E402
 import jamjax  # noqa: E402,F401
 from jamjax import dem  # noqa: E402
 from jamjax.dem import contacts as dc  # noqa: E402
-from jamjax.dem import kernel  # noqa: E402
+from jamjax.dem import kernel, kernel_host  # noqa: E402
 
 REPEAT = 3
 # flops of _forces: a touching slot ~100 (the frictional law, 2 sqrt and 2 divisions counted as one
@@ -111,8 +111,8 @@ def profile(n, steps, rebuilds):
     st = sim.run(dem.stack([sim.init(pk.positions, velocity=v, omega=w)]), 2000)
     prm = sim.params
     g = dc.make_grid(pk.side, pk.radii, prm.skin, 1)
-    model = kernel.Model(prm, pk.radii, np.asarray(sim.particles.mass), g.nx, g.ny)
-    a0 = kernel.to_arrays(model, st)
+    model = kernel_host.Model(prm, pk.radii, np.asarray(sim.particles.mass), g.nx, g.ny)
+    a0 = kernel_host.to_arrays(model, st)
     fr = model.frictional
     pairs = int(np.sum(a0["partner"][0] < n))
     touching = len(dem.contact_forces(sim, st)[0]["i"])  # occupied slots whose disks overlap
@@ -149,7 +149,7 @@ def profile(n, steps, rebuilds):
     def full():
         x = fresh()
         m0 = int(x["meta"][0, 4])
-        kernel._steps(model, x, steps)
+        kernel_host._steps(model, x, steps)
         builds[0] = int(x["meta"][0, 4]) - m0
 
     def copy_only():

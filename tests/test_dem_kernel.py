@@ -116,7 +116,7 @@ def test_affine_with_remap_and_shear_agree_with_jax(start):
 
 @pytest.mark.parametrize("k", [8, 3])
 def test_rebuild_is_the_pure_build_bit_for_bit(start, k):
-    from jamjax.dem import kernel
+    from jamjax.dem import kernel, kernel_host
 
     p, s = start
     sj, _ = sims(p)
@@ -134,8 +134,8 @@ def test_rebuild_is_the_pure_build_bit_for_bit(start, k):
         )
     grid = dc.make_grid(p.side, p.radii, sj.params.skin, 64)
     ref = dc.build(st.position, st.side, st.tilt, sj.particles.radius, sj.params.skin, grid, st.contacts)
-    model = kernel.Model(sj.params, p.radii, np.asarray(sj.particles.mass), grid.nx, grid.ny)
-    a = kernel.to_arrays(model, dem.stack([st]))
+    model = kernel_host.Model(sj.params, p.radii, np.asarray(sj.particles.mass), grid.nx, grid.ny)
+    a = kernel_host.to_arrays(model, dem.stack([st]))
     # the rebuild of sample 0 alone, the one run_steps and setup call
     kernel._sample_rebuild(
         0, a["pos"], a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.prm, model.grid,

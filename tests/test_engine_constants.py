@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from jamjax import minimize
-from jamjax.dem import DEMParams, Status, kernel
+from jamjax.dem import DEMParams, Status, kernel, kernel_host
 from jamjax.dem.params import NUMBERS
 from jamjax.minimize import fire, fire_kernel
 
@@ -25,7 +25,7 @@ def test_the_parameter_order_is_the_field_order_of_DEMParams():
 
 
 def test_the_kernel_indices_read_the_parameter_they_name():
-    prm = kernel.Model(DISTINCT, np.array([0.5, 0.7]), np.ones(2), 0, 0).prm
+    prm = kernel_host.Model(DISTINCT, np.array([0.5, 0.7]), np.ones(2), 0, 0).prm
     for name in NUMBERS:
         assert getattr(kernel, name.upper()) == NUMBERS.index(name)
         assert prm[getattr(kernel, name.upper())] == getattr(DISTINCT, name), name

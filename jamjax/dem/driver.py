@@ -295,10 +295,10 @@ _slot_tables = jax.jit(jax.vmap(_slot_table, in_axes=(None, None, 0)))
 
 def _slot_tables_numba(sim: Simulator, states: DEMState) -> list[np.ndarray]:
     """``_slot_tables`` by the numba kernel (the same arithmetic; no compile on first use)."""
-    from jamjax.dem import kernel
+    from jamjax.dem import kernel, kernel_host
 
     fr = bool(sim.params.frictional)
-    prm = kernel.Model(sim.params, sim.radii, np.asarray(sim.particles.mass), 0, 0).prm
+    prm = kernel_host.Model(sim.params, sim.radii, np.asarray(sim.particles.mass), 0, 0).prm
     pos = np.ascontiguousarray(states.position, np.float64)
     b, n = pos.shape[:2]
     partner = np.ascontiguousarray(states.contacts.partner, np.int32)

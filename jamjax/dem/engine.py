@@ -115,9 +115,9 @@ class NumbaEngine:
         self._built = None
 
     def _kernels(self):
-        """(the kernel module, its :class:`jamjax.dem.kernel.Model` of this simulator), built once."""
+        """(the kernels' host side, its :class:`jamjax.dem.kernel_host.Model` of this simulator), built once."""
         if self._built is None:
-            from jamjax.dem import kernel
+            from jamjax.dem import kernel_host as kernel
 
             params, radii, mass, nx, ny = self._args
             self._built = kernel, kernel.Model(params, radii, np.asarray(mass), nx, ny)

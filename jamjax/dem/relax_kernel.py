@@ -14,6 +14,7 @@ import numba as nb
 import numpy as np
 
 from jamjax.dem import kernel as kn
+from jamjax.dem import kernel_host as kh
 from jamjax.dem.relax import FireParams
 
 # indices into FireParams.vector()
@@ -109,7 +110,7 @@ def fire(model, states, fs, fp: FireParams, n_steps: int):
 
     from jamjax.dem.relax import FireState
 
-    a = kn.to_arrays(model, states)
+    a = kh.to_arrays(model, states)
     fdt = np.array(fs.dt, np.float64, copy=True)
     falpha = np.array(fs.alpha, np.float64, copy=True)
     fnpos = np.array(fs.n_pos, np.int64, copy=True)
@@ -118,4 +119,4 @@ def fire(model, states, fs, fp: FireParams, n_steps: int):
         a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"],
         a["status"], a["done"], fdt, falpha, fnpos, fp.vector(),
     )  # fmt: skip
-    return kn.from_arrays(model, states, a), FireState(jnp.asarray(fdt), jnp.asarray(falpha), jnp.asarray(fnpos))
+    return kh.from_arrays(model, states, a), FireState(jnp.asarray(fdt), jnp.asarray(falpha), jnp.asarray(fnpos))
