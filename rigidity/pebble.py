@@ -2,6 +2,7 @@
 
 import numpy as np
 
+from . import _edge_order
 from . import _pebble_contracted as contracted
 from . import _pebble_core as core
 from ._checks import Computed, NotComputedError, RigidityError, array
@@ -75,7 +76,7 @@ class PebbleGame(Computed):
         if self.order == "random":
             perm = np.random.default_rng(self.seed).permutation(len(eu))
         elif self.order == "local":
-            rank = contracted.bfs_rank(n, eu, ev)
+            rank = _edge_order.bfs_rank(n, eu, ev)
             perm = np.argsort(np.minimum(rank[eu], rank[ev]), kind="stable")
         else:
             perm = np.arange(len(eu))
