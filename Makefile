@@ -22,7 +22,7 @@ test: $(STAMP) lint
 
 # every test of `make test` except those marked lammps (they load the lammps wheel) or notebook
 # (tests/test_notebooks.py), and no lint; the markers are registered in pyproject.toml.
-# MEASURED_TIME
+# Measured: 352 tests selected, 1001 s wall (17 min) on 2 shared cores at a load of about 7.
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -m "not slow and not lammps and not notebook"
 
