@@ -70,6 +70,20 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--force", action="store_true", help="run even if the estimated peak memory exceeds what is available"
     )
+    r.add_argument(
+        "--scheduler",
+        metavar="local|tcp://HOST:PORT",
+        help="run a finite-rate scene as Dask tasks (rate, sample, strain segment): a LocalCluster in this run, "
+        "or the scheduler at the address (docs/scaling.md)",
+    )
+    r.add_argument("--workers", type=int, help="--scheduler local: worker processes (default: cores / threads)")
+    r.add_argument("--threads-per-worker", type=int, help="--scheduler local: threads per worker (default 1)")
+    r.add_argument(
+        "--segment",
+        type=int,
+        metavar="CYCLES",
+        help="--scheduler: cycles per task, a multiple of outputs.save_every (default 10 x outputs.checkpoint_every)",
+    )
     d = sub.add_parser(
         "demo",
         help=f"run the bundled {DEMO_SCENE} scene and a small frictional finite-rate run at "
@@ -142,8 +156,21 @@ def _commands(args) -> int:
 
         return tradeoff.main(args)
     if args.command == "run":
-        summary = _run_scene(
-            args.scene, args.out, args.set, args.resume, not args.no_progress, args.overwrite, args.dry_run, args.force
+        from protocols import ensemble
+
+        summary = (
+            ensemble.run_cli(args)
+            if ensemble.wanted(args)
+            else _run_scene(
+                args.scene,
+                args.out,
+                args.set,
+                args.resume,
+                not args.no_progress,
+                args.overwrite,
+                args.dry_run,
+                args.force,
+            )
         )
         if summary.get("dry_run"):
             return 0

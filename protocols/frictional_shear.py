@@ -70,6 +70,13 @@ def rate_scenes(scene):
     return out
 
 
+def n_cycles(cfg, start_strain: float) -> int:
+    """Shear cycles of a run that starts at ``start_strain``: the last strain is at most
+    ``protocol.gamma_max`` (total strain, the start's included)."""
+    pc = cfg["protocol"]
+    return int(np.floor((pc["gamma_max"] - start_strain) / pc["dg"] + 1e-9))
+
+
 def signed_contact_forces(ct: dict) -> dict:
     """Signed normal and tangential forces of a contact table (:func:`jamjax.dem.contact_forces`):
     ``f_n = F . n`` and ``f_t = F . t`` with ``F`` the force on i from j, ``n = (x_i - x_j) / r``
@@ -165,8 +172,7 @@ class FrictionalShear(Protocol):
     def _setup(self, start_strain: float):
         self.B = int(self.states.step.shape[0])
         self.start_strain = start_strain
-        # cycles: the last strain is at most gamma_max (total strain, the start's included)
-        self.n_cycles = int(np.floor((self.cfg["protocol"]["gamma_max"] - self.start_strain) / self.dg + 1e-9))
+        self.n_cycles = n_cycles(self.cfg, start_strain)
         if self.kind == "finite-rate":
             gdot = float(self.cfg["protocol"]["shear_rate"])
             self.steps_per_cycle = int(round(self.dg / (gdot * self.sim.dt)))
