@@ -303,8 +303,9 @@ def _drive(client, scene, rates, seg, root, out_dir, spec, resume, progress, for
                     exc = fut.exception()
                     failed.append(f"task {t.label()}: {type(exc).__name__}: {exc}")
                     log(f"task {t.label()}: FAILED: {type(exc).__name__}: {exc}")
-            mine = {k for keys in client.processing().values() for k in keys}
-            bar.update(running=sum(1 for k in mine if k in futures))
+            mine = {k for keys in client.processing().values() for k in keys}  # on a worker: queued or running
+            slots = sum(client.nthreads().values())
+            bar.update(running=min(slots, sum(1 for k in mine if k in futures)))
     finally:
         bar.close()
     if failed:
