@@ -124,7 +124,7 @@ def cluster():
         yield proc.stdout.readline().strip()
     finally:
         _kill_tree(proc.pid)
-        proc.wait()
+        proc.communicate()
 
 
 def _session_log(out, n=1) -> str:
@@ -190,7 +190,7 @@ def test_a_killed_driver_resumes_without_redoing_finished_tasks(tmp_path, cluste
     # a second driver on the folder is refused (the lock), in one line, while the first runs
     assert cli.main(["run", str(path), "--out", str(out), "--scheduler", cluster, "--resume"]) == 2
     _kill_tree(proc.pid)
-    proc.wait()
+    proc.communicate()
     finished = {t.key for t in all_tasks if tk.check_result(tk.result_path(root, t), t) is None}
     assert 2 <= len(finished) < len(all_tasks)
 
