@@ -261,3 +261,22 @@ def test_the_new_modules_are_named_in_the_architecture():
     for mod in ("ensemble.py", "ensemble_progress.py", "tasks.py", "gather.py"):
         assert f"`{mod}`" in text
         assert len((ROOT / "protocols" / mod).read_text().splitlines()) < 450
+
+
+def test_a_sample_of_an_ensemble_is_the_one_sample_run_with_the_fire_preparation(tmp_path):
+    """The rule (docs/scaling.md): sample s in segments = the one-sample run of seed + s, also with the
+    batched-FIRE preparation, where a batch of several samples differs in the last digits."""
+    text = BASE.format(rate="2e-3", extra="").replace("minimize = false", "minimize = true")
+    sc = scene.loads(text.replace("gamma_max = 0.008", "gamma_max = 0.004"))
+    root = tmp_path / "tasks"
+    for first, last in ((0, 2), (2, 4)):
+        tk.run_task(tk.Task(0, 2e-3, 1, first, last, final=last == 4), sc, root, "s1")
+    rows = [
+        str(r)
+        for first, last in ((0, 2), (2, 4))
+        for r in tk.read_result(tk.result_path(root, tk.Task(0, 2e-3, 1, first, last, final=last == 4)))[1]["rows"]
+    ]
+    one = tmp_path / "one"
+    runner.run(fs.FrictionalShear(tk.sample_scene(sc, 1), log=lambda *a: None), one, progress=False)
+    expected = ["1," + line.split(",", 1)[1] for line in (one / "steps.csv").read_text().splitlines()[1:]]
+    assert rows == expected
