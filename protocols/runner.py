@@ -45,6 +45,7 @@ from protocols.outputs import (
     versions,
     write_summary,
 )
+from protocols.schema import RETIRED_KEYS
 
 RUN_FILES = ("steps.csv", "trajectory.h5", "summary.json", "checkpoint.npz")  # a run has started here
 CHECKPOINT_FORMAT = "jamjax-checkpoint-2"
@@ -151,8 +152,9 @@ class _Interrupt:
 
 def _config_diff(old: dict, new: dict, allowed: frozenset[str], defaults: dict | None = None) -> list[str]:
     """The keys whose values differ (as ``"key (old in the checkpoint, new now)"``), except the
-    ``allowed`` ones and a key the checkpoint predates (added to the schema later) that holds its
-    default now: a new key's default keeps the behaviour the checkpoint was written with."""
+    ``allowed`` ones, a key the checkpoint predates (added to the schema later) that holds its
+    default now (a new key's default keeps the behaviour the checkpoint was written with), and a
+    key retired since (:data:`protocols.schema.RETIRED_KEYS`)."""
     keys = sorted({f"{s}.{k}" for cfg in (old, new) for s, body in cfg.items() for k in body})
     defaults = defaults or {}
     out = []
@@ -161,6 +163,8 @@ def _config_diff(old: dict, new: dict, allowed: frozenset[str], defaults: dict |
         a, b = old.get(s, {}).get(k, "<unset>"), new.get(s, {}).get(k, "<unset>")
         field = defaults.get(s, {}).get(k)
         if a == "<unset>" and field is not None and b == field.default:
+            continue
+        if b == "<unset>" and (s, k) in RETIRED_KEYS:  # a key retired since: its rule was applied on load
             continue
         if a != b and key not in allowed:
             out.append(f"{key} ({a!r} in the checkpoint, {b!r} now)")

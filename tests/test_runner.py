@@ -172,3 +172,18 @@ def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
         reader.communicate()
     with h5py.File(path, "r") as h:
         assert h["saved_steps"][:].tolist() == [0, 1]
+
+
+def test_resume_accepts_keys_added_or_retired_since_the_checkpoint():
+    from protocols import registry, schema
+    from protocols.runner import _config_diff
+
+    defaults = schema.merge_schema(schema.COMMON, registry.schema("quasi-static"))
+    old = {"protocol": {"force_tol": 1e-11}, "mechanics": {"dtype": "float64", "mu": 1.0}}
+    # a key added later holding its default, and a retired key: the same run
+    same = {"protocol": {"force_tol": 1e-11, "balance_tol": 0.0}, "mechanics": {"mu": 1.0}}
+    assert _config_diff(old, same, frozenset(), defaults) == []
+    # a key added later set to another value, or a changed key: refused, named
+    other = {"protocol": {"force_tol": 1e-11, "balance_tol": 1e-6}, "mechanics": {"mu": 0.5}}
+    diff = _config_diff(old, other, frozenset(), defaults)
+    assert len(diff) == 2 and diff[0].startswith("mechanics.mu") and diff[1].startswith("protocol.balance_tol")
