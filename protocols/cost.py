@@ -170,9 +170,9 @@ def _n(scene) -> int:
 
 def _dem_dt(cfg) -> float:
     from jamjax.dem.params import time_step_limits
-    from protocols.dem_run import _params
+    from protocols.dem_run import dem_params
 
-    p = _params(cfg)
+    p = dem_params(cfg)
     if p.dt > 0:
         return float(p.dt)
     return time_step_limits(np.array([0.5, 0.7]), p)["dt_default"]

@@ -68,7 +68,8 @@ SCHEMA = {
 COLUMNS = ["sample", "step", "time", "kinetic_energy", "rotational_energy", "n_contacts", "z", "max_force", "status"]
 
 
-def _params(cfg) -> dem.DEMParams:
+def dem_params(cfg) -> dem.DEMParams:
+    """The DEM parameters of a scene's ``[mechanics]`` (the setup every DEM protocol shares)."""
     d = cfg["mechanics"]
     return dem.DEMParams(
         kn=d["kn"],
@@ -195,7 +196,7 @@ class DEMRun(Protocol):
                 f"{scene.name('outputs', 'checkpoint_every')} = {oc['checkpoint_every']} is not a multiple of "
                 f"{scene.name('outputs', 'save_every')} = {oc['save_every']}; choose checkpoint_every = k * save_every"
             )
-        self.params = _params(self.cfg)
+        self.params = dem_params(self.cfg)
         self.steps = self.cfg["protocol"]["steps"]
         self.dumps = oc["dumps"]
 

@@ -51,7 +51,7 @@ def time_step(scene, radii=None) -> float:
     from protocols import dem_run
 
     radii = _start(scene)[0] if radii is None else radii
-    return choose_dt(radii, dem_run._params(scene.config).checked())
+    return choose_dt(radii, dem_run.dem_params(scene.config).checked())
 
 
 def _steps_per_cycle(scene, rate: float, dt: float) -> int:

@@ -120,7 +120,7 @@ class FrictionalShear(Protocol):
             )
         if isinstance(pc.get("shear_rate"), list):
             raise InputError("protocol.shear_rate is a list: run it through `jamjax run` (one run per rate)")
-        self.params = dem_run._params(self.cfg)
+        self.params = dem_run.dem_params(self.cfg)
         self.dg = pc["dg"]
         rule = self.cfg["analysis"]["rattlers"]
         self.rule = {"auto": "frictional" if self.kind == "finite-rate" else "force_balanced"}.get(rule, rule)
