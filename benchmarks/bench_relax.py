@@ -82,15 +82,20 @@ def run_mode(mode: str, args, out: pathlib.Path) -> dict:
     proto = fs.FrictionalShear(scene.loads(text), log=lambda *a: None)
     t0 = time.perf_counter()
     summary = runner.run(proto, out, resume=args.resume, overwrite=not args.resume, progress=False)
-    wall = time.perf_counter() - t0
+    return summarize(mode, out, args.n, args.samples, wall=time.perf_counter() - t0, summary=summary)
+
+
+def summarize(mode: str, out: pathlib.Path, n: int, samples: int, wall=None, summary=None, step_cost=None) -> dict:
+    """The comparison's numbers from a run folder (also one still running: its rows so far).
+    ``step_cost``: wall seconds per sample-step to price the relaxations (default: the run's
+    dynamics time over its steps; a resumed run only knows the time since the resume)."""
     d = read_steps(out / "steps.csv")
     relaxed = d["step"] > 0
     steps = d["relax_steps"][relaxed]
     rigid = d["largest_cluster_fraction_nr"][relaxed] >= 0.5
     crit = d["relax_criterion"][relaxed].astype(int)
-    dyn = summary["timing"]["dynamics_s"]
-    per_step = dyn / max(1, steps.sum())  # wall seconds per sample-step (the batch runs its samples on threads)
-    n = args.n
+    dyn = summary["timing"]["dynamics_s"] if summary else None
+    per_step = step_cost or (dyn / max(1, steps.sum()) if dyn else None)
 
     def stats(mask):
         s = steps[mask]
@@ -99,7 +104,7 @@ def run_mode(mode: str, args, out: pathlib.Path) -> dict:
             mean_steps=float(s.mean()) if s.size else None,
             median_steps=float(np.median(s)) if s.size else None,
             max_steps=int(s.max()) if s.size else None,
-            wall_s_per_relaxation=float(s.mean() * per_step) if s.size else None,
+            wall_s_per_relaxation=float(s.mean() * per_step) if s.size and per_step else None,
         )
 
     jammed = relaxed & (d["largest_cluster_fraction_nr"] >= 0.5) & (d["mean_contact_force"] > 0)
@@ -107,17 +112,18 @@ def run_mode(mode: str, args, out: pathlib.Path) -> dict:
     return dict(
         mode=mode,
         n=n,
-        samples=args.samples,
+        samples=samples,
+        strain_steps=int(d["step"].max()),
         wall_s=wall,
         dynamics_s=dyn,
+        seconds_per_sample_step=per_step,
         sample_steps=int(steps.sum()),
-        particle_steps_per_s=float(steps.sum() * n / dyn) if dyn else None,
         rigid=stats(rigid),
         not_rigid=stats(~rigid),
         criteria={name: int((crit == k).sum()) for k, name in enumerate(fs.CRITERIA) if (crit == k).any()},
         max_net_over_mean_contact_force_jammed=float(ratio.max()) if ratio.size else None,
         jumps=jumps(d),
-        relaxations=summary.get("relaxations"),
+        relaxations=summary.get("relaxations") if summary else None,
     )
 
 
@@ -132,13 +138,18 @@ def main():
     ap.add_argument("--cap", type=int, default=5_000_000)
     ap.add_argument("--modes", default="damped,fire")
     ap.add_argument("--resume", action="store_true", help="continue the runs in --work (e.g. with other --threads)")
+    ap.add_argument("--report", action="store_true", help="run nothing: the numbers of the runs in --work so far")
+    ap.add_argument("--step-cost", type=float, default=None, help="with --report: wall seconds per sample-step")
     ap.add_argument("--work", default="runs/bench_relax")
     ap.add_argument("--out", default=str(RESULTS / "relax_compare.json"))
     args = ap.parse_args()
     work = pathlib.Path(args.work).resolve()
     res = {"args": vars(args), "load_average": list(map(float, open("/proc/loadavg").read().split()[:3]))}
     for mode in args.modes.split(","):
-        r = run_mode(mode, args, work / mode)
+        if args.report:
+            r = summarize(mode, work / mode, args.n, args.samples, step_cost=args.step_cost)
+        else:
+            r = run_mode(mode, args, work / mode)
         res[mode] = r
         print(json.dumps(r, indent=1), flush=True)
     res["load_average_end"] = list(map(float, open("/proc/loadavg").read().split()[:3]))
