@@ -85,7 +85,7 @@ def test_paths_given_with_set_are_relative_to_the_working_directory(tmp_path, mo
     (elsewhere / "s.toml").write_text('[initial]\nlammps_data = "start.data"\n[protocol]\nkind = "dem-run"\n')
     assert cost.data_file_n(scene.load(str(elsewhere / "s.toml"))) == 80  # the scene file's neighbour
     set_ = ["--set", "initial.lammps_data=start.data", "--set", "protocol.steps=10", "--set", "outputs.dumps=false"]
-    set_ += ["--set", "protocol.save_every=10", "--set", "protocol.checkpoint_every=10"]
+    set_ += ["--set", "outputs.save_every=10", "--set", "outputs.checkpoint_every=10"]
     assert main(["run", "dem-run-small", *set_, "--out", "out", "--no-progress"]) == 0
     import h5py
 
@@ -95,6 +95,7 @@ def test_paths_given_with_set_are_relative_to_the_working_directory(tmp_path, mo
 
 def test_bench_takes_a_relative_work_folder(tmp_path, monkeypatch):
     from protocols import tradeoff
+    from protocols.tradeoff import run as tradeoff_run
 
     seen = []
 
@@ -103,7 +104,7 @@ def test_bench_takes_a_relative_work_folder(tmp_path, monkeypatch):
         return dict(error="stop here")
 
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(tradeoff, "run_one", fake_run_one)
+    monkeypatch.setattr(tradeoff_run, "run_one", fake_run_one)  # where run_knob looks it up
     with pytest.raises(ValueError, match="failed: stop here"):
         tradeoff.run_knob("frictionless-aqs-small", "aqs_dg", work="runs/bench", log=lambda *a: None)
     assert seen and seen[0][0] == tmp_path / "runs" / "bench" and seen[0][0].is_absolute()
