@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jamjax import fire_constants as fc
 from jamjax.dem import contacts as dc
 from jamjax.dem import integrate as ig
 from jamjax.dem.params import DEMParams
@@ -38,16 +39,16 @@ from jamjax.dem.state import DEMState
 
 @dataclasses.dataclass(frozen=True)
 class FireParams:
-    """FIRE constants (Bitzek et al. 2006; their recommended values). ``dt_max`` in time units;
+    """FIRE constants (:mod:`jamjax.fire_constants`, Bitzek et al. 2006). ``dt_max`` in time units;
     ``drag``: the factor on the global viscous drag ``eta`` during FIRE (0: FIRE's mixing is the
     damping; the contact dashpots stay)."""
 
     dt_max: float
-    n_min: int = 5
-    f_inc: float = 1.1
-    f_dec: float = 0.5
-    alpha_start: float = 0.1
-    f_alpha: float = 0.99
+    n_min: int = fc.N_MIN
+    f_inc: float = fc.F_INC
+    f_dec: float = fc.F_DEC
+    alpha_start: float = fc.ALPHA_START
+    f_alpha: float = fc.F_ALPHA
     drag: float = 0.0
 
     FIELDS = ("dt_max", "n_min", "f_inc", "f_dec", "alpha_start", "f_alpha", "drag")

@@ -16,6 +16,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jamjax import fire_constants as fc
+
 
 class FireDefaults(NamedTuple):
     """FIRE's default settings (Bitzek et al. 2006; time in the minimiser's units, unit masses): the one
@@ -25,11 +27,11 @@ class FireDefaults(NamedTuple):
     f_tol: float = 1e-12
     dt_start: float = 0.1
     dt_max: float = 0.4
-    n_min: int = 5
-    f_inc: float = 1.1
-    f_dec: float = 0.5
-    alpha_start: float = 0.1
-    f_alpha: float = 0.99
+    n_min: int = fc.N_MIN
+    f_inc: float = fc.F_INC
+    f_dec: float = fc.F_DEC
+    alpha_start: float = fc.ALPHA_START
+    f_alpha: float = fc.F_ALPHA
     max_step: float = 0.1
 
 
