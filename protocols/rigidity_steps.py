@@ -125,7 +125,7 @@ def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
         d = rigidity.analyse(snap, 2, 2, rattlers="frictionless", wrapping=True)
         objs = d["_objects"]
         c = rigidity.Contacts().compute(snap.positions, snap.radii, snap.box)
-        fig, ax = plt.subplots(figsize=(5, 5))
+        fig, ax = plt.subplots(figsize=(5, 5.6))
         rigidity.draw_clusters(
             ax,
             snap.positions,
@@ -139,7 +139,7 @@ def plot_rigidity(rows: list[dict], trajectory, out_dir) -> list[pathlib.Path]:
         ax.set_title(f"sample {r['sample']}, strain {r['strain']:.3f}, $Z_{{NR}}$ = {r['z_nr']:.3f}")
         fig.tight_layout()
         p2 = out_dir / "rigid_clusters.png"
-        fig.savefig(p2, dpi=120)
+        fig.savefig(p2, dpi=120, bbox_inches="tight")
         plt.close(fig)
         paths.append(p2)
     return paths

@@ -20,7 +20,9 @@ def draw_clusters(
     line_width=0.6,
 ):
     """Draw disks coloured by rigid cluster (one colour per cluster, floppy white, rattlers
-    grey) and contacts as lines from each centre along its branch vector.
+    grey) and contacts as lines, half a branch vector from each of the two centres (a contact
+    across the periodic boundary shows at both of its ends), clipped to the cell. Axes in the
+    length unit of the positions (small-disk diameters for jamjax runs).
 
     positions (N, 2), radii (N,), pairs (M, 2), node_cluster (N,) int (-1: none), rattler (N,)
     bool or None, box (2, 2) or None (sets the limits), branch (M, 2) or None (straight lines).
@@ -44,9 +46,11 @@ def draw_clusters(
     disks = PatchCollection([Circle(xy, rr) for xy, rr in zip(x, r)], facecolors=face, edgecolors="0.3", linewidths=0.3)
     ax.add_collection(disks)
     b = x[p[:, 1]] - x[p[:, 0]] if branch is None else array("branch", branch, (len(p), 2))
-    segs = np.stack([x[p[:, 0]], x[p[:, 0]] + b], axis=1)
-    ax.add_collection(LineCollection(segs, colors=line_color, linewidths=line_width))
-    from matplotlib.patches import Patch
+    segs = np.concatenate(
+        [np.stack([x[p[:, 0]], x[p[:, 0]] + 0.5 * b], axis=1), np.stack([x[p[:, 1]], x[p[:, 1]] - 0.5 * b], axis=1)]
+    )
+    lines = ax.add_collection(LineCollection(segs, colors=line_color, linewidths=line_width))
+    from matplotlib.patches import Patch, Polygon
 
     sizes = np.bincount(lab[has]) if has.any() else np.zeros(0, int)
     handles = [
@@ -56,17 +60,21 @@ def draw_clusters(
     ]
     if len(sizes) > 4:
         handles.append(Patch(facecolor="none", edgecolor="none", label=f"... {int((sizes > 0).sum())} clusters"))
-    handles += [
-        Patch(facecolor="white", edgecolor="0.3", label="floppy"),
-        Patch(facecolor=(0.6, 0.6, 0.6), edgecolor="0.3", label="rattler"),
-    ]
-    ax.legend(handles=handles, fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
+    if np.any(~has & ~rat):  # only the kinds of disk the picture holds
+        handles.append(Patch(facecolor="white", edgecolor="0.3", label="floppy"))
+    if rat.any():
+        handles.append(Patch(facecolor=(0.6, 0.6, 0.6), edgecolor="0.3", label=f"rattler ({int(rat.sum())})"))
+    ax.legend(handles=handles, fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=2, frameon=False)
     if box is not None:
         bx = np.asarray(box, dtype=float)
         corners = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]]) @ bx.T
         ax.plot(corners[:, 0], corners[:, 1], color="0.5", lw=0.8)
+        cell = Polygon(corners[:4], closed=True, facecolor="none", edgecolor="none")
+        ax.add_patch(cell)
+        lines.set_clip_path(cell)
     ax.set_aspect("equal")
     ax.autoscale_view()
+    ax.set(xlabel="x (length unit: d, the small diameter)", ylabel="y (d)")
     return ax
 
 
