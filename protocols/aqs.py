@@ -108,6 +108,7 @@ def _plot(out_dir: pathlib.Path, table_path: pathlib.Path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from protocols.outputs import read_steps
 
@@ -117,11 +118,17 @@ def _plot(out_dir: pathlib.Path, table_path: pathlib.Path):
         k = d["sample"] == b
         axes[0].plot(d["strain"][k], d["pressure"][k], label=f"sample {int(b)}")
         axes[1].plot(d["strain"][k], d["z_nr"][k])
-    axes[0].set(xlabel="strain $\\gamma$", ylabel="pressure $P$", yscale="symlog", title="AQS, frictionless")
+    # units: energy eps (the harmonic repulsion), length d (the small diameter): a 2D stress in eps / d^2
+    axes[0].set(
+        xlabel="strain $\\gamma$", ylabel="pressure $P$ ($\\epsilon/d^2$)", yscale="symlog", title="AQS, frictionless"
+    )
     axes[0].set_yscale("symlog", linthresh=1e-7)
-    axes[1].axhline(4.0, color="k", lw=0.8, ls="--")
-    axes[1].set(xlabel="strain $\\gamma$", ylabel="$Z_{NR}$")
+    axes[1].axhline(4.0, color="k", lw=0.8, ls="--", label="isostatic $Z_{NR}$ = 4")
+    axes[1].set(xlabel="strain $\\gamma$", ylabel="$Z_{NR}$ (contacts per non-rattler)", title="coordination")
     axes[0].legend(fontsize=7)
+    axes[1].legend(fontsize=7, loc="center right")
+    for ax in axes:
+        ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(6))
     fig.tight_layout()
     path = out_dir / "pressure_vs_strain.png"
     fig.savefig(path, dpi=120)
