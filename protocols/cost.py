@@ -55,8 +55,9 @@ CHECK_S = 0.016
 # the rigidity analysis (contacts, rattlers, (3,2) pebble game, percolation) of one saved frame of
 # one sample, seconds per particle (N = 128-256)
 ANALYSIS_S_PER_PARTICLE = 3.0e-5
-# quasi-static: DEM steps of one relaxation (damped DEM, FIRE on the DEM), N = 128, mu = 1, phi = 0.81
-RELAX_STEPS = {"damped": 1.0e5, "fire": 1.0e4}
+# quasi-static: DEM steps of one relaxation, N = 128, mu = 1, phi = 0.81 (benchmarks/results/relax_compare.json:
+# damped mean 5.3e5, FIRE 7.3e3; FIRE 1.3e4 at N = 512)
+RELAX_STEPS = {"damped": 5.0e5, "fire": 1.0e4}
 # frictionless AQS, numba FIRE, one thread per sample. Seconds per iteration: all pairs (below
 # N = 256) FIRE_S_PER_PAIR_ITER x N^2 / 2 (measured at N = 128); cell lists the larger of
 # FIRE_S_MIN_ITER (measured at N = 256) and FIRE_S_PER_PARTICLE_ITER x N (
