@@ -137,3 +137,14 @@ def test_an_unjammed_packing_ends_with_no_contact_forces(tmp_path):
     moved = d["step"] > 0
     assert np.all(np.isin(d["relax_criterion"][moved], [fs.CRITERIA.index("free"), fs.CRITERIA.index("force")]))
     assert np.all(d["largest_cluster"][moved] == 0)
+
+
+def test_a_fire_run_resumes_bit_for_bit(tmp_path):
+    text = QS.format(relax="fire", force_tol=1e-11, torque_tol=0.0)
+    runner.run(fs.FrictionalShear(scene.loads(text), log=lambda *a: None), tmp_path / "full", progress=False)
+    part = text.replace("gamma_max = 0.006", "gamma_max = 0.004")
+    runner.run(fs.FrictionalShear(scene.loads(part), log=lambda *a: None), tmp_path / "part", progress=False)
+    runner.run(
+        fs.FrictionalShear(scene.loads(text), log=lambda *a: None), tmp_path / "part", progress=False, resume=True
+    )
+    assert (tmp_path / "part" / "steps.csv").read_bytes() == (tmp_path / "full" / "steps.csv").read_bytes()
