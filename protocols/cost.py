@@ -149,11 +149,9 @@ def _rounds(cfg) -> int:
 
 def data_file_n(scene) -> int | None:
     """N of ``initial.lammps_data`` from its header (None without one, or if it cannot be read)."""
-    path = scene.config.get("initial", {}).get("lammps_data")
-    if not path:
+    f = scene.data_file(must_exist=False)
+    if f is None:
         return None
-    f = pathlib.Path(path)
-    f = f if f.is_absolute() else scene.directory / f
     try:
         with open(f, errors="replace") as fh:
             for _, line in zip(range(50), fh):

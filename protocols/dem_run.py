@@ -95,12 +95,8 @@ def initial_states(scene, params: dem.DEMParams, capacity=None, cell_capacity=No
     cfg = scene.config
     eng = engine_options(cfg)
     samples = cfg["system"]["samples"]
-    path = cfg["initial"]["lammps_data"]
-    if path:
-        f = pathlib.Path(path)
-        f = f if f.is_absolute() else scene.directory / f
-        if not f.exists():
-            raise InputError(f"initial.lammps_data = {path!r}: file {str(f)!r} does not exist")
+    f = scene.data_file()
+    if f is not None:
         d = lammps_io.read_data(f)
         pk = d.packing
         sim = dem.simulator(

@@ -155,13 +155,12 @@ def plan(scene, segment: int | None) -> tuple[list, int]:
 
 
 def _start_strain(scene) -> float:
-    path = scene.config["initial"]["lammps_data"]
-    if not path:
+    f = scene.data_file()
+    if f is None:
         return 0.0
     from jamjax import lammps_io
 
-    f = pathlib.Path(path)
-    return float(lammps_io.read_data(f if f.is_absolute() else scene.directory / f).packing.strain)
+    return float(lammps_io.read_data(f).packing.strain)
 
 
 def _check_plan(root: pathlib.Path, scene, segment: int, given: int | None, resume: bool) -> int:

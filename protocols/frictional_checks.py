@@ -13,7 +13,6 @@ Every refusal is one :class:`~jamjax.errors.InputError` naming the key (docs/bad
 from __future__ import annotations
 
 import math
-import pathlib
 
 import numpy as np
 
@@ -30,14 +29,10 @@ def rate_dir(rate: float) -> str:
 def _start(scene) -> tuple[np.ndarray, float]:
     """(radii, start strain) of the scene's first state, without preparing it."""
     cfg = scene.config
-    path = cfg["initial"]["lammps_data"]
-    if path:
+    f = scene.data_file()
+    if f is not None:
         from jamjax import lammps_io
 
-        f = pathlib.Path(path)
-        f = f if f.is_absolute() else scene.directory / f
-        if not f.exists():
-            raise InputError(f"initial.lammps_data = {path!r}: file {str(f)!r} does not exist")
         pk = lammps_io.read_data(f).packing
         return np.asarray(pk.radii, np.float64), float(pk.strain)
     from jamjax.packing import bidisperse_radii

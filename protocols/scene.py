@@ -93,6 +93,18 @@ class Scene:
     def directory(self) -> pathlib.Path:
         return self.path.parent if self.path is not None else pathlib.Path.cwd()
 
+    def data_file(self, must_exist: bool = True) -> pathlib.Path | None:
+        """``initial.lammps_data`` as a path (relative ones are relative to the scene's
+        directory), None without one; with ``must_exist``, a missing file is refused in one line."""
+        path = self.config.get("initial", {}).get("lammps_data")
+        if not path:
+            return None
+        f = pathlib.Path(path)
+        f = f if f.is_absolute() else self.directory / f
+        if must_exist and not f.exists():
+            raise InputError(f"initial.lammps_data = {path!r}: file {str(f)!r} does not exist")
+        return f
+
     @property
     def notes(self) -> list[str]:
         """Messages about old spellings the scene used."""
