@@ -20,7 +20,7 @@ import time
 
 import jamjax  # noqa: F401
 from protocols import frictional_shear as fs
-from protocols import scene
+from protocols.framework import scene
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 QUICK = "--quick" in sys.argv

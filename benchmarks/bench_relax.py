@@ -22,8 +22,8 @@ import numpy as np
 
 import jamjax  # noqa: F401  (float64)
 from protocols import frictional_shear as fs
-from protocols import runner, scene
-from protocols.outputs import read_steps
+from protocols.framework import runner, scene
+from protocols.framework.outputs import read_steps
 
 RESULTS = pathlib.Path(__file__).parent / "results"
 

@@ -8,7 +8,7 @@
 
 :func:`run` is the code path of ``jamjax run`` (the same checks, files and summary);
 :func:`open_run` reads a finished run folder (or a rate series: ``r.runs`` by rate) and refuses
-one it cannot read as ``jamjax analyze`` does (:mod:`protocols.run_folders`).
+one it cannot read as ``jamjax analyze`` does (:mod:`protocols.framework.run_folders`).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ class RunFolder:
             first = next(iter(self.runs.values()), None)
             self.scene = first.scene if first is not None else None
             return
-        from protocols.outputs import read_steps
+        from protocols.framework.outputs import read_steps
 
         self.steps = read_steps(p / "steps.csv")
         self.scene, self.saved_steps = None, np.zeros(0, np.int64)
@@ -82,7 +82,7 @@ class RunFolder:
                 raise ValueError(f"step {step} has no saved frame in {self.path}; saved: {self.saved_steps.tolist()}")
             frame = int(hits[0])
         frame = -1 if frame is None else frame
-        from protocols.run_folders import trajectory_problem
+        from protocols.framework.run_folders import trajectory_problem
 
         problem = trajectory_problem(self.path / "trajectory.h5", sample, frame)
         if problem:
@@ -101,7 +101,7 @@ class RunFolder:
 def open_run(path) -> RunFolder:
     """Open a finished run folder or rate series (refused, with the reason, when it is empty,
     partial, being written, truncated or foreign)."""
-    from protocols.run_folders import run_problem
+    from protocols.framework.run_folders import run_problem
 
     problem = run_problem(path, "open")
     if problem:

@@ -29,7 +29,7 @@ from jamjax.minimize import Minimizer, MinimizeResult, shear_paths
 from jamjax.neighbors import NeighborManager
 from jamjax.observables import batched_observables
 from jamjax.packing import Packing, bidisperse_radii, box_side, random_packing
-from protocols import prepare, runner
+from protocols import prepare
 from protocols.aqs_schema import (  # noqa: F401  (SCHEMA: the registry reads it here)
     COLUMNS,
     MODULI_COLUMNS,
@@ -38,8 +38,9 @@ from protocols.aqs_schema import (  # noqa: F401  (SCHEMA: the registry reads it
     _check,
     _check_box,
 )
+from protocols.framework import runner
+from protocols.framework.runner import Protocol
 from protocols.rigidity_steps import contact_rigidity
-from protocols.runner import Protocol
 
 
 def _prepared(cfg, scene_dir: pathlib.Path, minimizer: Minimizer, radii, log):
@@ -110,7 +111,7 @@ def _plot(out_dir: pathlib.Path, table_path: pathlib.Path):
     import matplotlib.pyplot as plt
     import matplotlib.ticker
 
-    from protocols.outputs import read_steps
+    from protocols.framework.outputs import read_steps
 
     d = read_steps(table_path)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))

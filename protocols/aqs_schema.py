@@ -8,7 +8,7 @@ import numpy as np
 from jamjax.engines import resolve_engine
 from jamjax.errors import InputError
 from jamjax.packing import box_side
-from protocols.schema import Field
+from protocols.framework.schema import Field
 
 _pos = dict(lo=0.0, lo_open=True)
 _frac = dict(lo=0.0, hi=1.0, lo_open=True, hi_open=True)

@@ -40,7 +40,9 @@ def _version() -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    from protocols import analyze, cli_rigidity, registry
+    from protocols.commands import analyze as cli_analyze
+    from protocols.commands import rigidity as cli_rigidity
+    from protocols.framework import registry
 
     p = argparse.ArgumentParser(prog="jamjax", description="Shear jamming and rigidity of sheared disks")
     p.add_argument("--version", action="version", version=f"jamjax {_version()}")
@@ -97,7 +99,7 @@ def _parser() -> argparse.ArgumentParser:
     k = sub.add_parser("keys", help="every scene key of a protocol with its default, range and meaning")
     k.add_argument("kind", choices=list(registry.KINDS), help="the protocol ([protocol] kind)")
     cli_rigidity.add_parser(sub)
-    analyze.add_parser(sub)
+    cli_analyze.add_parser(sub)
     from protocols import tradeoff
 
     tradeoff.add_parser(sub)
@@ -107,9 +109,9 @@ def _parser() -> argparse.ArgumentParser:
 def _run_scene(name, out, overrides, resume, progress, overwrite=False, dry_run=False, force=False) -> dict:
     import jamjax  # noqa: F401  (float64 on)
     from jamjax.errors import InputError
-    from protocols import cost, registry, runner
-    from protocols import scene as scene_mod
-    from protocols.folder import check_folder
+    from protocols.framework import cost, registry, runner
+    from protocols.framework import scene as scene_mod
+    from protocols.framework.folder import check_folder
 
     sc = scene_mod.load(name, overrides)
     module = registry.module(sc.kind)
@@ -142,13 +144,13 @@ def _run_scene(name, out, overrides, resume, progress, overwrite=False, dry_run=
 
 def _commands(args) -> int:
     if args.command == "scenes":
-        from protocols.scene import bundled_scenes, load
+        from protocols.framework.scene import bundled_scenes, load
 
         for name in bundled_scenes():
             print(f"{name:30s} {load(name).config['scene']['description']}")
         return 0
     if args.command == "rigidity":
-        from protocols import cli_rigidity
+        from protocols.commands import rigidity as cli_rigidity
 
         return cli_rigidity.run(args)
     if args.command == "keys":
@@ -158,7 +160,7 @@ def _commands(args) -> int:
 
         return tradeoff.main(args)
     if args.command == "run":
-        from protocols import ensemble
+        from protocols.ensemble import ensemble
 
         summary = (
             ensemble.run_cli(args)
@@ -205,8 +207,8 @@ def _commands(args) -> int:
 
 
 def _keys(kind: str) -> int:
-    from protocols import registry
-    from protocols.schema import COMMON, merge_schema
+    from protocols.framework import registry
+    from protocols.framework.schema import COMMON, merge_schema
 
     for sec, fields in merge_schema(COMMON, registry.schema(kind)).items():
         for key, f in fields.items():
@@ -252,13 +254,14 @@ def _demo(args) -> int:
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "analyze":  # NumPy/SciPy only: no jamjax (JAX) import
-        from protocols import analyze, run_folders
+        from protocols.commands import analyze as cli_analyze
+        from protocols.framework import run_folders
 
         problem = run_folders.analyze_problem(args)  # before anything is read or written
         if problem:
             print(f"jamjax analyze: error: {problem}", file=sys.stderr)
             return 2
-        return analyze.main(args)
+        return cli_analyze.main(args)
     from jamjax.errors import JamjaxError
 
     try:

@@ -19,9 +19,9 @@ import numpy as np
 
 from jamjax import dem, lammps_io, packing
 from jamjax.errors import InputError
-from protocols import runner
-from protocols.runner import Protocol
-from protocols.schema import Field
+from protocols.framework import runner
+from protocols.framework.runner import Protocol
+from protocols.framework.schema import Field
 
 DT_DEFAULT = 0.0373  # t_c / 50 of the paper's parameters
 

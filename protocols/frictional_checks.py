@@ -18,13 +18,7 @@ import pathlib
 import numpy as np
 
 from jamjax.errors import InputError
-
-RATE_RTOL = 1e-6  # two rates closer than this (relative) are the same rate (as analyze_series.RATE_RTOL)
-
-
-def rate_dir(rate: float) -> str:
-    """The folder of one rate of a series (``rate_<rate:g>``)."""
-    return f"rate_{rate:g}"
+from protocols.framework.series import RATE_RTOL, rate_dir
 
 
 def _start(scene) -> tuple[np.ndarray, float]:

@@ -7,7 +7,7 @@ import math
 
 from jamjax.errors import InputError
 from protocols import dem_run
-from protocols.schema import Field, merge_schema
+from protocols.framework.schema import Field, merge_schema
 
 _pos = dict(lo=0.0, lo_open=True)
 

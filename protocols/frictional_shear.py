@@ -33,10 +33,11 @@ import numpy as np
 from jamjax import dem
 from jamjax.dem import contacts as dc
 from jamjax.errors import InputError
-from protocols import dem_run, frictional_checks, relaxation, runner
+from protocols import dem_run, frictional_checks, relaxation
+from protocols.framework import runner
+from protocols.framework.runner import Protocol
 from protocols.frictional_schema import BASE_COLUMNS, COMMON_SCHEMA, SCHEMAS, schema_for  # noqa: F401  (re-exported)
 from protocols.rigidity_steps import contact_rigidity
-from protocols.runner import Protocol
 
 CRITERIA = relaxation.CRITERIA  # steps.csv relax_criterion: the criterion that ended the step's relaxation
 
@@ -424,7 +425,7 @@ class FrictionalShear(Protocol):
         out = {"final_data": dem_run.write_final_data(out_dir, self.sim.radii, self.states)}
         if not self.cfg["outputs"]["plot"]:
             return out
-        from protocols import analyze
+        from protocols.analysis import analyze
 
         try:
             res = analyze.analyze(out_dir, n_boot=50)

@@ -14,7 +14,7 @@ import h5py
 import numpy as np
 
 import rigidity
-from protocols.outputs import StepsTable
+from protocols.framework.outputs import StepsTable
 
 COLUMNS = [
     "sample",
@@ -75,7 +75,7 @@ def analyse_trajectory(
 def rows_from_steps(steps_csv) -> list[dict]:
     """The rigidity rows of every step of an AQS run, read from its ``steps.csv`` (which carries
     the (2,2) columns of every step), in the form :func:`plot_rigidity` takes."""
-    from protocols.outputs import read_steps
+    from protocols.framework.outputs import read_steps
 
     d = read_steps(steps_csv)
     ints, floats = ("sample", "step", "largest_cluster"), ("strain", "z_nr", "p_inf")

@@ -11,9 +11,9 @@ import time
 
 import numpy as np
 
-from protocols import runner
-from protocols.scene import Scene
-from protocols.schema import COMMON, Field, merge_schema, validate
+from protocols.framework import runner
+from protocols.framework.scene import Scene
+from protocols.framework.schema import COMMON, Field, merge_schema, validate
 
 SCHEMA = {
     "system": {"samples": Field(int, 2, lo=1), "seed": Field(int, 0, lo=0)},
@@ -77,7 +77,7 @@ class Fake(runner.Protocol):
         return [(b, f"made to fail at step {self.step}", True)] if b >= 0 else []
 
 
-PROTOCOL = Fake  # for protocols.registry (the CLI tests register it as kind "fake")
+PROTOCOL = Fake  # for protocols.framework.registry (the CLI tests register it as kind "fake")
 
 
 if __name__ == "__main__":

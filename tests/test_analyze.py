@@ -8,7 +8,7 @@ import pytest
 from scipy.special import zeta
 
 from protocols import cli
-from protocols.outputs import StepsTable, read_steps
+from protocols.framework.outputs import StepsTable, read_steps
 from rigidity import fits
 
 FRICTIONAL = [
@@ -383,7 +383,7 @@ def test_w_fit_rates_selects_the_rates_of_the_power_law(tmp_path, capsys):
 
 
 def test_bootstrap_over_samples_recovers_known_z_c_and_w(tmp_path):
-    from protocols import analyze
+    from protocols.analysis import analyze
 
     d = tmp_path / "run"
     finite_rate_run(d, np.random.default_rng(9), z_c=3.01, w=0.04, n_samples=10, labels=False)
@@ -401,7 +401,7 @@ def _labels(fig):
 def test_every_figure_has_labelled_axes_with_units(tmp_path):
     import matplotlib.pyplot as plt
 
-    from protocols import analyze, analyze_figures
+    from protocols.analysis import analyze, analyze_figures
 
     rng = np.random.default_rng(10)
     runs = []
@@ -443,7 +443,7 @@ def test_every_figure_has_labelled_axes_with_units(tmp_path):
 
 
 def test_two_rates_draw_no_line_and_say_so(tmp_path):
-    from protocols import analyze, analyze_figures
+    from protocols.analysis import analyze, analyze_figures
 
     rng = np.random.default_rng(11)
     runs = []

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from jamjax.errors import InputError
-from protocols import api, registry
+from protocols import api
 from protocols.cli import main
+from protocols.framework import registry
 from tests.test_frictional_inputs import _series
 
 

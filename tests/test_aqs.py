@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import jamjax
-from protocols import aqs, scene
+from protocols import aqs
 from protocols.cli import main
-from protocols.outputs import StepsTable, read_steps
+from protocols.framework import scene
+from protocols.framework.outputs import StepsTable, read_steps
 
 TINY = [
     "system.n=32",

@@ -12,7 +12,7 @@ from jamjax.cell import Cell, shear_cell, to_cartesian, to_fractional
 from jamjax.minimize import Minimizer, shear_paths
 from jamjax.neighbors import NeighborManager
 from protocols import aqs
-from protocols.outputs import StepsTable
+from protocols.framework.outputs import StepsTable
 from tests.test_aqs import _run
 
 
@@ -188,7 +188,7 @@ def test_ctrl_c_during_a_segment_stops_inside_it_and_resumes_bit_for_bit(tmp_pat
     with pytest.raises(KeyboardInterrupt):
         _run(cut)
     monkeypatch.setattr(Minimizer, "minimize_one", orig)
-    from protocols.outputs import read_steps
+    from protocols.framework.outputs import read_steps
 
     last = max(read_steps(cut / "steps.csv")["step"])
     assert 5 <= last <= 6  # not run on to the segment's end at step 8

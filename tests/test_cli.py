@@ -3,8 +3,8 @@ the inputs that used to give tracebacks."""
 
 import pytest
 
-from protocols import registry
 from protocols.cli import main
+from protocols.framework import registry
 
 
 @pytest.fixture
@@ -90,7 +90,7 @@ def test_a_refused_run_leaves_no_folder_lock_or_log(tmp_path, capsys, fake_kind,
     rc = main(["run", "dem-run-small", "--set", "outputs.save_every=7", "--out", str(out), "--no-progress"])
     assert rc == 2 and not (tmp_path / "a").exists()
     # too little memory
-    from protocols import cost
+    from protocols.framework import cost
 
     monkeypatch.setattr(cost, "available_bytes", lambda: (1000, "MemAvailable in /proc/meminfo"))
     rc = main(["run", "dem-run-small", "--out", str(out)])

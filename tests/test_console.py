@@ -12,7 +12,8 @@ import time
 
 import pytest
 
-from protocols import cli, scene
+from protocols import cli
+from protocols.framework import scene
 from tests.test_frictional_inputs import jamjax
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]

@@ -11,9 +11,10 @@ import pytest
 
 import jamjax  # noqa: F401
 import rigidity
-from protocols import cli_rigidity, runner, scene
 from protocols import frictional_shear as fs
-from protocols.outputs import read_steps
+from protocols.commands import rigidity as cli_rigidity
+from protocols.framework import runner, scene
+from protocols.framework.outputs import read_steps
 from protocols.rigidity_steps import contact_rigidity
 
 

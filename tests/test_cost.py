@@ -1,4 +1,4 @@
-"""The cost model (protocols.cost): dry runs that prepare and write nothing and give time and peak
+"""The cost model (protocols.framework.cost): dry runs that prepare and write nothing and give time and peak
 memory for every protocol; the memory refusal before anything is allocated."""
 
 import os
@@ -8,9 +8,9 @@ import sys
 import pytest
 
 from jamjax.errors import InputError
-from protocols import cost, runner
-from protocols import scene as scene_mod
 from protocols.cli import main
+from protocols.framework import cost, runner
+from protocols.framework import scene as scene_mod
 from protocols.frictional_shear import FrictionalShear
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -11,8 +11,8 @@ import jamjax  # noqa: F401
 from jamjax import lammps_io, packing
 from jamjax.errors import InputError
 from protocols import dem_run
-from protocols import scene as scene_mod
-from protocols.outputs import read_steps
+from protocols.framework import scene as scene_mod
+from protocols.framework.outputs import read_steps
 
 SCENE = """
 [system]

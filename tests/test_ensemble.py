@@ -3,7 +3,7 @@
 The drivers run as subprocesses (``python -m protocols.cli``), so that they can be killed; the
 tcp:// tests share one 2-worker cluster (a LocalCluster in its own process), the worker-kill test
 starts the driver's own ``--scheduler local``. Reference rows come from single-process runs
-(:func:`protocols.runner.run_series`). The scenes start from soft-DEM relaxed packings
+(:func:`protocols.framework.runner.run_series`). The scenes start from soft-DEM relaxed packings
 (``prepare.minimize = false``); docs/scaling.md gives the rule for the FIRE preparation.
 """
 
@@ -20,9 +20,11 @@ import numpy as np
 import psutil
 import pytest
 
-from protocols import cli, ensemble, runner, scene
+from protocols import cli
 from protocols import frictional_shear as fs
-from protocols import tasks as tk
+from protocols.ensemble import ensemble
+from protocols.ensemble import tasks as tk
+from protocols.framework import runner, scene
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONWARNINGS="ignore")
@@ -260,7 +262,7 @@ def test_the_new_modules_are_named_in_the_architecture():
     text = (ROOT / "docs" / "architecture.md").read_text()
     for mod in ("ensemble.py", "ensemble_progress.py", "tasks.py", "gather.py"):
         assert f"`{mod}`" in text
-        assert len((ROOT / "protocols" / mod).read_text().splitlines()) < 450
+        assert len((ROOT / "protocols" / "ensemble" / mod).read_text().splitlines()) < 450
 
 
 def test_a_sample_of_an_ensemble_is_the_one_sample_run_with_the_fire_preparation(tmp_path):

@@ -120,7 +120,8 @@ def test_affine_sweep_past_strain_ten_through_many_remaps():
 
 @pytest.mark.parametrize("n", [2, 3, 4])
 def test_tiny_systems_refused_by_aqs(n, tmp_path):
-    from protocols import aqs, scene
+    from protocols import aqs
+    from protocols.framework import scene
 
     with pytest.raises(InputError, match="use system.n >="):
         aqs.AQS(scene.load("frictionless-aqs-small", [f"system.n={n}"]), log=lambda *a: None)
@@ -150,7 +151,8 @@ def test_tiny_systems_run_in_the_dem(n):
 
 
 def test_float32_asked_for_a_tolerance_it_cannot_reach_is_refused_with_the_reachable_value():
-    from protocols import aqs, scene
+    from protocols import aqs
+    from protocols.framework import scene
 
     reach = 10 * float(np.finfo(np.float32).eps)
     with pytest.raises(InputError, match=r"mechanics\.dtype = 'float32' cannot reach mechanics\.f_tol = 1e-12") as e:

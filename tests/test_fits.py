@@ -323,7 +323,7 @@ def test_fits_and_analyze_never_import_jax():
     import sys
 
     code = (
-        "import sys, rigidity.fits, protocols.analyze; "
+        "import sys, rigidity.fits, protocols.analysis.analyze; "
         "assert not any(m == 'jax' or m.startswith('jax.') for m in sys.modules), 'jax imported'"
     )
     subprocess.run([sys.executable, "-c", code], check=True)

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from jamjax.errors import InputError
-from protocols import folder, run_folders, runner, series
+from protocols.framework import folder, run_folders, runner, series
 from tests.fake_protocol import Fake, scene
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -8,8 +8,8 @@ import pytest
 import jamjax  # noqa: F401
 from jamjax import dem, lammps_decks, lammps_io, packing
 from protocols import frictional_shear as fs
-from protocols import runner, scene
-from protocols.outputs import read_steps
+from protocols.framework import runner, scene
+from protocols.framework.outputs import read_steps
 from protocols.rigidity_steps import contact_rigidity
 
 
@@ -148,7 +148,7 @@ def test_quasi_static_criteria_and_resume(tmp_path, capsys):
     import argparse
     import json
 
-    from protocols import cli_rigidity
+    from protocols.commands import rigidity as cli_rigidity
 
     parser = argparse.ArgumentParser(prog="jamjax")
     cli_rigidity.add_parser(parser.add_subparsers(dest="command"))

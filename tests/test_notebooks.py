@@ -10,7 +10,8 @@ import pytest
 
 matplotlib.use("Agg")
 
-from protocols import aqs, scene
+from protocols import aqs
+from protocols.framework import scene
 
 pytestmark = pytest.mark.notebook
 
@@ -93,8 +94,9 @@ RATE_TINY = [
 def test_analyze_and_the_rate_notebook_read_a_tiny_run(tmp_path):
     """A tiny two-rate run: `jamjax analyze` writes every figure it supports, and the notebook,
     pointed at the folder, shows the same figures without simulating or writing into it."""
-    from protocols import cli, runner
+    from protocols import cli
     from protocols import frictional_shear as fs
+    from protocols.framework import runner
 
     sc = scene.load("frictional-rate-small", RATE_TINY)
     run_dir = tmp_path / "run"

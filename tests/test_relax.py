@@ -7,8 +7,9 @@ import pytest
 import jamjax  # noqa: F401
 from jamjax import dem, packing
 from protocols import frictional_shear as fs
-from protocols import relaxation, runner, scene
-from protocols.outputs import read_steps
+from protocols import relaxation
+from protocols.framework import runner, scene
+from protocols.framework.outputs import read_steps
 
 
 def _jammed_batch(engine, phi=0.86, n=96):

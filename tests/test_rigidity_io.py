@@ -11,7 +11,7 @@ import pytest
 matplotlib.use("Agg")
 
 import rigidity  # noqa: E402
-from protocols import cli_rigidity  # noqa: E402
+from protocols.commands import rigidity as cli_rigidity  # noqa: E402
 from tests.reference import DATASIM, SKIP_REASON
 
 

@@ -138,7 +138,7 @@ from tests.reference import DATASIM, SKIP_REASON  # noqa: E402
 
 
 def _cli(capsys, *argv):
-    from protocols import cli_rigidity
+    from protocols.commands import rigidity as cli_rigidity
 
     parser = argparse.ArgumentParser(prog="jamjax")
     cli_rigidity.add_parser(parser.add_subparsers(dest="command"))

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from jamjax.errors import InputError
-from protocols import runner
-from protocols.outputs import read_steps
+from protocols.framework import runner
+from protocols.framework.outputs import read_steps
 from tests.fake_protocol import Fake, scene
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -153,7 +153,7 @@ def test_the_prepared_state_is_checkpointed_before_the_first_step(tmp_path, monk
 
 
 def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
-    from protocols.outputs import TrajectoryFile
+    from protocols.framework.outputs import TrajectoryFile
 
     path = tmp_path / "t.h5"
     traj = TrajectoryFile(path, np.ones(2), np.ones(1), "scene")
@@ -175,8 +175,8 @@ def test_a_reader_holding_the_trajectory_open_does_not_stop_the_run(tmp_path):
 
 
 def test_resume_accepts_keys_added_or_retired_since_the_checkpoint():
-    from protocols import registry, schema
-    from protocols.runner import _config_diff
+    from protocols.framework import registry, schema
+    from protocols.framework.runner import _config_diff
 
     defaults = schema.merge_schema(schema.COMMON, registry.schema("quasi-static"))
     old = {"protocol": {"force_tol": 1e-11}, "mechanics": {"dtype": "float64", "mu": 1.0}}

@@ -3,7 +3,7 @@
 import pytest
 
 import jamjax
-from protocols import registry, scene
+from protocols.framework import registry, scene
 
 
 def test_old_dem_section_and_cadence_keys_are_read_with_a_note():
@@ -72,8 +72,8 @@ def test_paths_given_with_set_are_relative_to_the_working_directory(tmp_path, mo
     """--set initial.lammps_data=start.data is the working directory's start.data (not protocols/scenes/);
     a path inside a scene file is relative to that file."""
     from jamjax import lammps_io, packing
-    from protocols import cost
     from protocols.cli import main
+    from protocols.framework import cost
 
     work, elsewhere = tmp_path / "work", tmp_path / "scenes"
     work.mkdir(), elsewhere.mkdir()

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from jamjax.errors import InputError
-from protocols import scene, tradeoff
+from protocols import tradeoff
+from protocols.framework import scene
 
 
 def _steps(strain, sigma, jammed, p=None):

@@ -15,7 +15,7 @@ import pathlib
 class Default:
     """One default of a bundled scene and the table row that justifies it.
 
-    ``key`` is ``section.key`` as :func:`protocols.scene.load` resolves it; ``value`` the scene's
+    ``key`` is ``section.key`` as :func:`protocols.framework.scene.load` resolves it; ``value`` the scene's
     value (tests/test_tradeoff.py fails when the scene drifts from it); ``knob``/``row`` the table
     and its row (None where no knob measures the key); ``basis``: ``tables`` (the tables recommend
     this value), ``paper`` (the paper's value; the row says what it costs), ``model`` (set by the

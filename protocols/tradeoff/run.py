@@ -23,8 +23,8 @@ def _child(scene: str, out: str, overrides: list[str]) -> None:
     import resource
 
     import jamjax  # noqa: F401
-    from protocols import registry, runner
-    from protocols import scene as scene_mod
+    from protocols.framework import registry, runner
+    from protocols.framework import scene as scene_mod
 
     sc = scene_mod.load(scene, overrides)
     proto = registry.protocol(sc.kind)(sc, log=lambda *a: None)
@@ -45,7 +45,7 @@ def _child(scene: str, out: str, overrides: list[str]) -> None:
 
 
 def run_one(scene: str, overrides: list[str], work: pathlib.Path, cache: dict) -> dict:
-    from protocols import scene as scene_mod
+    from protocols.framework import scene as scene_mod
 
     key = json.dumps(scene_mod.load(scene, overrides).config, sort_keys=True, default=str)  # the resolved scene
     if key in cache:
@@ -64,7 +64,7 @@ def run_one(scene: str, overrides: list[str], work: pathlib.Path, cache: dict) -
     if p.returncode != 0:
         res = dict(error=(p.stderr.strip().splitlines() or ["?"])[-1])
     else:
-        from protocols.outputs import read_steps
+        from protocols.framework.outputs import read_steps
 
         res = json.loads((out / "bench.json").read_text())
         res["steps"] = {k: v.tolist() for k, v in read_steps(out / "steps.csv").items()}
@@ -124,7 +124,7 @@ def run_knob(
 ) -> dict:
     """Reference and one run per value of ``knob`` on the bench-sized ``scene``: a dict with ``rows``."""
     from jamjax.errors import InputError
-    from protocols import scene as scene_mod
+    from protocols.framework import scene as scene_mod
 
     if knob not in KNOBS:
         raise InputError(f"--knob {knob!r}: one of {', '.join(KNOBS)}")

@@ -1,7 +1,7 @@
 """The protocols a scene can name (``[protocol] kind``), imported only when asked for.
 
 Each protocol module holds ``SCHEMA`` (its scene keys) and ``PROTOCOL`` (a
-:class:`protocols.runner.Protocol` subclass); some serve several kinds and give
+:class:`protocols.framework.runner.Protocol` subclass); some serve several kinds and give
 ``schema_for(kind)``. Adding a protocol is one line here.
 """
 

@@ -212,7 +212,7 @@ def run(args):
         print(f"jamjax rigidity: error: {msg}", file=sys.stderr)
         return 2
 
-    from protocols import run_folders
+    from protocols.framework import run_folders
 
     path = args.file
     if not Path(path).exists():

@@ -1,10 +1,10 @@
-"""The ensemble's driver gathers the task results (:mod:`protocols.tasks`) into the usual run folder:
+"""The ensemble's driver gathers the task results (:mod:`protocols.ensemble.tasks`) into the usual run folder:
 ``steps.csv`` (the rows in the order of a single-process run: every step, then every sample),
 ``trajectory.h5`` (samples stacked on the S axis, contacts per sample and frame), ``summary.json``,
 ``final_sample<s>.data``; for a list of rates one such folder per rate in ``rate_<rate>/`` and
-``index.json`` with ``summary.json`` above them, as :func:`protocols.runner.run_series` writes.
+``index.json`` with ``summary.json`` above them, as :func:`protocols.framework.runner.run_series` writes.
 Every file is written to a temporary name and renamed; a result is read only after its checksum
-passed (:func:`protocols.tasks.read_result`).
+passed (:func:`protocols.ensemble.tasks.read_result`).
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from protocols import tasks as tk
-from protocols.outputs import TrajectoryFile, versions, write_summary
+from protocols.ensemble import tasks as tk
+from protocols.framework.outputs import TrajectoryFile, versions, write_summary
 
 
 def _write_text(path: pathlib.Path, text: str) -> None:
@@ -115,7 +115,7 @@ def gather_rate(scene, root, tasks, dest: pathlib.Path, scheduler: str) -> dict:
     summary["versions"] = versions()
     write_summary(dest / "summary.json", summary)
     if scene.config["outputs"]["plot"]:
-        from protocols import analyze
+        from protocols.analysis import analyze
 
         try:
             res = analyze.analyze(dest, n_boot=50)
@@ -150,7 +150,7 @@ def gather(plan: list, root, out_dir: pathlib.Path, series: bool, scheduler: str
         wall_seconds_this_session=time.time() - t_start,
     )
     if plan[0][2].config["outputs"].get("plot", False):
-        from protocols import analyze
+        from protocols.analysis import analyze
 
         try:
             summary["figures"] = analyze.analyze(out_dir, n_boot=50).get("figures", [])

@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 
-from protocols.analyze import Analysis, AnalyzeError, _read_json, analyze_run, load_run
+from protocols.analysis.analyze import Analysis, AnalyzeError, _read_json, analyze_run, load_run
 
 MIN_LINE_RATES = 3  # W(gdot) is drawn as a line only through at least this many rates
 RATE_RTOL = 1e-6  # a w_fit_rates entry names a rate when they agree to this relative tolerance

@@ -13,7 +13,7 @@ import pathlib
 
 import numpy as np
 
-from protocols.analyze import ISOSTATIC, X_LABEL, Run
+from protocols.analysis.analyze import ISOSTATIC, X_LABEL, Run
 
 Z_UNIT = " (contacts per particle)"
 RATE_LABEL = "shear rate $\\dot\\gamma$ ($1/\\tau$)"

@@ -16,8 +16,8 @@ import math
 import os
 import pathlib
 
-LOCK = ".jamjax.lock"  # protocols.folder.LOCK (not imported: that module imports jamjax)
-SERIES = "series.json"  # protocols.series.SERIES
+LOCK = ".jamjax.lock"  # protocols.framework.folder.LOCK (not imported: that module imports jamjax)
+SERIES = "series.json"  # protocols.framework.series.SERIES
 RUN_MARKS = ("steps.csv", "trajectory.h5", "summary.json", "checkpoint.npz", "index.json", SERIES)
 
 
@@ -97,7 +97,7 @@ def run_problem(d, what: str = "analyse") -> str | None:
     if not text.endswith("\n") or any(len(x.split(",")) != width for x in lines[1:]):
         return f"{d / 'steps.csv'} is truncated or not a steps table (a cut last line, or rows of another width than its header)"
     if "checkpoint.npz" in names:
-        from protocols.outputs import load_checkpoint
+        from protocols.framework.outputs import load_checkpoint
 
         try:
             rows = int(load_checkpoint(d / "checkpoint.npz")[0]["rows"])

@@ -1,14 +1,14 @@
 """``jamjax run SCENE --out DIR --scheduler local | tcp://HOST:PORT``: a finite-rate scene as an
 ensemble of tasks on Dask (``distributed``), the driver side.
 
-The work splits into tasks of (rate, sample, strain segment) (:mod:`protocols.tasks`): sample ``s``
+The work splits into tasks of (rate, sample, strain segment) (:mod:`protocols.ensemble.tasks`): sample ``s``
 of a rate is its own one-sample run (``system.seed + s``), a segment is ``--segment`` cycles (a
 multiple of ``outputs.save_every``; default 10 checkpoint intervals), and a sample's segments run in
 order, each resuming from the checkpoint where the previous one ended. The driver
 
 - plans the tasks (``DIR/tasks/plan.json``: the scene and the segment length; a ``--resume`` with a
   different scene is refused, naming the keys, as the runner does);
-- takes the run folder's lock (:func:`protocols.folder.run_lock`: a second driver is refused);
+- takes the run folder's lock (:func:`protocols.framework.folder.run_lock`: a second driver is refused);
 - starts a ``LocalCluster`` (``--workers`` processes of ``--threads-per-worker`` threads; default
   one single-threaded worker per core) or connects to the scheduler at ``tcp://HOST:PORT``;
 - skips every task whose result file is complete (checksum verified; ``run.log`` names each one and
@@ -17,11 +17,11 @@ order, each resuming from the checkpoint where the previous one ended. The drive
   worker that died (``distributed.scheduler.allowed-failures``): a retried task resumes from its
   sample's last checkpoint;
 - logs one ``run.log`` line per task (worker, start, end, retries) and shows one progress line
-  (:mod:`protocols.ensemble_progress`);
-- gathers the results into the usual run folder (:mod:`protocols.gather`).
+  (:mod:`protocols.ensemble.ensemble_progress`);
+- gathers the results into the usual run folder (:mod:`protocols.ensemble.gather`).
 
 Without ``--scheduler`` nothing here runs: the scene runs in one process as a batch
-(:func:`protocols.runner.run`). The rows of the ensemble are those of one-sample runs, bit for bit,
+(:func:`protocols.framework.runner.run`). The rows of the ensemble are those of one-sample runs, bit for bit,
 whatever the scheduler, the number of workers or the segment length (docs/scaling.md says why a
 batch of several samples differs from them in the last digits).
 """
@@ -37,10 +37,10 @@ import shutil
 import time
 
 from jamjax.errors import InputError
-from protocols import gather as gather_mod
-from protocols import tasks as tk
-from protocols.ensemble_progress import Progress, task_line
-from protocols.folder import RunLog, created_folder, run_lock
+from protocols.ensemble import gather as gather_mod
+from protocols.ensemble import tasks as tk
+from protocols.ensemble.ensemble_progress import Progress, task_line
+from protocols.framework.folder import RunLog, created_folder, run_lock
 
 PLAN_FORMAT = "jamjax-ensemble-1"
 RETRIES = 3  # Dask retries of a task that raised (a worker that died is resubmitted by the scheduler)
@@ -168,9 +168,9 @@ def _check_plan(root: pathlib.Path, scene, segment: int, given: int | None, resu
     """Write the plan, or on ``resume`` check it against the one the folder holds (and use its segment)."""
     import json
 
+    from protocols.framework.outputs import write_summary
+    from protocols.framework.runner import _config_diff
     from protocols.frictional_shear import FrictionalShear
-    from protocols.outputs import write_summary
-    from protocols.runner import _config_diff
 
     path = root / "plan.json"
     if resume:
@@ -207,7 +207,7 @@ def run_ensemble(
     log=print,
 ) -> dict:
     """Run a finite-rate scene as Dask tasks into ``out_dir`` (see the module docstring)."""
-    from protocols import cost
+    from protocols.framework import cost
 
     out_dir = pathlib.Path(out_dir)
     root = out_dir / "tasks"
@@ -341,8 +341,8 @@ def wanted(args) -> bool:
 def run_cli(args) -> dict:
     """``jamjax run`` with ``--scheduler`` (cli.py's dispatch)."""
     import jamjax  # noqa: F401  (float64 on)
-    from protocols import scene as scene_mod
-    from protocols.folder import check_folder
+    from protocols.framework import scene as scene_mod
+    from protocols.framework.folder import check_folder
 
     if args.scheduler is None:
         raise InputError("--workers, --threads-per-worker and --segment need --scheduler local (or tcp://HOST:PORT)")

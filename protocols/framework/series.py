@@ -4,7 +4,7 @@
   (``out_dir/.jamjax.lock``, besides each rate's own lock); ``series.json`` records the rates
   when the series starts, ``index.json`` (the input of ``jamjax analyze``) when it ends.
 - A series is never written into a single run's folder (``steps.csv`` ... at the top), nor a
-  single run into a series folder (:func:`is_series`; :func:`protocols.runner.run` refuses it).
+  single run into a series folder (:func:`is_series`; :func:`protocols.framework.runner.run` refuses it).
 - Without ``--resume`` or ``--overwrite`` a folder that holds anything is refused; ``--overwrite``
   clears the old series whole (every ``rate_*/``, ``index.json``, ``summary.json``,
   ``analysis.json``, the figures) once every rate has passed the checks.
@@ -22,10 +22,17 @@ import pathlib
 import shutil
 
 from jamjax.errors import InputError
-from protocols import cost
-from protocols.folder import LOCK, created_folder, run_lock
-from protocols.frictional_checks import RATE_RTOL, rate_dir
-from protocols.outputs import write_summary
+from protocols.framework import cost
+from protocols.framework.folder import LOCK, created_folder, run_lock
+from protocols.framework.outputs import write_summary
+
+RATE_RTOL = 1e-6  # two rates closer than this (relative) are the same rate (as analyze_series.RATE_RTOL)
+
+
+def rate_dir(rate: float) -> str:
+    """The folder of one rate of a series (``rate_<rate:g>``)."""
+    return f"rate_{rate:g}"
+
 
 SERIES = "series.json"
 TOP_FILES = ("steps.csv", "trajectory.h5", "summary.json", "checkpoint.npz")  # a single run (runner.RUN_FILES)
@@ -61,7 +68,7 @@ def _same(a, b) -> bool:
 def _finished(sub: pathlib.Path, cfg: dict) -> bool:
     """A rate whose run ended (summary.json) with the scene as it is now (not extended, e.g. to a
     larger gamma_max: that one continues)."""
-    from protocols.runner import Protocol, _config_diff, read_checkpoint
+    from protocols.framework.runner import Protocol, _config_diff, read_checkpoint
 
     if not (sub / "summary.json").exists() or not (sub / "checkpoint.npz").exists():
         return False
@@ -70,7 +77,7 @@ def _finished(sub: pathlib.Path, cfg: dict) -> bool:
 
 def check_folder(out_dir: pathlib.Path, protocols, resume: bool, overwrite: bool) -> None:
     """Every refusal of a series folder, before anything is written (see the module docstring)."""
-    from protocols.runner import _config_diff, read_checkpoint
+    from protocols.framework.runner import _config_diff, read_checkpoint
 
     rates = [r for r, _ in protocols]
     if not out_dir.exists():
@@ -130,8 +137,8 @@ def run_series(
     """One complete run per ``(rate, scene)`` into ``out_dir/rate_<rate>/``, and ``out_dir/index.json``
     listing them (the input of ``jamjax analyze out_dir``). Returns the combined summary. Every rate's
     scene, memory and the folder are checked before the first starts; a refused series leaves no folder."""
-    from protocols.folder import check_folder as check_out
-    from protocols.runner import run
+    from protocols.framework.folder import check_folder as check_out
+    from protocols.framework.runner import run
 
     out_dir = pathlib.Path(out_dir)
     protocols = [(rate, protocol_cls(sc, log)) for rate, sc in scenes]
@@ -181,7 +188,7 @@ def run_series(
             problems=[f"{r['dir']}: {p}" for r, s in zip(runs, summaries) for p in s.get("problems", [])],
         )
         if scenes[0][1].config["outputs"].get("plot", False):
-            from protocols import analyze
+            from protocols.analysis import analyze
 
             try:
                 res = analyze.analyze(out_dir, n_boot=50)

@@ -283,7 +283,7 @@ def estimate(scene, label: str | None = None) -> Estimate:
 
 def estimates(scene) -> list[Estimate]:
     """One estimate per run the scene makes: one per shear rate of a rate list, else one."""
-    from protocols import registry
+    from protocols.framework import registry
 
     if scene.kind not in STARTUP_S:  # a protocol without a cost model (tests' fake protocols)
         return []

@@ -3,7 +3,7 @@ of a finite-rate scene, and its result file.
 
 Sample ``s`` of a rate is its own one-sample run (:func:`sample_scene`: ``system.samples = 1``,
 ``system.seed = seed + s``) in a work folder ``tasks/work/r<i>/s<s>/`` that the ordinary runner
-(:func:`protocols.runner.run`) writes: checkpoints every ``outputs.checkpoint_every`` cycles, bitwise
+(:func:`protocols.framework.runner.run`) writes: checkpoints every ``outputs.checkpoint_every`` cycles, bitwise
 resume. A task runs that folder up to the end of its segment (:class:`SampleRun`), resuming from the
 last checkpoint there (the previous segment's end, or a mid-segment checkpoint of an attempt that was
 killed); a work folder that cannot be resumed is run again from cycle 0 (the same rows: a one-sample
@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 from jamjax.errors import InputError
-from protocols import runner
+from protocols.framework import runner
 from protocols.frictional_shear import FrictionalShear
 
 RESULT_FORMAT = "jamjax-task-result-1"

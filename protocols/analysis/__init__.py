@@ -1,0 +1,1 @@
+"""``jamjax analyze``: the numbers of one run, of a rate series and the figures."""
