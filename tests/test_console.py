@@ -48,7 +48,7 @@ def test_a_sample_that_starts_jammed_is_said_on_the_console(tmp_path):
 def test_the_interrupt_message_starts_on_its_own_line(tmp_path):
     (tmp_path / "fake.toml").write_text('[protocol]\nkind = "fake"\nsteps = 40\nsleep = 0.2\n')
     code = (
-        "import sys; from protocols import registry, cli\n"
+        "import sys; from protocols import cli; from protocols.framework import registry\n"
         "registry.KINDS['fake'] = ('tests.fake_protocol', 'trivial')\n"
         "sys.exit(cli.main(['run', sys.argv[1], '--out', sys.argv[2]]))"
     )
