@@ -240,3 +240,15 @@ def test_the_scene_picks_the_engine_and_both_engines_agree(tmp_path):
         np.testing.assert_allclose(a[col], b[col], rtol=1e-9, atol=1e-15)
     with pytest.raises(jamjax.InputError, match="threads = 10000"):
         _run(_scene(RATE, overrides=['mechanics.engine="numba"', "mechanics.threads=10000"]), tmp_path / "t")
+
+
+def test_a_sample_of_a_batch_is_its_one_sample_run(tmp_path):
+    # the FIRE preparation minimises each sample on its own: sample 1 of a batch of 2 is, to the bit,
+    # the run of seed + 1 alone (what the ensembles' one-sample tasks rely on)
+    text = RATE.replace("gamma_max = 0.012", "gamma_max = 0.004")
+    _run(_scene(text), tmp_path / "batch")
+    alone = text.replace("samples = 2", "samples = 1").replace("[system]\n", "[system]\nseed = 1\n")
+    _run(_scene(alone), tmp_path / "alone")
+    batch = [line.split(",", 1)[1] for line in (tmp_path / "batch" / "steps.csv").read_text().splitlines()[1:]]
+    one = [line.split(",", 1)[1] for line in (tmp_path / "alone" / "steps.csv").read_text().splitlines()[1:]]
+    assert batch[1::2] == one and len(one) == 3
