@@ -138,34 +138,9 @@ class FrictionalShear(Protocol):
         pr = self.cfg["prepare"]
         if self.cfg["initial"]["lammps_data"] or not pr["minimize"]:
             return dem_run.initial_states(self.scene, self.params, **capacities)
-        from jamjax.minimize import Minimizer
-        from jamjax.neighbors import NeighborManager
-        from jamjax.packing import ordered, random_packing
-        from protocols.prepare import relax
+        from protocols.prepare import fire_prepared
 
-        sy = self.cfg["system"]
-        packs = [ordered(random_packing(sy["n"], sy["phi"], seed=sy["seed"] + b)) for b in range(sy["samples"])]
-        radii, side = packs[0].radii, packs[0].side
-        # each sample minimised on its own (a fresh minimiser each): sample b of a batch is then the
-        # one-sample run of seed + b to the bit, whatever the batch (a batched minimisation differs
-        # in the last digits), which is what an ensemble's one-sample tasks rely on
-        out = [
-            relax(
-                Minimizer(radii, pr["f_tol"], pr["max_iterations"], NeighborManager(radii)),
-                jnp.asarray(p.positions)[None],
-                np.full(1, side),
-                np.zeros(1),
-            )
-            for p in packs
-        ]
-        bad = [b for b, (_, _, res) in enumerate(out) if not np.all(res.converged)]
-        if bad:
-            raise InputError(
-                f"the FIRE preparation did not converge for samples {bad} "
-                f"within prepare.max_iterations = {pr['max_iterations']}; raise it"
-            )
-        s = np.concatenate([np.asarray(x) for x, _, _ in out])
-        self.prepared_energy = [float(e[0]) for _, e, _ in out]
+        radii, side, s, self.prepared_energy = fire_prepared(self.cfg)
         sim = dem.simulator(
             radii,
             side,

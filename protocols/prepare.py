@@ -109,3 +109,36 @@ def anneal_at(s, radii, phi: float, temperature: float, n_steps: int, seed: int,
     keys = jax.random.split(jax.random.PRNGKey(seed), B)
     x = brownian.anneal(x, sides, tilts, radii, keys, temperature, n_steps, dt, neighbors)
     return to_fractional(x, side, 0.0)
+
+
+def fire_prepared(cfg) -> tuple[np.ndarray, float, np.ndarray, list[float]]:
+    """The frictional protocols' start (``prepare.minimize``): random packings at ``system.phi``
+    (seed + sample, Morton-ordered), each FIRE-minimised with the frictionless energy to
+    ``prepare.f_tol`` on its own, with a fresh minimiser: sample b of a batch is then the one-sample
+    run of seed + b to the bit, whatever the batch (a batched minimisation differs in the last
+    digits), which an ensemble's one-sample tasks rely on. Returns (radii (N,), side, fractional
+    positions (B, N, 2), energy per particle of each sample); a sample that does not converge
+    within ``prepare.max_iterations`` is refused."""
+    from jamjax.errors import InputError
+    from jamjax.neighbors import NeighborManager
+    from jamjax.packing import ordered, random_packing
+
+    pr, sy = cfg["prepare"], cfg["system"]
+    packs = [ordered(random_packing(sy["n"], sy["phi"], seed=sy["seed"] + b)) for b in range(sy["samples"])]
+    radii, side = packs[0].radii, packs[0].side
+    out = [
+        relax(
+            Minimizer(radii, pr["f_tol"], pr["max_iterations"], NeighborManager(radii)),
+            jnp.asarray(p.positions)[None],
+            np.full(1, side),
+            np.zeros(1),
+        )
+        for p in packs
+    ]
+    bad = [b for b, (_, _, res) in enumerate(out) if not np.all(res.converged)]
+    if bad:
+        raise InputError(
+            f"the FIRE preparation did not converge for samples {bad} "
+            f"within prepare.max_iterations = {pr['max_iterations']}; raise it"
+        )
+    return radii, side, np.concatenate([np.asarray(x) for x, _, _ in out]), [float(e[0]) for _, e, _ in out]
