@@ -22,11 +22,20 @@ def bfs_rank(n, eu, ev):
         fill[eu[e]] += 1
         adj[fill[ev[e]]] = eu[e]
         fill[ev[e]] += 1
+    rank, _, _ = bfs_walk(n, start, adj, np.ones(n, dtype=np.bool_))
+    return rank
+
+
+@njit(cache=True)
+def bfs_walk(n, start, adj, alive):
+    """Breadth-first numbering of the ``alive`` nodes of the graph in CSR form (``adj[start[x]:
+    start[x + 1]]`` the neighbours of x), components one after another, each from its lowest node:
+    (rank (n,) int, -1 for dead nodes; seq (n,) the nodes in walk order, the first ``ns`` valid; ns)."""
     rank = np.full(n, -1, dtype=np.int64)
     seq = np.empty(n, dtype=np.int64)
     ns = 0
     for x0 in range(n):
-        if rank[x0] >= 0:
+        if not alive[x0] or rank[x0] >= 0:
             continue
         rank[x0] = ns
         seq[ns] = x0
@@ -37,8 +46,8 @@ def bfs_rank(n, eu, ev):
             head += 1
             for a in range(start[x], start[x + 1]):
                 y = adj[a]
-                if rank[y] < 0:
+                if alive[y] and rank[y] < 0:
                     rank[y] = ns
                     seq[ns] = y
                     ns += 1
-    return rank
+    return rank, seq, ns

@@ -23,6 +23,8 @@ boundary of a large component is not re-scanned at each detection.
 import numpy as np
 from numba import njit
 
+from ._edge_order import bfs_walk
+
 
 @njit(cache=True)
 def _find(parent, x):
@@ -302,25 +304,7 @@ def _core(n, eu, ev, independent, uf, cap):
                     nq += 1
     # breadth-first order of the live roots: pass 2 then meets edges near each other, and a
     # gather mostly finds the pebbles that the previous one brought close
-    order = np.full(n, -1, dtype=np.int64)
-    seq = np.empty(n, dtype=np.int64)
-    ns = 0
-    for x0 in range(n):
-        if not alive[x0] or order[x0] >= 0:
-            continue
-        order[x0] = ns
-        seq[ns] = x0
-        ns += 1
-        head = ns - 1
-        while head < ns:
-            x = seq[head]
-            head += 1
-            for a in range(start[x], start[x + 1]):
-                y = adj[a]
-                if alive[y] and order[y] < 0:
-                    order[y] = ns
-                    seq[ns] = y
-                    ns += 1
+    order, seq, ns = bfs_walk(n, start, adj, alive)
     return alive, order, seq[:ns], start, adj
 
 
