@@ -41,7 +41,7 @@ import numba as nb
 import numpy as np
 
 from jamjax._cells_numba import above, bin_cells, within
-from jamjax.dem.params import NUMBERS
+from jamjax.dem.kernel_law import BLOCK, DT, ETA, GN, GT, KN, KT, MU, SKIN, _branch, _law, block_forces, history_to_slots, pair_terms, pairs_of, work_buffers
 from jamjax.dem.state import Status
 
 # Generated from their one definition (module-level ints: numba compiles them in as constants).
@@ -49,9 +49,6 @@ from jamjax.dem.state import Status
 OVERFLOW = int(Status.OVERFLOW)
 LOST_CONTACT = int(Status.LOST_CONTACT)
 NONFINITE = int(Status.NONFINITE)
-# indices into the parameter vector ``prm`` (:meth:`jamjax.dem.params.DEMParams.vector`, the order
-# of :data:`jamjax.dem.params.NUMBERS`):
-KN, KT, GN, GT, MU, ETA, DT, SKIN = (NUMBERS.index(k) for k in ("kn", "kt", "gn", "gt", "mu", "eta", "dt", "skin"))
 
 
 @nb.njit(cache=True)
@@ -118,129 +115,37 @@ def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
     return max_cand, max_cell, max_cand > kk, lost
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _law(dx, dy, rsq, radi, radj, mi, mj, vr1, vr2, wi, wj, s1, s2, prm, frictional, update):
-    """The contact law of one touching slot (``slot_forces``, LAMMPS gran/hooke/history):
-    (fx, fy, tor3, fn_mag, fs1, fs2, s1, s2), the force on i, (n x F_t) / r, |f_n|, the capped
-    tangential force and the new history."""
-    kn = prm[KN]
-    kt = prm[KT]
-    gn = prm[GN]
-    gt = prm[GT]
-    mu = prm[MU]
-    dt = prm[DT]
-    radsum = radi + radj
-    r = math.sqrt(rsq)
-    rinv = 1.0 / r
-    rsqinv = 1.0 / rsq
-    meff = mi * mj / (mi + mj)
-    vnnr = vr1 * dx + vr2 * dy
-    damp = meff * gn * vnnr * rsqinv
-    ccel = kn * (radsum - r) * rinv - damp
-    fn_mag = abs(ccel * r)
-    if not frictional:
-        return dx * ccel, dy * ccel, 0.0, fn_mag, 0.0, 0.0, s1, s2
-    vn1 = dx * vnnr * rsqinv
-    vn2 = dy * vnnr * rsqinv
-    vt1 = vr1 - vn1
-    vt2 = vr2 - vn2
-    wr3 = (radi * wi + radj * wj) * rinv
-    vtr1 = vt1 + dy * wr3
-    vtr2 = vt2 - dx * wr3
-    if update:
-        s1 = s1 + vtr1 * dt
-        s2 = s2 + vtr2 * dt
-    shrmag_pos = (s1 * s1 + s2 * s2) > 0
-    if update:
-        rsht = (s1 * dx + s2 * dy) * rsqinv
-        s1 = s1 - rsht * dx
-        s2 = s2 - rsht * dy
-    gtm = meff * gt
-    fs1 = -(kt * s1 + gtm * vtr1)
-    fs2 = -(kt * s2 + gtm * vtr2)
-    fsq = fs1 * fs1 + fs2 * fs2
-    fs = math.sqrt(fsq) if fsq > 0 else 0.0
-    fn = mu * fn_mag
-    if fs > fn:
-        if shrmag_pos:
-            ratio = fn / fs
-            c1 = gtm * vtr1 / kt
-            c2 = gtm * vtr2 / kt
-            s1 = ratio * (s1 + c1) - c1
-            s2 = ratio * (s2 + c2) - c2
-            fs1 = fs1 * ratio
-            fs2 = fs2 * ratio
-        else:
-            fs1 = 0.0
-            fs2 = 0.0
-    tor3 = rinv * (dx * fs2 - dy * fs1)
-    return dx * ccel + fs1, dy * ccel + fs2, tor3, fn_mag, fs1, fs2, s1, s2
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _zero(force, torque, frictional):
+    for i in range(force.shape[0]):
+        force[i, 0] = 0.0
+        force[i, 1] = 0.0
+        if frictional:
+            torque[i] = 0.0
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _branch(pos, i, j, side, tilt):
-    """Minimum-image x_i - x_j in the tilted cell, from fractional positions."""
-    dsx = pos[i, 0] - pos[j, 0]
-    dsy = pos[i, 1] - pos[j, 1]
-    dsx = dsx - np.rint(dsx)
-    dsy = dsy - np.rint(dsy)
-    return side * (dsx + tilt * dsy), side * dsy
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _drag(force, vel, eta):
+    for i in range(force.shape[0]):
+        force[i, 0] = force[i, 0] - eta * vel[i, 0]
+        force[i, 1] = force[i, 1] - eta * vel[i, 1]
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frictional, update, force, torque):
     """Forces (contacts + drag) and torques of one sample into ``force``, ``torque``; the new
     history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
-    eta = prm[ETA]
     n, kk = partner.shape
-    for i in range(n):
-        force[i, 0] = 0.0
-        force[i, 1] = 0.0
-        if frictional:
-            torque[i] = 0.0
-    for i in range(n):
-        fxi = 0.0
-        fyi = 0.0
-        ti = 0.0
-        radi = radius[i]
-        mi = mass[i]
-        wi = omega[i] if frictional else 0.0
-        for k in range(kk):
-            j = partner[i, k]
-            if j >= n:  # slots are sorted: the rest are empty
-                break
-            dx, dy = _branch(pos, i, j, side, tilt)
-            radj = radius[j]
-            radsum = radi + radj
-            rsq = dx * dx + dy * dy
-            if not (rsq < radsum * radsum):
-                if frictional:
-                    hist[i, k, 0] = 0.0
-                    hist[i, k, 1] = 0.0
-                continue
-            wj = omega[j] if frictional else 0.0
-            h1 = hist[i, k, 0] if frictional else 0.0
-            h2 = hist[i, k, 1] if frictional else 0.0
-            fx, fy, tor3, _, _, _, s1, s2 = _law(
-                dx, dy, rsq, radi, radj, mi, mass[j], vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], wi, wj,
-                h1, h2, prm, frictional, update,
-            )  # fmt: skip
-            if frictional:
-                hist[i, k, 0] = s1
-                hist[i, k, 1] = s2
-                ti += -(radi * tor3)
-                torque[j] += -(radj * tor3)
-            fxi += fx
-            fyi += fy
-            force[j, 0] -= fx
-            force[j, 1] -= fy
-        force[i, 0] += fxi
-        force[i, 1] += fyi
-        if frictional:
-            torque[i] += ti
-    for i in range(n):
-        force[i, 0] = force[i, 0] - eta * vel[i, 0]
-        force[i, 1] = force[i, 1] - eta * vel[i, 1]
+    _zero(force, torque, frictional)
+    pairs = pairs_of(partner, hist, radius, mass, frictional)
+    work = work_buffers(kk)
+    for i0 in range(0, n, BLOCK):
+        block_forces(
+            i0, min(i0 + BLOCK, n), pairs, pos, vel, omega, radius, side, tilt, prm, frictional, update, force, torque,
+            work,
+        )  # fmt: skip
+    history_to_slots(pairs, hist, frictional)
+    _drag(force, vel, prm[ETA])
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
@@ -268,9 +173,10 @@ def slot_table(frictional, pos, vel, omega, partner, hist, side, tilt, radius, m
                 wj = omega[b, j] if frictional else 0.0
                 h1 = hist[b, i, k, 0] if frictional else 0.0
                 h2 = hist[b, i, k, 1] if frictional else 0.0
+                radsum_, meff, wsum = pair_terms(radius[i], radius[j], mass[i], mass[j], wi, wj)
                 fx, fy, _, fn_mag, fs1, fs2, _, _ = _law(
-                    dx, dy, rsq, radius[i], radius[j], mass[i], mass[j], vel[b, i, 0] - vel[b, j, 0],
-                    vel[b, i, 1] - vel[b, j, 1], wi, wj, h1, h2, prm, frictional, False,
+                    dx, dy, rsq, radsum_, meff, vel[b, i, 0] - vel[b, j, 0], vel[b, i, 1] - vel[b, j, 1], wsum, h1, h2,
+                    prm, frictional, False,
                 )  # fmt: skip
                 touch[b, i, k] = True
                 fsq = fs1 * fs1 + fs2 * fs2
@@ -292,38 +198,53 @@ def _kick(vel, omega, force, torque, radius, mass, dt, frictional):
             omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy")
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _wrap(x):
-    r = np.fmod(x, 1.0)  # jnp.mod: the sign of the divisor
+    """x mod 1 in [0, 1) as jnp.mod (the sign of the divisor); a value that rounds up to 1 becomes 0
+    (cell.displace). A drift moves a fractional coordinate by far less than 1: the first three
+    cases are exact (or the one rounding of x + 1 that fmod's path does too) and skip fmod's libm call."""
+    if 0.0 <= x < 1.0:
+        return x
+    if 1.0 <= x < 2.0:
+        return x - 1.0
+    if -1.0 <= x < 0.0:
+        r = x + 1.0
+        return 0.0 if r >= 1.0 else r
+    r = np.fmod(x, 1.0)
     if r < 0.0:
         r = r + 1.0
-    if r >= 1.0:  # a value that rounds up to 1 becomes 0 (cell.displace)
+    if r >= 1.0:
         r = 0.0
     return r
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _drift_one(pos, vel, ref, i, side, tilt, dt):
+    """Drift particle i (cell.displace of dt v); its squared distance from the reference."""
+    dsy = (dt * vel[i, 1]) / side
+    dsx = (dt * vel[i, 0]) / side - tilt * dsy
+    sx = _wrap(pos[i, 0] + dsx)
+    sy = _wrap(pos[i, 1] + dsy)
+    pos[i, 0] = sx
+    pos[i, 1] = sy
+    ex = sx - ref[i, 0]
+    ey = sy - ref[i, 1]
+    ex = ex - np.rint(ex)
+    ey = ey - np.rint(ey)
+    dx = side * (ex + tilt * ey)
+    dy = side * ey
+    return dx * dx + dy * dy
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _drift_and_test(pos, vel, ref, side, tilt, dt, skin):
     """Drift (cell.displace of dt v) and the skin test; True when a rebuild is needed (a
     non-finite displacement never asks for one, as jnp.max of a NaN in the pure path)."""
-    n = pos.shape[0]
     lim = (0.5 * skin) * (0.5 * skin)
     big = False
     nan = False
-    for i in range(n):
-        dsy = (dt * vel[i, 1]) / side
-        dsx = (dt * vel[i, 0]) / side - tilt * dsy
-        sx = _wrap(pos[i, 0] + dsx)
-        sy = _wrap(pos[i, 1] + dsy)
-        pos[i, 0] = sx
-        pos[i, 1] = sy
-        ex = sx - ref[i, 0]
-        ey = sy - ref[i, 1]
-        ex = ex - np.rint(ex)
-        ey = ey - np.rint(ey)
-        dx = side * (ex + tilt * ey)
-        dy = side * ey
-        d2 = dx * dx + dy * dy
+    for i in range(pos.shape[0]):
+        d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
         if d2 > lim:
             big = True
         elif not (d2 <= lim):
@@ -358,39 +279,6 @@ def _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, m
     if lost:
         status[b] |= LOST_CONTACT
     return over or lost
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
-def run_steps(
-    n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta,
-    status, done,
-):  # fmt: skip
-    """``n_steps`` time steps of every sample of a batch, in place.
-
-    Arrays: pos, vel, ref, force (B, N, 2); omega, torque (B, N) (frictionless: any (B, 1));
-    partner (B, N, K) int32; hist (B, N, K, 2) (frictionless: any (B, 1, 1, 2)); side, tilt (B,);
-    radius, mass (N,); prm = DEMParams.vector() (kn, kt, gn, gt, mu, eta, dt, skin); grid (2,) = nx, ny (0: all
-    pairs); meta (B, 5) int64 = max_candidates, max_cell, overflow, lost, builds (updated at
-    each rebuild); status (B,) int32 (bits or-ed in); done (B,) int64: steps completed. A sample
-    stops at a rebuild that overflows or loses a contact (done < n_steps)."""
-    nb_ = pos.shape[0]
-    dt = prm[DT]
-    for b in nb.prange(nb_):
-        stopped = False
-        for s in range(n_steps):
-            _kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
-            if _drift_and_test(pos[b], vel[b], ref[b], side[b], tilt[b], dt, prm[SKIN]):
-                if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
-                    stopped = True
-                    break
-            _forces(
-                pos[b], vel[b], omega[b], partner[b], hist[b], radius, mass, side[b], tilt[b], prm, frictional, True,
-                force[b], torque[b],
-            )  # fmt: skip
-            _kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
-            done[b] += 1
-        if not stopped and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
-            status[b] |= NONFINITE
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)

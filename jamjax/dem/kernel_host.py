@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from jamjax.dem.kernel import LOST_CONTACT, OVERFLOW, _check_compiled_constants, run_steps, setup
+from jamjax.dem.kernel import LOST_CONTACT, OVERFLOW, _check_compiled_constants, setup
+from jamjax.dem.kernel_step import run_steps
 
 
 class Model:

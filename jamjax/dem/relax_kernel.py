@@ -14,6 +14,7 @@ import numba as nb
 import numpy as np
 
 from jamjax.dem import kernel as kn
+from jamjax.dem import kernel_law as kl
 from jamjax.dem import kernel_host as kh
 from jamjax.dem.relax import FireParams
 
@@ -77,25 +78,35 @@ def fire_steps(
         dt = fdt[b]
         alpha = falpha[b]
         n_pos = fnpos[b]
+        n = pos.shape[1]
+        pairs = kl.pairs_of(partner[b], hist[b], radius, mass, frictional)
+        work = kl.work_buffers(partner.shape[2])
         stopped = False
         for s in range(n_steps):
             p[kn.DT] = dt
             kn._kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
             if kn._drift_and_test(pos[b], vel[b], ref[b], side[b], tilt[b], dt, p[kn.SKIN]):
+                kl.history_to_slots(pairs, hist[b], frictional)
                 if kn._sample_rebuild(
                     b, pos, ref, partner, hist, side, tilt, radius, p, grid, meta, status, frictional
                 ):
                     stopped = True
                     break
-            kn._forces(
-                pos[b], vel[b], omega[b], partner[b], hist[b], radius, mass, side[b], tilt[b], p, frictional, True,
-                force[b], torque[b],
-            )  # fmt: skip
+                pairs = kl.pairs_of(partner[b], hist[b], radius, mass, frictional)
+            kn._zero(force[b], torque[b], frictional)
+            for i0 in range(0, n, kl.BLOCK):
+                kl.block_forces(
+                    i0, min(i0 + kl.BLOCK, n), pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], p,
+                    frictional, True, force[b], torque[b], work,
+                )  # fmt: skip
+            kn._drag(force[b], vel[b], p[kn.ETA])
             kn._kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
             done[b] += 1
             dt, alpha, n_pos = _fire_update(
                 vel[b], omega[b], force[b], torque[b], radius, dt, alpha, n_pos, fprm, frictional
             )
+        if not stopped:
+            kl.history_to_slots(pairs, hist[b], frictional)
         fdt[b] = dt
         falpha[b] = alpha
         fnpos[b] = n_pos

@@ -1,0 +1,221 @@
+"""The contact law of one slot and the minimum-image branch vector, as inlined numba functions.
+
+Shared by the time step and setup kernels (:mod:`jamjax.dem.kernel`) and the FIRE kernel
+(:mod:`jamjax.dem.relax_kernel`); the arithmetic of :func:`jamjax.dem.forces.slot_forces`
+(LAMMPS gran/hooke/history), operation for operation. Imports numba.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from jamjax.dem.params import NUMBERS
+
+# indices into the parameter vector ``prm`` (:meth:`jamjax.dem.params.DEMParams.vector`, the order
+# of :data:`jamjax.dem.params.NUMBERS`):
+KN, KT, GN, GT, MU, ETA, DT, SKIN = (NUMBERS.index(k) for k in ("kn", "kt", "gn", "gt", "mu", "eta", "dt", "skin"))
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _law(dx, dy, rsq, radsum, meff, vr1, vr2, wsum, s1, s2, prm, frictional, update):
+    """The contact law of one touching pair (``slot_forces``, LAMMPS gran/hooke/history):
+    (fx, fy, tor3, fn_mag, fs1, fs2, s1, s2), the force on i, (n x F_t) / r, |f_n|, the capped
+    tangential force and the new history. The pair's constants come computed as LAMMPS does:
+    ``radsum = R_i + R_j``, ``meff = m_i m_j / (m_i + m_j)``, ``wsum = R_i w_i + R_j w_j``
+    (:func:`pair_terms`)."""
+    kn = prm[KN]
+    kt = prm[KT]
+    gn = prm[GN]
+    gt = prm[GT]
+    mu = prm[MU]
+    dt = prm[DT]
+    r = math.sqrt(rsq)
+    rinv = 1.0 / r
+    rsqinv = 1.0 / rsq
+    vnnr = vr1 * dx + vr2 * dy
+    damp = meff * gn * vnnr * rsqinv
+    ccel = kn * (radsum - r) * rinv - damp
+    fn_mag = abs(ccel * r)
+    if not frictional:
+        return dx * ccel, dy * ccel, 0.0, fn_mag, 0.0, 0.0, s1, s2
+    vn1 = dx * vnnr * rsqinv
+    vn2 = dy * vnnr * rsqinv
+    vt1 = vr1 - vn1
+    vt2 = vr2 - vn2
+    wr3 = wsum * rinv
+    vtr1 = vt1 + dy * wr3
+    vtr2 = vt2 - dx * wr3
+    # the conditionals below are selects (every branch computed, one kept: the same values as the
+    # branches of slot_forces), so that the loop of :func:`law_block` is vectorised
+    s1 = s1 + vtr1 * dt if update else s1
+    s2 = s2 + vtr2 * dt if update else s2
+    shrmag_pos = (s1 * s1 + s2 * s2) > 0
+    rsht = (s1 * dx + s2 * dy) * rsqinv
+    s1 = s1 - rsht * dx if update else s1
+    s2 = s2 - rsht * dy if update else s2
+    gtm = meff * gt
+    fs1 = -(kt * s1 + gtm * vtr1)
+    fs2 = -(kt * s2 + gtm * vtr2)
+    fsq = fs1 * fs1 + fs2 * fs2
+    fs = math.sqrt(fsq) if fsq > 0 else 0.0
+    fn = mu * fn_mag
+    slip = fs > fn  # the Coulomb cap: rescale the history (when there is one) and the force onto the cone
+    ratio = fn / fs
+    c1 = gtm * vtr1 / kt
+    c2 = gtm * vtr2 / kt
+    cap = slip and shrmag_pos
+    s1 = ratio * (s1 + c1) - c1 if cap else s1
+    s2 = ratio * (s2 + c2) - c2 if cap else s2
+    fs1 = (fs1 * ratio if shrmag_pos else 0.0) if slip else fs1
+    fs2 = (fs2 * ratio if shrmag_pos else 0.0) if slip else fs2
+    tor3 = rinv * (dx * fs2 - dy * fs1)
+    return dx * ccel + fs1, dy * ccel + fs2, tor3, fn_mag, fs1, fs2, s1, s2
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def pair_terms(radi, radj, mi, mj, wi, wj):
+    """(radsum, meff, wsum) of a pair, the inputs of :func:`_law`."""
+    return radi + radj, mi * mj / (mi + mj), radi * wi + radj * wj
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _branch(pos, i, j, side, tilt):
+    """Minimum-image x_i - x_j in the tilted cell, from fractional positions."""
+    dsx = pos[i, 0] - pos[j, 0]
+    dsy = pos[i, 1] - pos[j, 1]
+    dsx = dsx - np.rint(dsx)
+    dsy = dsy - np.rint(dsy)
+    return side * (dsx + tilt * dsy), side * dsy
+
+
+BLOCK = 64  # particles per block of :func:`block_forces` (its buffers, at most BLOCK K pairs, stay in L1/L2)
+DX, DY, VR1, VR2, WSUM = range(5)  # rows of the gathered ``pair`` buffer
+FX, FY, TOR3, NS1, NS2 = range(5)  # rows of the results ``res``
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def work_buffers(kk):
+    """The buffers of :func:`block_forces` for K = ``kk`` slots: (pair, res), each (5, BLOCK K)."""
+    cap = BLOCK * kk
+    # rows 4 KiB apart share one L1 set: pad them by a cache line
+    row = cap + 8 if (cap * 8) % 4096 == 0 else cap
+    return np.empty((5, row)), np.empty((5, row))
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def pairs_of(partner, hist, radius, mass, frictional):
+    """The occupied slots of one sample's (N, K) list as a flat pair list in slot order (CSR):
+    (start (N + 1,), pi, pj (P,) int32, radsum, meff (P,) the pairs' constants, h (2, P) their
+    history, zeros when frictionless)."""
+    n, kk = partner.shape
+    start = np.empty(n + 1, np.int64)
+    start[0] = 0
+    for i in range(n):
+        c = 0
+        for k in range(kk):
+            if partner[i, k] < n:
+                c += 1
+        start[i + 1] = start[i] + c
+    total = start[n]
+    pi = np.empty(total, np.int32)
+    pj = np.empty(total, np.int32)
+    radsum = np.empty(total)
+    meff = np.empty(total)
+    h = np.zeros((2, total))
+    for i in range(n):
+        q = start[i]
+        for k in range(start[i + 1] - start[i]):  # occupied slots are the first of each row
+            j = partner[i, k]
+            pi[q + k] = i
+            pj[q + k] = j
+            radsum[q + k], meff[q + k], _ = pair_terms(radius[i], radius[j], mass[i], mass[j], 0.0, 0.0)
+            if frictional:
+                h[0, q + k] = hist[i, k, 0]
+                h[1, q + k] = hist[i, k, 1]
+    return start, pi, pj, radsum, meff, h
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def history_to_slots(pairs, hist, frictional):
+    """Write the pair list's history back into the (N, K, 2) slots (the empty ones zero)."""
+    if not frictional:
+        return
+    start, h = pairs[0], pairs[5]
+    n, kk = hist.shape[0], hist.shape[1]
+    for i in range(n):
+        q = start[i]
+        m = start[i + 1] - q
+        for k in range(kk):
+            hist[i, k, 0] = h[0, q + k] if k < m else 0.0
+            hist[i, k, 1] = h[1, q + k] if k < m else 0.0
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update):
+    """:func:`_law` of the pairs p0 <= p < p1 (gathered rows of ``pair`` at q = p - p0; their
+    constants and history at p) into ``res[:, q]``; a pair not touching gets zero force and
+    history. No branch inside: LLVM vectorises this loop (4 pairs per AVX2
+    instruction), each lane's operations those of the scalar law, bit for bit."""
+    for p in range(p0, p1):
+        q = p - p0
+        dx = pair[DX, q]
+        dy = pair[DY, q]
+        rsq = dx * dx + dy * dy
+        rs = radsum[p]
+        touch = rsq < rs * rs
+        fx, fy, tor3, _, _, _, s1, s2 = _law(
+            dx, dy, rsq, rs, meff[p], pair[VR1, q], pair[VR2, q], pair[WSUM, q], h[0, p], h[1, p], prm, frictional,
+            update,
+        )  # fmt: skip
+        res[FX, q] = fx if touch else 0.0
+        res[FY, q] = fy if touch else 0.0
+        res[TOR3, q] = tor3 if touch else 0.0
+        res[NS1, q] = s1 if touch else 0.0
+        res[NS2, q] = s2 if touch else 0.0
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, update, force, torque, work):
+    """Add the contact forces and torques of the pairs of particles i0 <= i < i1 (partners j > i,
+    the pair list ``pairs`` of :func:`pairs_of`) to ``force`` and ``torque``; write their new
+    history (zero where not touching).
+
+    Three loops without a data-dependent branch: gather each pair's branch vector and relative
+    velocities, :func:`law_block` on them (vectorised), scatter the results to both particles.
+    Blocks are taken in ascending order, so when a block is done the force and torque of each of
+    its particles are complete: every contribution to particle i comes from pairs (i, j) and
+    (i', i) with i' < i."""
+    start, pi, pj, radsum, meff, h = pairs
+    pair, res = work
+    p0 = start[i0]
+    p1 = start[i1]
+    for p in range(p0, p1):
+        q = p - p0
+        i = pi[p]
+        j = pj[p]
+        dx, dy = _branch(pos, i, j, side, tilt)
+        pair[DX, q] = dx
+        pair[DY, q] = dy
+        pair[VR1, q] = vel[i, 0] - vel[j, 0]
+        pair[VR2, q] = vel[i, 1] - vel[j, 1]
+        pair[WSUM, q] = radius[i] * omega[i] + radius[j] * omega[j] if frictional else 0.0
+    law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update)
+    for p in range(p0, p1):
+        q = p - p0
+        i = pi[p]
+        j = pj[p]
+        fx = res[FX, q]
+        fy = res[FY, q]
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
+        if frictional:
+            h[0, p] = res[NS1, q]
+            h[1, p] = res[NS2, q]
+            tor3 = res[TOR3, q]
+            torque[i] += -(radius[i] * tor3)
+            torque[j] += -(radius[j] * tor3)

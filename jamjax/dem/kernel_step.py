@@ -1,0 +1,148 @@
+"""The numba DEM time step: one pass over the particles per step, forces and integration fused.
+
+:func:`run_steps` is the time loop of the numba engine (:mod:`jamjax.dem.kernel_host`): per step,
+in the order of :func:`jamjax.dem.integrate.step`, the opening half kick and drift with the skin
+test, a rebuild when it fails (:func:`jamjax.dem.kernel._sample_rebuild`), the forces of
+:func:`jamjax.dem.kernel_law.block_forces` with the history increment, drag and the closing half
+kick. The opening kick and drift of a step run in the closing pass of the step before
+(:func:`_step_pass`); the arithmetic is that of the separate passes, so the results are the same
+bits. This module imports numba.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+
+from jamjax.dem.kernel import NONFINITE, _drift_one, _finite, _sample_rebuild
+from jamjax.dem.kernel_law import BLOCK, DT, ETA, SKIN, block_forces, history_to_slots, pairs_of, work_buffers
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _open(pos, vel, omega, force, torque, ref, radius, mass, side, tilt, dt, skin, frictional):
+    """The opening half kick and the drift of a time step, one pass; the force and torque sums
+    are zeroed behind it for the coming force pass. Returns :func:`_drift_and_test`'s answer."""
+    n = pos.shape[0]
+    h = 0.5 * dt
+    lim = (0.5 * skin) * (0.5 * skin)
+    big = False
+    nan = False
+    for i in range(n):
+        c = h / mass[i]
+        vel[i, 0] = vel[i, 0] + c * force[i, 0]
+        vel[i, 1] = vel[i, 1] + c * force[i, 1]
+        force[i, 0] = 0.0
+        force[i, 1] = 0.0
+        if frictional:
+            omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
+            torque[i] = 0.0
+        d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
+        if d2 > lim:
+            big = True
+        elif not (d2 <= lim):
+            nan = True
+    return big and not nan
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _step_pass(
+    pos, vel, omega, pairs, radius, mass, side, tilt, prm, frictional, force, torque, ref, last, work,
+):  # fmt: skip
+    """The force pass of a time step fused with its integration (``force``, ``torque`` zeroed).
+
+    When :func:`block_forces` is done with a block, the forces and torques of its particles are
+    complete and no later block reads their positions or velocities (partners are j > i): their
+    drag, closing half kick and, unless ``last``, the next step's opening half kick and drift run
+    right there, in the arithmetic of the separate passes :func:`jamjax.dem.kernel._forces`,
+    ``_kick`` and ``_drift_and_test`` (the same bits). Returns whether the next step needs a
+    rebuild (False when ``last``)."""
+    eta = prm[ETA]
+    dt = prm[DT]
+    half = 0.5 * dt
+    lim = (0.5 * prm[SKIN]) * (0.5 * prm[SKIN])
+    big = False
+    nan = False
+    n = pos.shape[0]
+    for i0 in range(0, n, BLOCK):
+        i1 = min(i0 + BLOCK, n)
+        block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, True, force, torque, work)
+        for i in range(i0, i1):
+            fx = force[i, 0] - eta * vel[i, 0]
+            fy = force[i, 1] - eta * vel[i, 1]
+            mi = mass[i]
+            c = half / mi
+            vx = vel[i, 0] + c * fx
+            vy = vel[i, 1] + c * fy
+            tq = 0.0
+            cw = 0.0
+            w = 0.0
+            if frictional:
+                radi = radius[i]
+                tq = torque[i]
+                cw = dt / (radi * radi * mi)
+                w = omega[i] + cw * tq
+            if last:
+                force[i, 0] = fx
+                force[i, 1] = fy
+                vel[i, 0] = vx
+                vel[i, 1] = vy
+                if frictional:
+                    omega[i] = w
+                continue
+            vel[i, 0] = vx + c * fx
+            vel[i, 1] = vy + c * fy
+            force[i, 0] = 0.0
+            force[i, 1] = 0.0
+            if frictional:
+                omega[i] = w + cw * tq
+                torque[i] = 0.0
+            d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
+            if d2 > lim:
+                big = True
+            elif not (d2 <= lim):
+                nan = True
+    return big and not nan
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
+def run_steps(
+    n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta,
+    status, done,
+):  # fmt: skip
+    """``n_steps`` time steps of every sample of a batch, in place.
+
+    Arrays: pos, vel, ref, force (B, N, 2); omega, torque (B, N) (frictionless: any (B, 1));
+    partner (B, N, K) int32; hist (B, N, K, 2) (frictionless: any (B, 1, 1, 2)); side, tilt (B,);
+    radius, mass (N,); prm = DEMParams.vector() (kn, kt, gn, gt, mu, eta, dt, skin); grid (2,) = nx, ny (0: all
+    pairs); meta (B, 5) int64 = max_candidates, max_cell, overflow, lost, builds (updated at
+    each rebuild); status (B,) int32 (bits or-ed in); done (B,) int64: steps completed. A sample
+    stops at a rebuild that overflows or loses a contact (done < n_steps; its arrays are then
+    mid-step: the driver redoes the call from its input). One pass over the particles per step
+    (:func:`_step_pass`)."""
+    nb_ = pos.shape[0]
+    dt = prm[DT]
+    for b in nb.prange(nb_):
+        work = work_buffers(partner.shape[2])
+        pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
+        stopped = False
+        rebuild = False
+        if n_steps > 0:
+            rebuild = _open(
+                pos[b], vel[b], omega[b], force[b], torque[b], ref[b], radius, mass, side[b], tilt[b], dt, prm[SKIN],
+                frictional,
+            )  # fmt: skip
+        for s in range(n_steps):
+            if rebuild:
+                history_to_slots(pairs, hist[b], frictional)
+                if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
+                    stopped = True
+                    break
+                pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
+            rebuild = _step_pass(
+                pos[b], vel[b], omega[b], pairs, radius, mass, side[b], tilt[b], prm, frictional, force[b], torque[b],
+                ref[b], s == n_steps - 1, work,
+            )  # fmt: skip
+            done[b] += 1
+        if not stopped:
+            history_to_slots(pairs, hist[b], frictional)
+        if not stopped and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
+            status[b] |= NONFINITE
