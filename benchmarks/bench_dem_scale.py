@@ -1,6 +1,6 @@
 """DEM cost and memory against N (numba engine, one core, settling, one sample).
 
-For each N from 256 to 262,144 a fresh process pinned to one core (``NUMBA_NUM_THREADS=1``)
+For each N from 256 to 1,048,576 a fresh process pinned to one core (``NUMBA_NUM_THREADS=1``)
 prepares the start of ``bench_dem.py`` (random disks at phi = 0.81 relaxed by 200 frictionless
 steps, small random velocities and spins; in the spatial order the DEM protocols use from
 N = 4096 on, and, for comparison, in random order), warms the engine up, then times two run lengths
@@ -8,7 +8,7 @@ m1 < m2 and reports the CPU-time difference per particle-step, so that the fixed
 call (state conversion, the first rebuild) drop out. Memory: the bytes of the DEM state per
 particle and the peak resident set of the process. Writes
 ``benchmarks/results/dem_scale.json`` and ``dem_scale.png``.
-Usage: ``python benchmarks/bench_dem_scale.py [--max-n 262144]``.
+Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576]``.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 RES = ROOT / "benchmarks" / "results"
-SIZES = (256, 1024, 4096, 16384, 65536, 262144)
+SIZES = (256, 1024, 4096, 16384, 65536, 262144, 1048576)
+RANDOM_MAX_N = 262144  # the random-order comparison stops here (it only shows why the start is ordered)
 SORT_MIN_N = 4096  # jamjax.packing.SORT_MIN_N: from here on the protocols' random starts are ordered
 
 
@@ -69,7 +70,7 @@ def main():
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
     rows, unordered = [], []
     for n in (s for s in SIZES if s <= max_n):
-        for order in ("ordered", "random") if n >= SORT_MIN_N else ("ordered",):
+        for order in ("ordered", "random") if SORT_MIN_N <= n <= RANDOM_MAX_N else ("ordered",):
             out = subprocess.run(
                 [sys.executable, __file__, "--child", str(n), order],
                 env=env,
@@ -93,6 +94,7 @@ def main():
         random_order_rows=unordered,
         max_over_min=max(r["ns_per_particle_step"] for r in rows) / low,
         max_over_min_to_65536=max(r["ns_per_particle_step"] for r in rows if r["n"] <= 65536) / low,
+        peak_rss_bytes_per_particle_largest=rows[-1]["peak_rss_mb"] * 2**20 / rows[-1]["n"],
     )
     print(
         f"max / min cost per particle-step: {res['max_over_min']:.2f} (N <= 65536: {res['max_over_min_to_65536']:.2f})"
@@ -114,7 +116,7 @@ def main():
             "s--",
             label="numba, random particle order",
         )
-    ax.axhline(1.5 * low, color="k", ls="--", lw=0.8, label="1.5 x minimum")
+    ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label="1.3 x minimum")
     ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="DEM cost against N (phi = 0.81, mu = 1)")
     ax.set_ylim(0, None)
     ax.legend()

@@ -1,30 +1,32 @@
-"""The DEM time loop as hand-written numba kernels (CPU), an engine beside the pure-JAX path.
+"""The numba DEM kernels (CPU) beside the time loop: rebuild, setup forces, the per-slot table.
 
 The pure functions of :mod:`jamjax.dem.integrate` stay the reference (and the only path for
-gradients, :mod:`jamjax.dem.rollout`); this module does the same arithmetic pair by pair in
-compiled loops, so that each pair's force law is evaluated once per step (XLA:CPU evaluates it
-about three times, docs/performance.md). Everything here works on NumPy arrays of a batch
-(leading B) and runs the samples in parallel with ``numba.prange`` (one sample per thread;
-threads: numba's default, the number of cores, overridable with ``NUMBA_NUM_THREADS`` or the
-simulator's ``threads``).
+gradients, :mod:`jamjax.dem.rollout`); the numba engine does the same arithmetic in compiled
+loops, so that each pair's force law is evaluated once per step (XLA:CPU evaluates it about
+three times, docs/performance.md). Everything works on NumPy arrays of a batch (leading B) and
+runs the samples in parallel with ``numba.prange`` (one sample per thread; threads: numba's
+default, the number of cores, overridable with ``NUMBA_NUM_THREADS`` or the simulator's
+``threads``). The modules:
 
-What each kernel does, in the order of :func:`jamjax.dem.integrate.step`:
-
-* time step: half kick of v and w, drift with the tilted-cell wrap, the skin test (a particle
-  moved more than skin/2 since the reference positions), a rebuild when it fails, the forces
-  of :func:`jamjax.dem.forces.slot_forces` on the occupied slots (history increment,
-  projection, Coulomb cap, same operations in the same order), viscous drag, half kick;
-* rebuild: the candidate list of :func:`jamjax.dem.contacts.build` (pairs j > i within
-  R_i + R_j + skin from a 3 x 3 cell stencil or all pairs, partners sorted ascending, history
-  carried by partner index, ``overflow`` when a particle has more than K candidates, ``lost``
-  when a touching pair still within reach finds no slot);
-* setup: rebuild, then the forces without the history increment (LAMMPS run setup).
+* :mod:`jamjax.dem.kernel_law`: the force law of one pair (the operations of
+  :func:`jamjax.dem.forces.slot_forces`: history increment, projection, Coulomb cap) and
+  ``block_forces``, the forces of a block of particles from the flat pair list (the law
+  vectorised over the pairs);
+* :mod:`jamjax.dem.kernel_step`: the time loop (``run_steps``: half kick, drift with the
+  tilted-cell wrap, the skin test, a rebuild when it fails, forces, drag, half kick; one pass
+  over the particles per step);
+* here: the rebuild (the candidate list of :func:`jamjax.dem.contacts.build`: pairs j > i
+  within R_i + R_j + skin from a 3 x 3 cell stencil or all pairs, partners sorted ascending,
+  history carried by partner index, ``overflow`` when a particle has more than K candidates,
+  ``lost`` when a touching pair still within reach finds no slot); setup (rebuild, then the
+  forces without the history increment, LAMMPS run setup); the per-slot table of
+  ``contact_forces``; the separate kick and drift passes of the FIRE kernel.
 
 Differences from the pure path, none of which changes a result beyond round-off: the force
 sums run in a different order; each sample rebuilds when it needs to (the batched JAX chunk
 rebuilds the whole batch when any sample needs it; a rebuild changes no result bit because the
 slots are sorted); the grid cells have no capacity (``max_cell`` is recorded, never an
-overflow); no flat pair list of fixed length P is used. A sample whose rebuild overflows (or
+overflow); the flat pair list is rebuilt with each list at its exact length (no capacity P). A sample whose rebuild overflows (or
 loses a contact) stops there with the status bit set: the driver grows the capacities and redoes
 the chunk, as for the JAX path.
 
@@ -41,7 +43,24 @@ import numba as nb
 import numpy as np
 
 from jamjax._cells_numba import above, bin_cells, within
-from jamjax.dem.kernel_law import BLOCK, DT, ETA, GN, GT, KN, KT, MU, SKIN, _branch, _law, block_forces, history_to_slots, pair_terms, pairs_of, work_buffers
+from jamjax.dem.kernel_law import (
+    BLOCK,
+    DT,
+    ETA,
+    GN,
+    GT,
+    KN,
+    KT,
+    MU,
+    SKIN,
+    _branch,
+    _law,
+    block_forces,
+    history_to_slots,
+    pair_terms,
+    pairs_of,
+    work_buffers,
+)
 from jamjax.dem.state import Status
 
 # Generated from their one definition (module-level ints: numba compiles them in as constants).

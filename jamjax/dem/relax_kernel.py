@@ -14,8 +14,8 @@ import numba as nb
 import numpy as np
 
 from jamjax.dem import kernel as kn
-from jamjax.dem import kernel_law as kl
 from jamjax.dem import kernel_host as kh
+from jamjax.dem import kernel_law as kl
 from jamjax.dem.relax import FireParams
 
 # indices into FireParams.vector()

@@ -1,0 +1,112 @@
+"""The numba DEM engine's vectorised force law and fused time step against their scalar forms.
+
+``kernel_law.law_block`` runs the pair law over a block of pairs as one loop that LLVM vectorises;
+each lane must be the scalar law (:func:`jamjax.dem.kernel_law._law`) bit for bit, for touching,
+separated, sticking, sliding and history-free pairs. ``kernel_step.run_steps`` fuses a time step
+into one pass over the particles; it must equal the separate passes (kick, drift and skin test,
+rebuild, forces, drag, kick) bit for bit, over steps that rebuild.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from jamjax import dem, packing
+from jamjax.dem import contacts as dc
+
+N = 256
+PARAMS = dict(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=0.5, eta=3.0)
+
+
+def random_pairs(rng, m):
+    """m pairs: a third separated, history from zero to well past the Coulomb cone."""
+    radsum = rng.uniform(0.9, 1.2, m)
+    r = radsum * rng.uniform(0.97, 1.02, m)  # some overlap, some apart
+    ang = rng.uniform(0, 2 * np.pi, m)
+    h = rng.normal(scale=rng.choice([0.0, 1e-3, 0.05, 0.5], m), size=(2, m))
+    return dict(
+        dx=r * np.cos(ang),
+        dy=r * np.sin(ang),
+        radsum=radsum,
+        meff=rng.uniform(0.2, 0.6, m),
+        vr=rng.normal(scale=0.05, size=(2, m)),
+        wsum=rng.normal(scale=0.05, size=m),
+        h=h,
+    )
+
+
+@pytest.mark.parametrize("frictional,update", [(True, True), (True, False), (False, True)])
+def test_law_block_lanes_are_the_scalar_law_bit_for_bit(frictional, update):
+    from jamjax.dem import kernel_law as kl
+
+    p = dem.DEMParams(frictional=frictional, dt=0.02, **PARAMS).vector()
+    rng = np.random.default_rng(7)
+    m = 203  # not a multiple of the vector width: the loop's remainder is covered too
+    q = random_pairs(rng, m)
+    pair, res = kl.work_buffers(8)
+    pair[kl.DX, :m], pair[kl.DY, :m] = q["dx"], q["dy"]
+    pair[kl.VR1, :m], pair[kl.VR2, :m] = q["vr"]
+    pair[kl.WSUM, :m] = q["wsum"]
+    kl.law_block(0, m, pair, q["radsum"], q["meff"], q["h"].copy(), res, p, frictional, update)
+    touch = q["dx"] ** 2 + q["dy"] ** 2 < q["radsum"] ** 2
+    assert 0.2 * m < touch.sum() < 0.9 * m
+    slid = 0
+    for k in range(m):
+        rsq = q["dx"][k] ** 2 + q["dy"][k] ** 2
+        fx, fy, tor3, fn, fs1, fs2, s1, s2 = kl._law(
+            q["dx"][k], q["dy"][k], rsq, q["radsum"][k], q["meff"][k], q["vr"][0, k], q["vr"][1, k], q["wsum"][k],
+            q["h"][0, k], q["h"][1, k], p, frictional, update,
+        )  # fmt: skip
+        want = (fx, fy, tor3, s1, s2) if touch[k] else (0.0,) * 5
+        if frictional and touch[k]:
+            slid += bool(np.hypot(fs1, fs2) >= PARAMS["mu"] * fn * (1 - 1e-12))
+        got = [res[r, k] for r in (kl.FX, kl.FY, kl.TOR3, kl.NS1, kl.NS2)]
+        n_out = 5 if frictional else 2
+        np.testing.assert_array_equal(got[:n_out], want[:n_out])
+    if frictional:
+        assert 0 < slid < touch.sum(), "need sliding and sticking pairs"
+
+
+@pytest.fixture(scope="module")
+def state():
+    pk = packing.random_packing(N, 0.84, seed=3)
+    pre = dem.simulator(pk.radii, pk.side, dem.DEMParams(frictional=False))
+    s = np.asarray(pre.run(dem.stack([pre.init(pk.positions)]), 300).position[0])
+    sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
+    rng = np.random.default_rng(2)
+    st = dem.stack([sim.init(s, tilt=0.1, velocity=0.3 * rng.normal(size=(N, 2)), omega=0.5 * rng.normal(size=N))])
+    return sim, pk, st
+
+
+def test_fused_time_step_is_the_separate_passes_bit_for_bit(state):
+    from jamjax.dem import kernel as kn
+    from jamjax.dem import kernel_host as kh
+    from jamjax.dem import kernel_step as ks
+
+    sim, pk, st = state
+    grid = dc.make_grid(pk.side, pk.radii, sim.params.skin, 1)
+    model = kh.Model(sim.params, pk.radii, np.asarray(sim.particles.mass), grid.nx, grid.ny)
+    fused, sep = kh.to_arrays(model, st), kh.to_arrays(model, st)
+    steps = 150
+    ks.run_steps(
+        steps, True, fused["pos"], fused["vel"], fused["omega"], fused["force"], fused["torque"], fused["ref"],
+        fused["partner"], fused["hist"], fused["side"], fused["tilt"], model.radius, model.mass, model.prm, model.grid,
+        fused["meta"], fused["status"], fused["done"],
+    )  # fmt: skip
+    a, prm, dt = sep, model.prm, float(model.prm[kn.DT])
+    for _ in range(steps):
+        kn._kick(a["vel"][0], a["omega"][0], a["force"][0], a["torque"][0], model.radius, model.mass, dt, True)
+        if kn._drift_and_test(a["pos"][0], a["vel"][0], a["ref"][0], a["side"][0], a["tilt"][0], dt, prm[kn.SKIN]):
+            assert not kn._sample_rebuild(
+                0, a["pos"], a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], model.radius, prm, model.grid,
+                a["meta"], a["status"], True,
+            )  # fmt: skip
+        kn._forces(
+            a["pos"][0], a["vel"][0], a["omega"][0], a["partner"][0], a["hist"][0], model.radius, model.mass,
+            a["side"][0], a["tilt"][0], prm, True, True, a["force"][0], a["torque"][0],
+        )  # fmt: skip
+        kn._kick(a["vel"][0], a["omega"][0], a["force"][0], a["torque"][0], model.radius, model.mass, dt, True)
+    assert fused["done"][0] == steps and fused["meta"][0, 4] - np.asarray(st.contacts.builds)[0] >= 2
+    for k in ("pos", "vel", "omega", "force", "torque", "ref", "partner", "hist", "meta", "status"):
+        np.testing.assert_array_equal(fused[k], sep[k], err_msg=k)
