@@ -59,7 +59,9 @@ def _last_json(text: str) -> dict:
 def rows(core: dict) -> dict:
     """{(n, mode, row): particle-steps per CPU-second} of a one-core worker."""
     return {
-        f"N={c['n']} {c['mode']} {k}": r["particle_steps_per_s_cpu"] for c in core["cases"] for k, r in c["rows"].items()
+        f"N={c['n']} {c['mode']} {k}": r["particle_steps_per_s_cpu"]
+        for c in core["cases"]
+        for k, r in c["rows"].items()
     }
 
 
@@ -96,7 +98,9 @@ def main():
         )
     for k in trees:
         m = machine[k]
-        print(f"whole machine {k}: numba/LAMMPS wall {m['numba_over_lammps']:.2f}, cpu {m['numba_over_lammps_cpu']:.2f}")
+        print(
+            f"whole machine {k}: numba/LAMMPS wall {m['numba_over_lammps']:.2f}, cpu {m['numba_over_lammps_cpu']:.2f}"
+        )
     if not quick:
         (ROOT / "benchmarks" / "results" / "dem_before_after.json").write_text(json.dumps(out, indent=2) + "\n")
 

@@ -219,13 +219,22 @@ def _kick(vel, omega, force, torque, radius, mass, dt, frictional):
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _wrap(x):
-    """x mod 1 in [0, 1) as jnp.mod (the sign of the divisor, -0.0 kept); a value that rounds up to
-    1 becomes 0 (cell.displace). x - floor(x) is exact for |x| >= 1 and x in [0, 1) (the fractional
-    part of a double is a double), and for x in [-1, 0) it is the one rounding of x + 1 that the
-    fmod path does too: the same bits as fmod, without its libm call and without a branch."""
-    r = x - math.floor(x)
-    r = x if (x >= 0.0) & (x < 1.0) else r
-    return 0.0 if r >= 1.0 else r
+    """x mod 1 in [0, 1) as jnp.mod (the sign of the divisor); a value that rounds up to 1 becomes 0
+    (cell.displace). A drift moves a fractional coordinate by far less than 1: the first three
+    cases are exact (or the one rounding of x + 1 that fmod's path does too) and skip fmod's libm call."""
+    if 0.0 <= x < 1.0:
+        return x
+    if 1.0 <= x < 2.0:
+        return x - 1.0
+    if -1.0 <= x < 0.0:
+        r = x + 1.0
+        return 0.0 if r >= 1.0 else r
+    r = np.fmod(x, 1.0)
+    if r < 0.0:
+        r = r + 1.0
+    if r >= 1.0:
+        r = 0.0
+    return r
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")

@@ -91,7 +91,7 @@ def _branch(pos, i, j, side, tilt):
     return side * (dsx + tilt * dsy), side * dsy
 
 
-BLOCK = 64  # particles per block of :func:`block_forces` (its buffers, at most BLOCK K pairs, stay in L1/L2)
+BLOCK = 128  # particles per block of :func:`block_forces` (its buffers, at most BLOCK K pairs, stay in L1/L2)
 DX, DY, VR1, VR2, WSUM = range(5)  # rows of the gathered ``pair`` buffer
 FX, FY, TOR3, NS1, NS2 = range(5)  # rows of the results ``res``
 
@@ -203,24 +203,19 @@ def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fricti
         pair[VR2, q] = vel[i, 1] - vel[j, 1]
         pair[WSUM, q] = radius[i] * omega[i] + radius[j] * omega[j] if frictional else 0.0
     law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update)
-    for p in range(p0, p1):  # the partner's side, in pair order
+    for p in range(p0, p1):
         q = p - p0
+        i = pi[p]
         j = pj[p]
-        force[j, 0] -= res[FX, q]
-        force[j, 1] -= res[FY, q]
+        fx = res[FX, q]
+        fy = res[FY, q]
+        force[i, 0] += fx
+        force[i, 1] += fy
+        force[j, 0] -= fx
+        force[j, 1] -= fy
         if frictional:
             h[0, p] = res[NS1, q]
             h[1, p] = res[NS2, q]
-            torque[j] += -(radius[j] * res[TOR3, q])
-    for i in range(i0, i1):  # each particle's own side, summed over its pairs first (as one loop over slots)
-        fxi = 0.0
-        fyi = 0.0
-        ti = 0.0
-        for q in range(start[i] - p0, start[i + 1] - p0):
-            fxi += res[FX, q]
-            fyi += res[FY, q]
-            ti += -(radius[i] * res[TOR3, q])
-        force[i, 0] += fxi
-        force[i, 1] += fyi
-        if frictional:
-            torque[i] += ti
+            tor3 = res[TOR3, q]
+            torque[i] += -(radius[i] * tor3)
+            torque[j] += -(radius[j] * tor3)

@@ -57,6 +57,7 @@ def _step_pass(
     rebuild (False when ``last``)."""
     eta = prm[ETA]
     dt = prm[DT]
+    half = 0.5 * dt
     lim = (0.5 * prm[SKIN]) * (0.5 * prm[SKIN])
     big = False
     nan = False
@@ -64,46 +65,42 @@ def _step_pass(
     for i0 in range(0, n, BLOCK):
         i1 = min(i0 + BLOCK, n)
         block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, True, force, torque, work)
-        b, x = _close(i0, i1, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, eta, dt, lim, frictional, last)
-        big |= b
-        nan |= x
-    return big and not nan
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy")
-def _close(i0, i1, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, eta, dt, lim, frictional, last):
-    """Particles i0 <= i < i1 with their forces complete: drag, closing half kick; unless ``last``,
-    the next opening half kick, drift and skin test. No data-dependent branch (LLVM vectorises it).
-    Returns (a particle moved past skin/2, a displacement is not finite)."""
-    half = 0.5 * dt
-    big = False
-    nan = False
-    for i in range(i0, i1):
-        fx = force[i, 0] - eta * vel[i, 0]
-        fy = force[i, 1] - eta * vel[i, 1]
-        c = half / mass[i]
-        vx = vel[i, 0] + c * fx
-        vy = vel[i, 1] + c * fy
-        if last:
-            force[i, 0] = fx
-            force[i, 1] = fy
-            vel[i, 0] = vx
-            vel[i, 1] = vy
+        for i in range(i0, i1):
+            fx = force[i, 0] - eta * vel[i, 0]
+            fy = force[i, 1] - eta * vel[i, 1]
+            mi = mass[i]
+            c = half / mi
+            vx = vel[i, 0] + c * fx
+            vy = vel[i, 1] + c * fy
+            tq = 0.0
+            cw = 0.0
+            w = 0.0
             if frictional:
-                omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
-            continue
-        vel[i, 0] = vx + c * fx
-        vel[i, 1] = vy + c * fy
-        force[i, 0] = 0.0
-        force[i, 1] = 0.0
-        if frictional:
-            cw = dt / (radius[i] * radius[i] * mass[i])
-            omega[i] = (omega[i] + cw * torque[i]) + cw * torque[i]
-            torque[i] = 0.0
-        d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
-        big |= d2 > lim
-        nan |= d2 != d2
-    return big, nan
+                radi = radius[i]
+                tq = torque[i]
+                cw = dt / (radi * radi * mi)
+                w = omega[i] + cw * tq
+            if last:
+                force[i, 0] = fx
+                force[i, 1] = fy
+                vel[i, 0] = vx
+                vel[i, 1] = vy
+                if frictional:
+                    omega[i] = w
+                continue
+            vel[i, 0] = vx + c * fx
+            vel[i, 1] = vy + c * fy
+            force[i, 0] = 0.0
+            force[i, 1] = 0.0
+            if frictional:
+                omega[i] = w + cw * tq
+                torque[i] = 0.0
+            d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
+            if d2 > lim:
+                big = True
+            elif not (d2 <= lim):
+                nan = True
+    return big and not nan
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
