@@ -129,10 +129,11 @@ def cluster():
         proc.communicate()
 
 
-def _session_log(out, n=1) -> str:
+def _session_log(out, n=1, kind="finite-rate") -> str:
     """run.log from the n-th ensemble start (1: the first) on."""
     text = (out / "run.log").read_text()
-    return "ensemble: finite-rate".join([""] + text.split("ensemble: finite-rate")[n:])
+    head = f"ensemble: {kind} scene"
+    return head.join([""] + text.split(head)[n:])
 
 
 def test_two_workers_give_the_rows_of_a_single_process_run(tmp_path, cluster):
@@ -254,8 +255,11 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, flags, text):
 
 
 def test_other_protocols_are_refused_in_one_line(tmp_path, capsys):
-    assert cli.main(["run", "frictionless-aqs-small", "--out", str(tmp_path / "x"), "--scheduler", "local"]) == 2
-    assert "--scheduler is supported for finite-rate scenes" in capsys.readouterr().err
+    for name in ("frictionless-aqs-small", "dem-run-small"):
+        assert cli.main(["run", name, "--out", str(tmp_path / "x"), "--scheduler", "local"]) == 2
+        err = capsys.readouterr().err
+        assert "--scheduler is supported for finite-rate and quasi-static scenes" in err and err.count("\n") == 1
+        assert not (tmp_path / "x").exists()
 
 
 def test_the_new_modules_are_named_in_the_architecture():

@@ -1,10 +1,13 @@
-"""``jamjax run SCENE --out DIR --scheduler local | tcp://HOST:PORT``: a finite-rate scene as an
-ensemble of tasks on Dask (``distributed``), the driver side.
+"""``jamjax run SCENE --out DIR --scheduler local | tcp://HOST:PORT``: a finite-rate or quasi-static
+frictional scene as an ensemble of tasks on Dask (``distributed``), the driver side (:data:`KINDS`;
+an ``aqs`` scene is refused, :data:`WHY_NOT`).
 
-The work splits into tasks of (rate, sample, strain segment) (:mod:`protocols.ensemble.tasks`): sample ``s``
-of a rate is its own one-sample run (``system.seed + s``), a segment is ``--segment`` cycles (a
-multiple of ``outputs.save_every``; default 10 checkpoint intervals), and a sample's segments run in
-order, each resuming from the checkpoint where the previous one ended. The driver
+The work splits into tasks of (rate, sample, strain segment) (:mod:`protocols.ensemble.tasks`; a
+quasi-static scene has no rate: one entry, ``rate`` None): sample ``s`` of a rate is its own
+one-sample run (``system.seed + s``), a segment is ``--segment`` cycles (strain steps: an affine
+step and its relaxation, for quasi-static; a multiple of ``outputs.save_every``; default 10
+checkpoint intervals), and a sample's segments run in order, each resuming from the checkpoint
+where the previous one ended. The driver
 
 - plans the tasks (``DIR/tasks/plan.json``: the scene and the segment length; a ``--resume`` with a
   different scene is refused, naming the keys, as the runner does);
@@ -123,16 +126,28 @@ def client_for(spec: Scheduler):
         yield client
 
 
+KINDS = ("finite-rate", "quasi-static")  # the protocols whose sample s is the one-sample run of seed + s
+WHY_NOT = {
+    "aqs": "an aqs batch draws its annealing noise for the whole batch and stops every sample together at "
+    "protocol.stop_after_jammed, so its samples are not one-sample runs"
+}
+
+
 def plan(scene, segment: int | None) -> tuple[list, int]:
-    """``([(rate_index, rate, rate scene, [Task])], segment)`` of a finite-rate scene."""
+    """``([(rate_index, rate, rate scene, [Task])], segment)`` of a finite-rate scene (one entry per
+    rate) or of a quasi-static one (one entry, ``rate`` None)."""
     from protocols import frictional_shear as fs
 
-    if scene.kind != "finite-rate":
+    if scene.kind not in KINDS:
+        why = f" ({WHY_NOT[scene.kind]})" if scene.kind in WHY_NOT else ""
         raise InputError(
-            f"--scheduler is supported for finite-rate scenes; protocol.kind = {scene.kind!r} runs in one process: "
-            "drop --scheduler"
+            f"--scheduler is supported for {' and '.join(KINDS)} scenes; protocol.kind = {scene.kind!r} runs in one "
+            f"process{why}: drop --scheduler"
         )
-    split = fs.rate_scenes(scene) or [(float(scene.config["protocol"]["shear_rate"]), scene)]
+    split = fs.rate_scenes(scene)  # None for one rate or a quasi-static scene (their rules checked)
+    if split is None:
+        rate = float(scene.config["protocol"]["shear_rate"]) if scene.kind == "finite-rate" else None
+        split = [(rate, scene)]
     oc = scene.config["outputs"]
     se = oc["save_every"]
     segment = 10 * oc["checkpoint_every"] if segment is None else segment
@@ -205,7 +220,7 @@ def run_ensemble(
     force=False,
     log=print,
 ) -> dict:
-    """Run a finite-rate scene as Dask tasks into ``out_dir`` (see the module docstring)."""
+    """Run a finite-rate or quasi-static scene as Dask tasks into ``out_dir`` (see the module docstring)."""
     from protocols.framework import cost
 
     out_dir = pathlib.Path(out_dir)
@@ -245,7 +260,7 @@ def _drive(client, scene, rates, seg, root, out_dir, spec, resume, progress, for
     all_tasks = [t for _, _, _, ts in rates for t in ts]
     log(
         f"ensemble: {scene.kind} scene {scene.config['scene']['name']!r} into {out_dir}{' (resumed)' if resume else ''}"
-        f": {len(rates)} rate(s), {len(all_tasks)} tasks of up to {seg} cycles, scheduler {spec.describe()}"
+        f": {_what(rates)}, {len(all_tasks)} tasks of up to {seg} cycles, scheduler {spec.describe()}"
     )
     info = {
         i: (rate, _start_strain(one), one.config["protocol"]["dg"], one.config["system"]["samples"])
@@ -326,6 +341,12 @@ def _drive(client, scene, rates, seg, root, out_dir, spec, resume, progress, for
     summary["ensemble_tasks"] = dict(total=len(all_tasks), skipped=skipped, redone=redone, ran=len(futures))
     log(f"ensemble: gathered {len(all_tasks)} task results into {out_dir}")
     return summary
+
+
+def _what(rates) -> str:
+    if rates[0][1] is None:
+        return f"{rates[0][2].config['system']['samples']} samples (quasi-static)"
+    return f"{len(rates)} rate(s)"
 
 
 def _is_list(scene) -> bool:

@@ -2,9 +2,10 @@
 
 The display (one line on stderr, redrawn at most once a second) shows the tasks done (skipped ones
 included) and running, the strain reached at every rate (the smallest over its samples: all of a
-rate's samples have reached it), and the time left. The time left assumes a task costs its number
-of cycles over the shear rate (the DEM steps it takes) and the work left goes at the pace of the
-work done in this session; it reads ``?`` until a task has finished.
+rate's samples have reached it; one strain for a quasi-static scene), and the time left. The time
+left assumes a task costs its number of cycles over the shear rate (the DEM steps it takes; for
+quasi-static, its number of strain steps) and the work left goes at the pace of the work done in
+this session; it reads ``?`` until a task has finished.
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ def task_line(task, meta: dict, session: str) -> str:
 
 
 class Progress:
-    """Counts of the ensemble's tasks and the line that shows them; ``rates``: {rate_index: (rate,
-    start_strain, dg, samples)}; ``tasks``: every task of the plan."""
+    """Counts of the ensemble's tasks and the line that shows them; ``rates``: {rate_index: (rate
+    (None: quasi-static), start_strain, dg, samples)}; ``tasks``: every task of the plan."""
 
     def __init__(self, tasks, rates: dict, show: bool = True, stream=None):
         self.tasks = list(tasks)
@@ -53,8 +54,9 @@ class Progress:
 
     @staticmethod
     def cost(task) -> float:
-        """DEM steps of a task up to a constant (cycles / rate)."""
-        return (task.last - task.first) / task.rate
+        """DEM steps of a task up to a constant (cycles / rate; cycles for quasi-static, whose
+        relaxations are taken to cost alike)."""
+        return (task.last - task.first) / (task.rate or 1.0)
 
     def skip(self, task):
         self.done.add(task.key)
@@ -91,7 +93,7 @@ class Progress:
     def line(self) -> str:
         reach = self.reached()
         strain = ", ".join(
-            f"{rate:g}: {reach[i]:.4g}/{end:.4g}"
+            f"{'' if rate is None else f'{rate:g}: '}{reach[i]:.4g}/{end:.4g}"
             for i, (rate, _, _, _) in self.rates.items()
             for end in [max(t.last for t in self.tasks if t.rate_index == i) * self.rates[i][2] + self.rates[i][1]]
         )

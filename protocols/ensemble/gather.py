@@ -99,6 +99,9 @@ def gather_rate(scene, root, tasks, dest: pathlib.Path, scheduler: str) -> dict:
     ):
         if k in one:
             summary[k] = one[k]
+    if "relax" in one:  # quasi-static: the relaxation and its counts per criterion, over every sample
+        summary["relax"] = one["relax"]
+        summary["relaxations"] = {c: sum(finals[s]["relaxations"][c] for s in samples) for c in one["relaxations"]}
     summary["samples"] = len(samples)
     for k in ("final_strain", "status"):
         summary[k] = [v for s in samples for v in finals[s].get(k, [])]

@@ -1,5 +1,6 @@
 """Ensemble tasks, the worker side of ``jamjax run --scheduler``: one (rate, sample, strain segment)
-of a finite-rate scene, and its result file.
+of a finite-rate scene, or one (sample, strain segment) of a quasi-static one (``rate`` None,
+``rate_index`` 0), and its result file.
 
 Sample ``s`` of a rate is its own one-sample run (:func:`sample_scene`: ``system.samples = 1``,
 ``system.seed = seed + s``) in a work folder ``tasks/work/r<i>/s<s>/`` that the ordinary runner
@@ -50,11 +51,11 @@ LOCK_WAIT_S = 900.0  # a stale attempt (a worker cut off from its scheduler) hol
 @dataclasses.dataclass(frozen=True)
 class Task:
     """Cycles ``first`` (exclusive, but step 0 included when 0) to ``last`` of sample ``sample`` at
-    the ``rate_index``-th shear rate ``rate`` (1/time) of the scene; ``final``: ``last`` is the
-    run's last cycle."""
+    the ``rate_index``-th shear rate ``rate`` (1/time) of the scene (None: a quasi-static scene,
+    whose cycles are strain steps); ``final``: ``last`` is the run's last cycle."""
 
     rate_index: int
-    rate: float
+    rate: float | None
     sample: int
     first: int
     last: int
@@ -65,7 +66,8 @@ class Task:
         return f"r{self.rate_index}-s{self.sample}-c{self.first}-{self.last}"
 
     def label(self) -> str:
-        return f"rate {self.rate:g} sample {self.sample} cycles {self.first}-{self.last}"
+        rate = "" if self.rate is None else f"rate {self.rate:g} "
+        return f"{rate}sample {self.sample} cycles {self.first}-{self.last}"
 
 
 def sample_scene(scene, sample: int):
@@ -79,7 +81,7 @@ def sample_scene(scene, sample: int):
 
 
 class SampleRun(FrictionalShear):
-    """A one-sample finite-rate run that stops at cycle ``stop`` (a segment's end). A sample that
+    """A one-sample finite-rate or quasi-static run that stops at cycle ``stop`` (a segment's end). A sample that
     turns non-finite stays frozen to the end, as it does in a batch that goes on."""
 
     def __init__(self, scene, stop: int, log=print):
