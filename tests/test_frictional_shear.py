@@ -252,3 +252,43 @@ def test_a_sample_of_a_batch_is_its_one_sample_run(tmp_path):
     batch = [line.split(",", 1)[1] for line in (tmp_path / "batch" / "steps.csv").read_text().splitlines()[1:]]
     one = [line.split(",", 1)[1] for line in (tmp_path / "alone" / "steps.csv").read_text().splitlines()[1:]]
     assert batch[1::2] == one and len(one) == 3
+
+
+QS_FIRE = """
+[system]
+n = 32
+phi = 0.85
+samples = 2
+[mechanics]
+mu = 1.0
+[protocol]
+kind = "quasi-static"
+relax = "fire"
+dg = 1e-3
+gamma_max = 0.004
+check_every = 500
+max_relax_steps = 200000
+ke_tol = 0.0
+force_tol = 1e-11
+torque_tol = 1e-11
+balance_tol = 1e-6
+[outputs]
+save_every = 1
+checkpoint_every = 2
+plot = false
+"""
+
+
+def test_a_quasi_static_sample_of_a_batch_is_its_one_sample_run(tmp_path):
+    # the same for quasi-static shear from the FIRE preparation: a relaxation runs only the samples
+    # still relaxing (each with its own arithmetic), so a sample that stops first is unchanged
+    _run(_scene(QS_FIRE), tmp_path / "batch")
+    alone = QS_FIRE.replace("samples = 2", "samples = 1").replace("[system]\n", "[system]\nseed = 1\n")
+    _run(_scene(alone), tmp_path / "alone")
+    batch = [line.split(",", 1)[1] for line in (tmp_path / "batch" / "steps.csv").read_text().splitlines()[1:]]
+    one = [line.split(",", 1)[1] for line in (tmp_path / "alone" / "steps.csv").read_text().splitlines()[1:]]
+    assert batch[1::2] == one and len(one) == 5
+    d = read_steps(tmp_path / "batch" / "steps.csv")
+    steps = d["relax_steps"].reshape(5, 2)
+    assert np.any(steps[:, 0] != steps[:, 1])  # the samples' relaxations end apart
+    assert np.all(d["relax_criterion"][d["step"] > 0] == fs.CRITERIA.index("force"))
