@@ -8,7 +8,9 @@ kernel work of docs/performance.md) and once from this tree, alternated (before,
 after), so that both see the same machine within minutes. Each worker measures its own jamjax
 against LAMMPS side by side; the before/after ratio compares the two workers' numba rows.
 Writes ``benchmarks/results/dem_before_after.json``.
-Usage: ``python benchmarks/bench_dem_ab.py [--before REF] [--quick]``.
+The machine is shared and noisy: each comparison runs ``--rounds`` times (default 3), one-core
+rows keep their best, whole-machine ratios are given each and as their median.
+Usage: ``python benchmarks/bench_dem_ab.py [--before REF] [--rounds R] [--quick]``.
 """
 
 from __future__ import annotations
@@ -68,18 +70,20 @@ def rows(core: dict) -> dict:
 def main():
     ref = sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else BEFORE
     quick = ["--quick"] if "--quick" in sys.argv else []
+    rounds = int(sys.argv[sys.argv.index("--rounds") + 1]) if "--rounds" in sys.argv else 3
     trees = {"before": worktree(ref), "after": ROOT}
     cpus = sorted(os.sched_getaffinity(0))
     out = {"before_ref": ref, "after_ref": "working tree", "cpus": cpus, "load_average_start": os.getloadavg()}
     core = {k: [] for k in trees}
-    for _ in range(1 if quick else 2):
+    machine = {k: [] for k in trees}
+    for _ in range(1 if quick else rounds):
         for name, tree in trees.items():
             core[name].append(run(tree, ["--worker", "core", "--no-jax", *quick], {cpus[0]}))
             print(f"[one core] {name}: {rows(core[name][-1])}", file=sys.stderr, flush=True)
-    machine = {}
-    for name, tree in trees.items():
-        machine[name] = run(tree, ["--machine-only", "--no-jax", *quick], set(cpus))["whole_machine"]
-        print(f"[machine] {name}: numba/LAMMPS {machine[name]['numba_over_lammps']:.2f}", file=sys.stderr, flush=True)
+        for name, tree in trees.items():
+            machine[name].append(run(tree, ["--machine-only", "--no-jax", *quick], set(cpus))["whole_machine"])
+            m = machine[name][-1]
+            print(f"[machine] {name}: numba/LAMMPS {m['numba_over_lammps']:.2f}", file=sys.stderr, flush=True)
     table = []
     for key in rows(core["after"][0]):
         best = {k: max(rows(r)[key] for r in core[k]) for k in trees}
@@ -97,10 +101,10 @@ def main():
             f"over LAMMPS {t['before_over_lammps']:.2f} -> {t['after_over_lammps']:.2f}"
         )
     for k in trees:
-        m = machine[k]
-        print(
-            f"whole machine {k}: numba/LAMMPS wall {m['numba_over_lammps']:.2f}, cpu {m['numba_over_lammps_cpu']:.2f}"
-        )
+        w = sorted(m["numba_over_lammps"] for m in machine[k])
+        c = sorted(m["numba_over_lammps_cpu"] for m in machine[k])
+        out.setdefault("whole_machine_median", {})[k] = {"wall": w[len(w) // 2], "cpu": c[len(c) // 2]}
+        print(f"whole machine {k}: numba / 2 LAMMPS, wall {w} (median {w[len(w) // 2]:.2f}), cpu {c}")
     if not quick:
         (ROOT / "benchmarks" / "results" / "dem_before_after.json").write_text(json.dumps(out, indent=2) + "\n")
 

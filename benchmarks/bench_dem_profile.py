@@ -1,15 +1,19 @@
 """Where the numba DEM engine's time goes, next to the jax engine's step, one core.
 
 The state is bench_dem's start (phi = 0.81, mu = 1, paper parameters, the protocols' spatial
-order) after 2000 settling steps, one sample. Each part of :func:`jamjax.dem.kernel.run_steps`
+order) after 2000 settling steps, one sample. Each part of :func:`jamjax.dem.kernel_step.run_steps`
 is timed on its own in a compiled loop over copies of that state (CPU time of the process,
-best of REPEAT): the force law over the (N, K) slots (``_forces``, history updated), the two
-half kicks, the drift with the skin test, and the rebuild (cell binning, sorted partners,
-history carried); the full step loop is timed as it runs (its rebuild count recorded). The jax
-engine's step (``sim.run``) on the same state is the "before". Per pair: occupied slots (pairs
-within R_i + R_j + skin), ns, cycles at the core's clock, and the share of the core's peak
-arithmetic (two FMA units: 32 float64 flops per cycle with AVX-512, 16 with AVX2) at ~100 flops a touching pair and
-~12 an untouching one.
+best of REPEAT): the force pass (``kernel_law.block_forces`` over every block, the pair list held,
+history updated: gather, vectorised law, scatter), the vectorised law alone (``law_block`` over
+the same blocks), the pair list (``pairs_of``, once per rebuild) and the rebuild (cell binning,
+sorted partners, history carried); the full step loop is timed as it runs (its rebuild count
+recorded), and the rest of it (drag, kicks, drift, skin test) is the full step less the force
+pass and the amortised rebuild. The jax engine's step (``sim.run``) on the same state is the
+"before". Per pair: candidate pairs (within R_i + R_j + skin), ns, cycles at the core's clock,
+and the share of the core's peak arithmetic (two FMA units: 32 float64 flops per cycle with
+AVX-512, 16 with AVX2): of the force pass at ~100 flops a touching pair and ~12 a separated one
+(the useful work), and of the law loop alone at ~100 flops for every candidate (the vectorised
+law evaluates them all and keeps the touching ones).
 Writes ``benchmarks/results/dem_profile.json``.
 Usage: ``python benchmarks/bench_dem_profile.py [--quick]``.
 """
@@ -41,10 +45,11 @@ import jamjax  # noqa: E402,F401
 from jamjax import dem  # noqa: E402
 from jamjax.dem import contacts as dc  # noqa: E402
 from jamjax.dem import kernel, kernel_host  # noqa: E402
+from jamjax.dem import kernel_law as kl  # noqa: E402
 
 REPEAT = 3
-# flops of _forces: a touching slot ~100 (the frictional law, 2 sqrt and 2 divisions counted as one
-# each), an untouching one ~12 (minimum image and the distance test)
+# flops of the force pass: a touching pair ~100 (the frictional law, 2 sqrt and the divisions counted
+# as one each), a separated one ~12 (minimum image and the distance test)
 FLOPS_TOUCHING, FLOPS_APART = 100, 12
 
 
@@ -70,24 +75,24 @@ CPU_NAME, PEAK_FLOPS_PER_CYCLE, CLOCK_GHZ = cpu_info()
 
 
 @nb.njit(cache=False)
-def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, fr, force, torque):
+def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, fr, force, torque, law_only):
+    n, kk = partner.shape
+    pairs = kl.pairs_of(partner, hist, radius, mass, fr)
+    work = kl.work_buffers(kk)
     for _ in range(m):
-        kernel._forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, fr, True, force, torque)
+        for i0 in range(0, n, kl.BLOCK):
+            i1 = min(i0 + kl.BLOCK, n)
+            if law_only:
+                start = pairs[0]
+                kl.law_block(start[i0], start[i1], work[0], pairs[3], pairs[4], pairs[5], work[1], prm, fr, True)
+            else:
+                kl.block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fr, True, force, torque, work)
 
 
 @nb.njit(cache=False)
-def _loop_kicks(m, vel, omega, force, torque, radius, mass, dt, fr):
-    for _ in range(2 * m):
-        kernel._kick(vel, omega, force, torque, radius, mass, dt, fr)
-
-
-@nb.njit(cache=False)
-def _loop_drift(m, pos, vel, ref, side, tilt, dt, skin):
-    k = 0
+def _loop_pairs(m, partner, hist, radius, mass, fr):
     for _ in range(m):
-        if kernel._drift_and_test(pos, vel, ref, side, tilt, dt, skin):
-            k += 1
-    return k
+        kl.pairs_of(partner, hist, radius, mass, fr)
 
 
 @nb.njit(cache=False)
@@ -123,21 +128,19 @@ def profile(n, steps, rebuilds):
     b = 0
     arg = lambda a: (a["pos"][b], a["vel"][b], a["omega"][b], a["partner"][b], a["hist"][b])  # noqa: E731
 
-    def forces():
+    def forces(law_only=False):
         x = fresh()
         _loop_forces(
             steps, *arg(x), model.radius, model.mass, x["side"][b], x["tilt"][b], model.prm, fr, x["force"][b],
-            x["torque"][b],
+            x["torque"][b], law_only,
         )  # fmt: skip
 
-    def kicks():
-        x = fresh()
-        _loop_kicks(steps, x["vel"][b], x["omega"][b], x["force"][b], x["torque"][b], model.radius, model.mass,
-                    prm.dt, fr)  # fmt: skip
+    def law():
+        forces(law_only=True)
 
-    def drift():
+    def pair_list():
         x = fresh()
-        _loop_drift(steps, x["pos"][b], x["vel"][b], x["ref"][b], x["side"][b], x["tilt"][b], prm.dt, prm.skin)
+        _loop_pairs(rebuilds, x["partner"][b], x["hist"][b], model.radius, model.mass, fr)
 
     def rebuild():
         x = fresh()
@@ -155,14 +158,15 @@ def profile(n, steps, rebuilds):
     def copy_only():
         fresh()
 
-    for f in (forces, kicks, drift, rebuild, full):  # compile
+    for f in (forces, law, pair_list, rebuild, full):  # compile
         f()
-    t = {name: cpu_best(f) for name, f in [("forces", forces), ("kicks", kicks), ("drift", drift),
+    t = {name: cpu_best(f) for name, f in [("forces", forces), ("law", law), ("pair_list", pair_list),
                                              ("rebuild", rebuild), ("full", full), ("copy", copy_only)]}  # fmt: skip
-    for k in ("forces", "kicks", "drift", "full"):
+    for k in ("forces", "law", "full"):
         t[k] = (t[k] - t["copy"]) / steps
-    t["rebuild"] = (t["rebuild"] - t["copy"]) / rebuilds
-    per_step_rebuild = t["rebuild"] * builds[0] / steps
+    for k in ("rebuild", "pair_list"):
+        t[k] = (t[k] - t["copy"]) / rebuilds
+    per_step_rebuild = (t["rebuild"] + t["pair_list"]) * builds[0] / steps
     # the jax engine's step on the same state (the "before")
     sj = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="jax")
     stj = sj.run(dem.stack([sj.init(pk.positions, velocity=v, omega=w)]), 2000)
@@ -173,16 +177,16 @@ def profile(n, steps, rebuilds):
     ns_pair = t["forces"] / pairs * 1e9
     flops_step = FLOPS_TOUCHING * touching + FLOPS_APART * (pairs - touching)
     flop_per_cycle = flops_step / (t["forces"] * ghz * 1e9)
+    law_flop_per_cycle = FLOPS_TOUCHING * pairs / (t["law"] * ghz * 1e9)
     out = {
         "n": n,
         "pairs_in_half_list": pairs,
         "pairs_per_particle": pairs / n,
         "s_per_step": {
-            "forces": t["forces"],
-            "kicks_2": t["kicks"],
-            "drift_and_skin_test": t["drift"],
-            "rebuild_amortised": per_step_rebuild,
-            "sum_of_parts": t["forces"] + t["kicks"] + t["drift"] + per_step_rebuild,
+            "force_pass": t["forces"],
+            "of_which_the_vectorised_law": t["law"],
+            "rebuild_and_pair_list_amortised": per_step_rebuild,
+            "drag_kicks_drift_skin_test": t["full"] - t["forces"] - per_step_rebuild,
             "full_step_numba": t["full"],
             "full_step_jax": tj,
         },
@@ -197,6 +201,8 @@ def profile(n, steps, rebuilds):
         "force_flops_per_step": flops_step,
         "force_flops_per_cycle": flop_per_cycle,
         "fraction_of_peak_arithmetic": flop_per_cycle / PEAK_FLOPS_PER_CYCLE,
+        "law_loop_flops_per_cycle": law_flop_per_cycle,
+        "law_loop_fraction_of_peak": law_flop_per_cycle / PEAK_FLOPS_PER_CYCLE,
     }
     s = out["s_per_step"]
     print(
@@ -206,8 +212,9 @@ def profile(n, steps, rebuilds):
     for k, val in s.items():
         print(f"  {k:22s} {val * 1e6:9.1f} us  ({val / s['full_step_numba']:5.2f} of the numba step)")
     print(
-        f"  force law: {ns_pair:.1f} ns = {ns_pair * ghz:.0f} cycles a pair at {ghz:.2f} GHz, "
-        f"{flop_per_cycle:.2f} flop/cycle = {100 * out['fraction_of_peak_arithmetic']:.1f} % of peak"
+        f"  force pass: {ns_pair:.1f} ns = {ns_pair * ghz:.0f} cycles a pair at {ghz:.2f} GHz, "
+        f"{flop_per_cycle:.2f} flop/cycle = {100 * out['fraction_of_peak_arithmetic']:.1f} % of peak; "
+        f"the law loop alone {law_flop_per_cycle:.2f} flop/cycle = {100 * out['law_loop_fraction_of_peak']:.1f} %"
     )
     return out
 

@@ -1,0 +1,130 @@
+"""Does a long sheared run undo the start's spatial order? The numba DEM cost before and after strain 1.
+
+For each N, one process pinned to one core (``NUMBA_NUM_THREADS=1``) prepares bench_dem's start
+(random disks at phi = 0.81 relaxed by 200 frictionless steps, put in the protocols' Morton order),
+times a settling run (CPU ns per particle-step, two run lengths differenced as in
+``bench_dem_scale.py``), shears the sample to a strain of 1 at ``--rate`` (an affine step every
+100 time steps, ``sim.shear``), and times the same settling run again on the sheared state. It
+records how far the particles moved from their start (non-affinely, in the cell's fractional
+coordinates, in small-disk diameters), how many of each particle's partners are within 64 places
+of it in memory (the locality the order gives), and the two costs. Writes
+``benchmarks/results/dem_order.json``.
+Usage: ``python benchmarks/bench_dem_order.py [--sizes 65536,262144] [--rate 1e-3]``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+RES = ROOT / "benchmarks" / "results"
+CYCLE = 100
+
+
+def locality(partner, n):
+    """The share of occupied slots whose partner is within 64 indices of the particle."""
+    import numpy as np
+
+    i = np.repeat(np.arange(n)[:, None], partner.shape[1], 1)
+    occ = partner < n
+    return float(np.mean(np.abs(partner[occ] - i[occ]) <= 64))
+
+
+def child(n: int, rate: float) -> dict:
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    sys.path.insert(0, str(ROOT))
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import jax
+    import numpy as np
+    from bench_dem import PARAMS, start
+
+    from jamjax import dem
+
+    pk, v, w = start(n, ordered=True)
+    sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
+    st = dem.stack([sim.init(pk.positions, velocity=v, omega=w)])
+    st = jax.block_until_ready(sim.run(st, 100, chunk=100))
+    m1 = max(100, int(4e6 // n))
+
+    def cost(s):
+        def cpu(m):
+            c = time.process_time()
+            jax.block_until_ready(sim.run(s, m, chunk=m))
+            return time.process_time() - c
+
+        t1, t3 = min(cpu(m1) for _ in range(2)), min(cpu(3 * m1) for _ in range(2))
+        return 1e9 * (t3 - t1) / (2 * m1 * n)
+
+    before = cost(st)
+    loc0 = locality(np.asarray(st.contacts.partner[0]), n)
+    s0 = np.asarray(st.position[0])
+    cycles = int(round(1.0 / (rate * sim.dt * CYCLE)))
+    c = time.process_time()
+    sheared = jax.block_until_ready(sim.shear(st, cycles, rate * sim.dt * CYCLE, CYCLE))
+    shear_cpu = time.process_time() - c
+    # each remap of the tilt past 1/2 added s_y to s_x (the same physical positions): undo them, so
+    # that d is the non-affine displacement in the cell's fractional coordinates
+    remaps = int(round(float(sheared.strain[0]) - float(sheared.tilt[0])))
+    s1 = np.asarray(sheared.position[0]).copy()
+    s1[:, 0] -= remaps * s1[:, 1]
+    d = s1 - s0
+    d -= np.rint(d)
+    after = cost(sheared)
+    return dict(
+        n=n,
+        rate=rate,
+        strain=float(sheared.strain[0]),
+        steps=cycles * CYCLE,
+        shear_cpu_s=shear_cpu,
+        ns_per_particle_step_start=before,
+        ns_per_particle_step_after_strain=after,
+        after_over_start=after / before,
+        rms_nonaffine_displacement_in_small_diameters=float(
+            np.sqrt(np.mean(np.sum(d**2, 1))) * pk.side / (2.0 * pk.radii.min())
+        ),
+        partners_within_64_start=loc0,
+        partners_within_64_after=locality(np.asarray(sheared.contacts.partner[0]), n),
+    )
+
+
+def main():
+    sizes = [
+        int(x)
+        for x in (sys.argv[sys.argv.index("--sizes") + 1] if "--sizes" in sys.argv else "65536,262144").split(",")
+    ]
+    rate = float(sys.argv[sys.argv.index("--rate") + 1]) if "--rate" in sys.argv else 1e-3
+    env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
+    rows = []
+    for n in sizes:
+        out = subprocess.run(
+            [sys.executable, __file__, "--child", str(n), str(rate)],
+            env=env,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        r = json.loads(out.stdout.strip().splitlines()[-1])
+        rows.append(r)
+        print(
+            f"N = {n}: {r['ns_per_particle_step_start']:.1f} ns at the start, "
+            f"{r['ns_per_particle_step_after_strain']:.1f} after strain {r['strain']:.2f} "
+            f"({r['after_over_start']:.2f}x); rms non-affine displacement {r['rms_nonaffine_displacement_in_small_diameters']:.2f} d; "
+            f"partners within 64 places {r['partners_within_64_start']:.3f} -> {r['partners_within_64_after']:.3f}",
+            flush=True,
+        )
+    RES.mkdir(parents=True, exist_ok=True)
+    res = dict(engine="numba", one_core=True, load_average=os.getloadavg(), rows=rows)
+    (RES / "dem_order.json").write_text(json.dumps(res, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    if "--child" in sys.argv:
+        i = sys.argv.index("--child")
+        print(json.dumps(child(int(sys.argv[i + 1]), float(sys.argv[i + 2]))))
+    else:
+        main()
