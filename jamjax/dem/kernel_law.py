@@ -1,8 +1,17 @@
-"""The contact law of one slot and the minimum-image branch vector, as inlined numba functions.
+"""The numba DEM's pair law and the forces of a block of particles.
 
-Shared by the time step and setup kernels (:mod:`jamjax.dem.kernel`) and the FIRE kernel
-(:mod:`jamjax.dem.relax_kernel`); the arithmetic of :func:`jamjax.dem.forces.slot_forces`
-(LAMMPS gran/hooke/history), operation for operation. Imports numba.
+``_law`` is the contact law of one pair, the arithmetic of :func:`jamjax.dem.forces.slot_forces`
+(LAMMPS gran/hooke/history) operation for operation, its conditionals written as selects;
+``_branch`` the minimum-image branch vector. ``pairs_of`` turns a sample's (N, K) slots into a flat
+pair list (``history_to_slots`` writes its history back); ``block_forces`` adds the forces of the
+pairs of a block of particles: a gather, ``law_block`` (the law over the block's pairs, a loop
+LLVM vectorises) and a scatter. Used by the time loop (:mod:`jamjax.dem.kernel_step`), setup and
+the per-slot table (:mod:`jamjax.dem.kernel`) and the FIRE kernel (:mod:`jamjax.dem.relax_kernel`).
+Imports numba.
+
+numba's on-disk cache of a module does not follow edits of the functions it inlines from another
+module: after editing this file, delete ``jamjax/dem/__pycache__/*.nbi`` and ``*.nbc`` (the
+constants' check of :mod:`jamjax.dem.kernel` catches a changed parameter order, not a changed law).
 """
 
 from __future__ import annotations
