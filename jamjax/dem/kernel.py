@@ -205,16 +205,20 @@ def slot_table(frictional, pos, vel, omega, partner, hist, side, tilt, radius, m
                 out[b, i, k, 3] = math.sqrt(fsq) if fsq > 0 else 0.0
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _kick_one(vel, omega, force, torque, radius, mass, i, dt, frictional):
+    """Half kick of particle i: v += (dt / 2) F / m, w += dt T / (R^2 m) (the 2D disk's I = m R^2 / 2)."""
+    c = (0.5 * dt) / mass[i]
+    vel[i, 0] = vel[i, 0] + c * force[i, 0]
+    vel[i, 1] = vel[i, 1] + c * force[i, 1]
+    if frictional:
+        omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _kick(vel, omega, force, torque, radius, mass, dt, frictional):
-    n = vel.shape[0]
-    h = 0.5 * dt
-    for i in range(n):
-        c = h / mass[i]
-        vel[i, 0] = vel[i, 0] + c * force[i, 0]
-        vel[i, 1] = vel[i, 1] + c * force[i, 1]
-        if frictional:
-            omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
+    for i in range(vel.shape[0]):
+        _kick_one(vel, omega, force, torque, radius, mass, i, dt, frictional)
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
@@ -255,6 +259,18 @@ def _drift_one(pos, vel, ref, i, side, tilt, dt):
     return dx * dx + dy * dy
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _drift_tested(pos, vel, ref, i, side, tilt, dt, lim, big, nan):
+    """Drift particle i and fold its skin test into (big, nan): whether a particle moved more than
+    skin/2 (``lim`` = (skin/2)^2), whether a displacement is not finite."""
+    d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
+    if d2 > lim:
+        big = True
+    elif not (d2 <= lim):
+        nan = True
+    return big, nan
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _drift_and_test(pos, vel, ref, side, tilt, dt, skin):
     """Drift (cell.displace of dt v) and the skin test; True when a rebuild is needed (a
@@ -263,11 +279,7 @@ def _drift_and_test(pos, vel, ref, side, tilt, dt, skin):
     big = False
     nan = False
     for i in range(pos.shape[0]):
-        d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
-        if d2 > lim:
-            big = True
-        elif not (d2 <= lim):
-            nan = True
+        big, nan = _drift_tested(pos, vel, ref, i, side, tilt, dt, lim, big, nan)
     return big and not nan
 
 

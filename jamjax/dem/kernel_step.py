@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numba as nb
 
-from jamjax.dem.kernel import NONFINITE, _drift_one, _finite, _sample_rebuild
+from jamjax.dem.kernel import NONFINITE, _drift_tested, _finite, _kick_one, _sample_rebuild
 from jamjax.dem.kernel_law import BLOCK, DT, ETA, SKIN, block_forces, history_to_slots, pairs_of, work_buffers
 
 
@@ -21,25 +21,16 @@ from jamjax.dem.kernel_law import BLOCK, DT, ETA, SKIN, block_forces, history_to
 def _open(pos, vel, omega, force, torque, ref, radius, mass, side, tilt, dt, skin, frictional):
     """The opening half kick and the drift of a time step, one pass; the force and torque sums
     are zeroed behind it for the coming force pass. Returns :func:`_drift_and_test`'s answer."""
-    n = pos.shape[0]
-    h = 0.5 * dt
     lim = (0.5 * skin) * (0.5 * skin)
     big = False
     nan = False
-    for i in range(n):
-        c = h / mass[i]
-        vel[i, 0] = vel[i, 0] + c * force[i, 0]
-        vel[i, 1] = vel[i, 1] + c * force[i, 1]
+    for i in range(pos.shape[0]):
+        _kick_one(vel, omega, force, torque, radius, mass, i, dt, frictional)
         force[i, 0] = 0.0
         force[i, 1] = 0.0
         if frictional:
-            omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
             torque[i] = 0.0
-        d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
-        if d2 > lim:
-            big = True
-        elif not (d2 <= lim):
-            nan = True
+        big, nan = _drift_tested(pos, vel, ref, i, side, tilt, dt, lim, big, nan)
     return big and not nan
 
 
@@ -95,11 +86,7 @@ def _step_pass(
             if frictional:
                 omega[i] = w + cw * tq
                 torque[i] = 0.0
-            d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
-            if d2 > lim:
-                big = True
-            elif not (d2 <= lim):
-                nan = True
+            big, nan = _drift_tested(pos, vel, ref, i, side, tilt, dt, lim, big, nan)
     return big and not nan
 
 
