@@ -242,15 +242,21 @@ def test_the_scene_picks_the_engine_and_both_engines_agree(tmp_path):
         _run(_scene(RATE, overrides=['mechanics.engine="numba"', "mechanics.threads=10000"]), tmp_path / "t")
 
 
+def _batch_and_second_alone(text, tmp_path):
+    """steps.csv rows (sample column dropped) of the 2-sample scene ``text`` and of its sample 1 run
+    alone (samples = 1, seed = 1)."""
+    alone = text.replace("samples = 2", "samples = 1").replace("[system]\n", "[system]\nseed = 1\n")
+    rows = {}
+    for name, t in (("batch", text), ("alone", alone)):
+        _run(_scene(t), tmp_path / name)
+        rows[name] = [ln.split(",", 1)[1] for ln in (tmp_path / name / "steps.csv").read_text().splitlines()[1:]]
+    return rows["batch"], rows["alone"]
+
+
 def test_a_sample_of_a_batch_is_its_one_sample_run(tmp_path):
     # the FIRE preparation minimises each sample on its own: sample 1 of a batch of 2 is, to the bit,
     # the run of seed + 1 alone (what the ensembles' one-sample tasks rely on)
-    text = RATE.replace("gamma_max = 0.012", "gamma_max = 0.004")
-    _run(_scene(text), tmp_path / "batch")
-    alone = text.replace("samples = 2", "samples = 1").replace("[system]\n", "[system]\nseed = 1\n")
-    _run(_scene(alone), tmp_path / "alone")
-    batch = [line.split(",", 1)[1] for line in (tmp_path / "batch" / "steps.csv").read_text().splitlines()[1:]]
-    one = [line.split(",", 1)[1] for line in (tmp_path / "alone" / "steps.csv").read_text().splitlines()[1:]]
+    batch, one = _batch_and_second_alone(RATE.replace("gamma_max = 0.012", "gamma_max = 0.004"), tmp_path)
     assert batch[1::2] == one and len(one) == 3
 
 
@@ -282,11 +288,7 @@ plot = false
 def test_a_quasi_static_sample_of_a_batch_is_its_one_sample_run(tmp_path):
     # the same for quasi-static shear from the FIRE preparation: a relaxation runs only the samples
     # still relaxing (each with its own arithmetic), so a sample that stops first is unchanged
-    _run(_scene(QS_FIRE), tmp_path / "batch")
-    alone = QS_FIRE.replace("samples = 2", "samples = 1").replace("[system]\n", "[system]\nseed = 1\n")
-    _run(_scene(alone), tmp_path / "alone")
-    batch = [line.split(",", 1)[1] for line in (tmp_path / "batch" / "steps.csv").read_text().splitlines()[1:]]
-    one = [line.split(",", 1)[1] for line in (tmp_path / "alone" / "steps.csv").read_text().splitlines()[1:]]
+    batch, one = _batch_and_second_alone(QS_FIRE, tmp_path)
     assert batch[1::2] == one and len(one) == 5
     d = read_steps(tmp_path / "batch" / "steps.csv")
     steps = d["relax_steps"].reshape(5, 2)

@@ -151,20 +151,29 @@ def _drag(force, vel, eta):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
-def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frictional, update, force, torque):
-    """Forces (contacts + drag) and torques of one sample into ``force``, ``torque``; the new
-    history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
-    n, kk = partner.shape
+def _pair_forces(pairs, work, pos, vel, omega, radius, side, tilt, prm, frictional, update, force, torque):
+    """Forces (contacts + drag) and torques of one sample from its pair list ``pairs``
+    (:func:`jamjax.dem.kernel_law.pairs_of`, history updated in it), in blocks of particles."""
+    n = pos.shape[0]
     _zero(force, torque, frictional)
-    pairs = pairs_of(partner, hist, radius, mass, frictional)
-    work = work_buffers(kk)
     for i0 in range(0, n, BLOCK):
         block_forces(
             i0, min(i0 + BLOCK, n), pairs, pos, vel, omega, radius, side, tilt, prm, frictional, update, force, torque,
             work,
         )  # fmt: skip
-    history_to_slots(pairs, hist, frictional)
     _drag(force, vel, prm[ETA])
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frictional, update, force, torque):
+    """Forces (contacts + drag) and torques of one sample into ``force``, ``torque``; the new
+    history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
+    pairs = pairs_of(partner, hist, radius, mass, frictional)
+    _pair_forces(
+        pairs, work_buffers(partner.shape[1]), pos, vel, omega, radius, side, tilt, prm, frictional, update, force,
+        torque,
+    )  # fmt: skip
+    history_to_slots(pairs, hist, frictional)
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)

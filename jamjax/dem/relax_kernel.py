@@ -78,7 +78,6 @@ def fire_steps(
         dt = fdt[b]
         alpha = falpha[b]
         n_pos = fnpos[b]
-        n = pos.shape[1]
         pairs = kl.pairs_of(partner[b], hist[b], radius, mass, frictional)
         work = kl.work_buffers(partner.shape[2])
         stopped = False
@@ -93,13 +92,10 @@ def fire_steps(
                     stopped = True
                     break
                 pairs = kl.pairs_of(partner[b], hist[b], radius, mass, frictional)
-            kn._zero(force[b], torque[b], frictional)
-            for i0 in range(0, n, kl.BLOCK):
-                kl.block_forces(
-                    i0, min(i0 + kl.BLOCK, n), pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], p,
-                    frictional, True, force[b], torque[b], work,
-                )  # fmt: skip
-            kn._drag(force[b], vel[b], p[kn.ETA])
+            kn._pair_forces(
+                pairs, work, pos[b], vel[b], omega[b], radius, side[b], tilt[b], p, frictional, True, force[b],
+                torque[b],
+            )  # fmt: skip
             kn._kick(vel[b], omega[b], force[b], torque[b], radius, mass, dt, frictional)
             done[b] += 1
             dt, alpha, n_pos = _fire_update(
