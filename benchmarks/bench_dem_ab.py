@@ -10,7 +10,8 @@ against LAMMPS side by side; the before/after ratio compares the two workers' nu
 Writes ``benchmarks/results/dem_before_after.json``.
 The machine is shared and noisy: each comparison runs ``--rounds`` times (default 3), one-core
 rows keep their best, whole-machine ratios are given each and as their median.
-Usage: ``python benchmarks/bench_dem_ab.py [--before REF] [--rounds R] [--quick]``.
+Usage: ``python benchmarks/bench_dem_ab.py [--before REF] [--rounds R] [--out NAME] [--quick]`` (``--out``: the
+results file's name under benchmarks/results/, default ``dem_before_after.json``).
 """
 
 from __future__ import annotations
@@ -58,6 +59,18 @@ def _last_json(text: str) -> dict:
     return json.loads("\n".join(lines[start:]))
 
 
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo) and LLVM's name for it."""
+    name = ""
+    try:
+        name = next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    import llvmlite.binding as ll
+
+    return f"{name} ({ll.get_host_cpu_name()})"
+
+
 def rows(core: dict) -> dict:
     """{(n, mode, row): particle-steps per CPU-second} of a one-core worker."""
     return {
@@ -73,7 +86,11 @@ def main():
     rounds = int(sys.argv[sys.argv.index("--rounds") + 1]) if "--rounds" in sys.argv else 3
     trees = {"before": worktree(ref), "after": ROOT}
     cpus = sorted(os.sched_getaffinity(0))
-    out = {"before_ref": ref, "after_ref": "working tree", "cpus": cpus, "load_average_start": os.getloadavg()}
+    name = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_before_after.json"
+    out = {
+        "before_ref": ref, "after_ref": "working tree", "cpu": cpu_model(), "cpus": cpus,
+        "load_average_start": os.getloadavg(),
+    }  # fmt: skip
     core = {k: [] for k in trees}
     machine = {k: [] for k in trees}
     for _ in range(1 if quick else rounds):
@@ -106,7 +123,7 @@ def main():
         out.setdefault("whole_machine_median", {})[k] = {"wall": w[len(w) // 2], "cpu": c[len(c) // 2]}
         print(f"whole machine {k}: numba / 2 LAMMPS, wall {w} (median {w[len(w) // 2]:.2f}), cpu {c}")
     if not quick:
-        (ROOT / "benchmarks" / "results" / "dem_before_after.json").write_text(json.dumps(out, indent=2) + "\n")
+        (ROOT / "benchmarks" / "results" / name).write_text(json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -30,11 +30,14 @@ def versions() -> dict:
     import importlib.metadata as md
 
     out = {}
-    for pkg in ("jamjax", "jax", "jaxlib", "jax-md", "numpy", "h5py"):
+    for pkg in ("jamjax", "jax", "jaxlib", "jax-md", "numba", "numpy", "h5py"):
         try:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
             pass
+    import jamjax
+
+    out["numba_cpu"] = jamjax.NUMBA_CPU  # the CPU model the numba kernels were tuned for (jamjax.numba_cpu)
     return out
 
 
