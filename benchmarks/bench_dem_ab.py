@@ -86,7 +86,7 @@ def main():
     rounds = int(sys.argv[sys.argv.index("--rounds") + 1]) if "--rounds" in sys.argv else 3
     trees = {"before": worktree(ref), "after": ROOT}
     cpus = sorted(os.sched_getaffinity(0))
-    name = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_before_after.json"
+    out_name = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_before_after.json"
     out = {
         "before_ref": ref, "after_ref": "working tree", "cpu": cpu_model(), "cpus": cpus,
         "load_average_start": os.getloadavg(),
@@ -123,7 +123,7 @@ def main():
         out.setdefault("whole_machine_median", {})[k] = {"wall": w[len(w) // 2], "cpu": c[len(c) // 2]}
         print(f"whole machine {k}: numba / 2 LAMMPS, wall {w} (median {w[len(w) // 2]:.2f}), cpu {c}")
     if not quick:
-        (ROOT / "benchmarks" / "results" / name).write_text(json.dumps(out, indent=2) + "\n")
+        (ROOT / "benchmarks" / "results" / out_name).write_text(json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -15,7 +15,9 @@ AVX-512, 16 with AVX2): of the force pass at ~100 flops a touching pair and ~12 
 (the useful work), and of the law loop alone at ~100 flops for every candidate (the vectorised
 law evaluates them all and keeps the touching ones).
 Writes ``benchmarks/results/dem_profile.json``.
-Usage: ``python benchmarks/bench_dem_profile.py [--quick]``.
+The clock is measured (a dependent integer chain of known latency), not read from /proc/cpuinfo,
+whose figure is a VM's nominal clock. Usage: ``python benchmarks/bench_dem_profile.py [--quick]
+[--out NAME]`` (``--out``: the results file under benchmarks/results/, default ``dem_profile.json``).
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_dem import PARAMS, start  # noqa: E402
 
-import jamjax  # noqa: E402,F401
+import jamjax  # noqa: E402
 from jamjax import dem  # noqa: E402
 from jamjax.dem import contacts as dc  # noqa: E402
 from jamjax.dem import kernel, kernel_host  # noqa: E402
@@ -71,7 +73,31 @@ def cpu_info():
     return name, 2 * 2 * lanes, (max(mhz) / 1e3 if mhz else float("nan"))  # 2 units x (mul + add) x lanes
 
 
-CPU_NAME, PEAK_FLOPS_PER_CYCLE, CLOCK_GHZ = cpu_info()
+CPU_NAME, PEAK_FLOPS_PER_CYCLE, CLOCK_GHZ_CPUINFO = cpu_info()
+
+
+@nb.njit(cache=False)
+def _chain(m, x):
+    for _ in range(m):
+        x = (x ^ (x >> 7)) * 0x9E3779B97F4A7C15  # shift 1 + xor 1 + multiply 3 = 5 cycles of latency
+    return x
+
+
+def measured_clock_ghz(m=200_000_000):
+    """The core's clock as it runs now, from a dependent chain of integer operations that takes 5
+    cycles per link on every x86-64 core since 2011 (Intel and AMD alike: shift and xor 1 cycle,
+    64-bit multiply 3). /proc/cpuinfo's figure is the nominal clock in a VM, not the boost the
+    code runs at."""
+    _chain(10, 1)
+    best = np.inf
+    for _ in range(3):
+        c = time.perf_counter()
+        _chain(m, 1)
+        best = min(best, time.perf_counter() - c)
+    return 5 * m / best / 1e9
+
+
+CLOCK_GHZ = measured_clock_ghz() if platform.machine() in ("x86_64", "AMD64") else CLOCK_GHZ_CPUINFO
 
 
 @nb.njit(cache=False)
@@ -196,6 +222,7 @@ def profile(n, steps, rebuilds):
         "ns_per_particle_step_jax": tj / n * 1e9,
         "force_ns_per_pair": ns_pair,
         "clock_ghz": ghz,
+        "clock_ghz_cpuinfo": CLOCK_GHZ_CPUINFO,
         "force_cycles_per_pair": ns_pair * ghz,
         "touching_pairs": touching,
         "force_flops_per_step": flops_step,
@@ -221,11 +248,18 @@ def profile(n, steps, rebuilds):
 
 def main():
     quick = "--quick" in sys.argv
+    name = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_profile.json"
+    print(
+        f"clock: {CLOCK_GHZ:.2f} GHz measured (a 5-cycle dependent chain), {CLOCK_GHZ_CPUINFO:.2f} GHz in /proc/cpuinfo"
+    )
     rows = [profile(2000, 500 if quick else 4000, 20 if quick else 200)]
     if not quick:
         rows.append(profile(16384, 500, 20))
     res = {
         "machine": CPU_NAME,
+        "numba_cpu": jamjax.NUMBA_CPU,
+        "clock_ghz_measured": CLOCK_GHZ,
+        "clock_ghz_cpuinfo": CLOCK_GHZ_CPUINFO,
         "peak_flops_per_cycle": PEAK_FLOPS_PER_CYCLE,
         "load_average_at_start": os.getloadavg(),
         "numba": nb.__version__,
@@ -234,7 +268,7 @@ def main():
         "rows": rows,
     }
     if not quick:
-        out = ROOT / "benchmarks" / "results" / "dem_profile.json"
+        out = ROOT / "benchmarks" / "results" / name
         out.write_text(json.dumps(res, indent=2) + "\n")
         print(f"wrote {out}")
 
