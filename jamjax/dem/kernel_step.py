@@ -12,6 +12,7 @@ bits. This module imports numba.
 from __future__ import annotations
 
 import numba as nb
+import numpy as np
 
 from jamjax.dem.kernel import NONFINITE, _drift_tested, _finite, _kick_one, _sample_rebuild
 from jamjax.dem.kernel_law import BLOCK, DT, ETA, SKIN, block_forces, history_to_slots, pairs_of, work_buffers
@@ -56,7 +57,8 @@ def _step_pass(
     for i0 in range(0, n, BLOCK):
         i1 = min(i0 + BLOCK, n)
         block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, True, force, torque, work)
-        for i in range(i0, i1):
+        for i_ in range(i0, i1):
+            i = np.uint64(i_)  # no wraparound per access (kernel_law.law_block)
             fx = force[i, 0] - eta * vel[i, 0]
             fy = force[i, 1] - eta * vel[i, 1]
             mi = mass[i]
