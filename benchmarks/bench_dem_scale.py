@@ -8,7 +8,9 @@ m1 < m2 and reports the CPU-time difference per particle-step, so that the fixed
 call (state conversion, the first rebuild) drop out. Memory: the bytes of the DEM state per
 particle and the peak resident set of the process. Writes
 ``benchmarks/results/dem_scale.json`` and ``dem_scale.png``.
-Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576]``.
+Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576] [--no-random] [--out STEM]``
+(``--no-random``: the protocols' order only; ``--out``: results as STEM.json and STEM.png,
+default ``dem_scale``).
 """
 
 from __future__ import annotations
@@ -65,12 +67,20 @@ def child(n: int, order: str = "ordered") -> dict:
     )
 
 
+def _cpu_name() -> str:
+    try:
+        return next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        return ""
+
+
 def main():
     max_n = int(sys.argv[sys.argv.index("--max-n") + 1]) if "--max-n" in sys.argv else SIZES[-1]
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
     rows, unordered = [], []
     for n in (s for s in SIZES if s <= max_n):
-        for order in ("ordered", "random") if SORT_MIN_N <= n <= RANDOM_MAX_N else ("ordered",):
+        random = SORT_MIN_N <= n <= RANDOM_MAX_N and "--no-random" not in sys.argv
+        for order in ("ordered", "random") if random else ("ordered",):
             out = subprocess.run(
                 [sys.executable, __file__, "--child", str(n), order],
                 env=env,
@@ -86,8 +96,15 @@ def main():
                 f"state {r['state_bytes_per_particle']:.0f} B per particle, peak RSS {r['peak_rss_mb']:.0f} MB"
             )
     low = min(r["ns_per_particle_step"] for r in rows)
+    stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_scale"
+    import llvmlite.binding as ll
+
+    import jamjax
+
     res = dict(
         engine="numba",
+        cpu=f"{_cpu_name()} ({ll.get_host_cpu_name()})",
+        numba_cpu=jamjax.NUMBA_CPU,
         one_core=True,
         load_average=os.getloadavg(),
         rows=rows,
@@ -100,7 +117,7 @@ def main():
         f"max / min cost per particle-step: {res['max_over_min']:.2f} (N <= 65536: {res['max_over_min_to_65536']:.2f})"
     )
     RES.mkdir(parents=True, exist_ok=True)
-    (RES / "dem_scale.json").write_text(json.dumps(res, indent=1))
+    (RES / f"{stem}.json").write_text(json.dumps(res, indent=1))
     import matplotlib
 
     matplotlib.use("Agg")
@@ -121,8 +138,8 @@ def main():
     ax.set_ylim(0, None)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(RES / "dem_scale.png", dpi=120)
-    print(f"wrote {RES / 'dem_scale.json'} and {RES / 'dem_scale.png'}")
+    fig.savefig(RES / f"{stem}.png", dpi=120)
+    print(f"wrote {RES / (stem + '.json')} and {RES / (stem + '.png')}")
 
 
 if __name__ == "__main__":

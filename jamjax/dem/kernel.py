@@ -215,13 +215,20 @@ def slot_table(frictional, pos, vel, omega, partner, hist, side, tilt, radius, m
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _kick_factors_one(radius, mass, i, dt):
+    """The half kick's factors of particle i: (dt / 2) / m_i and dt / (R_i^2 m_i) (the 2D disk's
+    I = m R^2 / 2)."""
+    return (0.5 * dt) / mass[i], dt / (radius[i] * radius[i] * mass[i])
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _kick_one(vel, omega, force, torque, radius, mass, i, dt, frictional):
-    """Half kick of particle i: v += (dt / 2) F / m, w += dt T / (R^2 m) (the 2D disk's I = m R^2 / 2)."""
-    c = (0.5 * dt) / mass[i]
+    """Half kick of particle i: v += (dt / 2) F / m, w += dt T / (R^2 m)."""
+    c, cw = _kick_factors_one(radius, mass, i, dt)
     vel[i, 0] = vel[i, 0] + c * force[i, 0]
     vel[i, 1] = vel[i, 1] + c * force[i, 1]
     if frictional:
-        omega[i] = omega[i] + (dt / (radius[i] * radius[i] * mass[i])) * torque[i]
+        omega[i] = omega[i] + cw * torque[i]
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from jamjax.dem.kernel import NONFINITE, _drift_tested, _finite, _kick_one, _sample_rebuild
+from jamjax.dem.kernel import NONFINITE, _drift_tested, _finite, _kick_factors_one, _kick_one, _sample_rebuild
 from jamjax.dem.kernel_law import BLOCK, DT, ETA, SKIN, block_forces, history_to_slots, pairs_of, work_buffers
 
 
@@ -36,8 +36,19 @@ def _open(pos, vel, omega, force, torque, ref, radius, mass, side, tilt, dt, ski
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _kick_factors(radius, mass, dt):
+    """(2, N): the half kick's factors of :func:`jamjax.dem.kernel._kick_factors_one` (those of
+    ``_kick_one``), once per call instead of twice per particle and step (2.5-4 % of the step on
+    AMD Zen 3)."""
+    out = np.empty((2, radius.shape[0]))
+    for i in range(radius.shape[0]):
+        out[0, i], out[1, i] = _kick_factors_one(radius, mass, i, dt)
+    return out
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _step_pass(
-    pos, vel, omega, pairs, radius, mass, side, tilt, prm, frictional, force, torque, ref, last, work,
+    pos, vel, omega, pairs, radius, mass, side, tilt, prm, frictional, force, torque, ref, last, work, kick,
 ):  # fmt: skip
     """The force pass of a time step fused with its integration (``force``, ``torque`` zeroed).
 
@@ -45,11 +56,10 @@ def _step_pass(
     complete and no later block reads their positions or velocities (partners are j > i): their
     drag, closing half kick and, unless ``last``, the next step's opening half kick and drift run
     right there, in the arithmetic of the separate passes :func:`jamjax.dem.kernel._forces`,
-    ``_kick`` and ``_drift_and_test`` (the same bits). Returns whether the next step needs a
+    ``_kick`` and ``_drift_and_test`` (the same bits; ``kick``: :func:`_kick_factors`). Returns whether the next step needs a
     rebuild (False when ``last``)."""
     eta = prm[ETA]
     dt = prm[DT]
-    half = 0.5 * dt
     lim = (0.5 * prm[SKIN]) * (0.5 * prm[SKIN])
     big = False
     nan = False
@@ -61,17 +71,15 @@ def _step_pass(
             i = np.uint64(i_)  # no wraparound per access (kernel_law.law_block)
             fx = force[i, 0] - eta * vel[i, 0]
             fy = force[i, 1] - eta * vel[i, 1]
-            mi = mass[i]
-            c = half / mi
+            c = kick[0, i]
             vx = vel[i, 0] + c * fx
             vy = vel[i, 1] + c * fy
             tq = 0.0
             cw = 0.0
             w = 0.0
             if frictional:
-                radi = radius[i]
                 tq = torque[i]
-                cw = dt / (radi * radi * mi)
+                cw = kick[1, i]
                 w = omega[i] + cw * tq
             if last:
                 force[i, 0] = fx
@@ -111,6 +119,7 @@ def run_steps(
     dt = prm[DT]
     for b in nb.prange(nb_):
         work = work_buffers(partner.shape[2])
+        kick = _kick_factors(radius, mass, dt)
         pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
         stopped = False
         rebuild = False
@@ -128,7 +137,7 @@ def run_steps(
                 pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
             rebuild = _step_pass(
                 pos[b], vel[b], omega[b], pairs, radius, mass, side[b], tilt[b], prm, frictional, force[b], torque[b],
-                ref[b], s == n_steps - 1, work,
+                ref[b], s == n_steps - 1, work, kick,
             )  # fmt: skip
             done[b] += 1
         if not stopped:
