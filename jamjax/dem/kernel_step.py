@@ -48,7 +48,7 @@ def _kick_factors(radius, mass, dt):
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _step_pass(
-    pos, vel, omega, pairs, radius, mass, side, tilt, prm, frictional, force, torque, ref, last, work, kick,
+    pos, vel, omega, pairs, radius, side, tilt, prm, frictional, force, torque, ref, last, work, kick,
 ):  # fmt: skip
     """The force pass of a time step fused with its integration (``force``, ``torque`` zeroed).
 
@@ -56,8 +56,8 @@ def _step_pass(
     complete and no later block reads their positions or velocities (partners are j > i): their
     drag, closing half kick and, unless ``last``, the next step's opening half kick and drift run
     right there, in the arithmetic of the separate passes :func:`jamjax.dem.kernel._forces`,
-    ``_kick`` and ``_drift_and_test`` (the same bits; ``kick``: :func:`_kick_factors`). Returns whether the next step needs a
-    rebuild (False when ``last``)."""
+    ``_kick`` and ``_drift_and_test`` (the same bits; ``kick``: :func:`_kick_factors`). Returns
+    whether the next step needs a rebuild (False when ``last``)."""
     eta = prm[ETA]
     dt = prm[DT]
     lim = (0.5 * prm[SKIN]) * (0.5 * prm[SKIN])
@@ -136,8 +136,8 @@ def run_steps(
                     break
                 pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
             rebuild = _step_pass(
-                pos[b], vel[b], omega[b], pairs, radius, mass, side[b], tilt[b], prm, frictional, force[b], torque[b],
-                ref[b], s == n_steps - 1, work, kick,
+                pos[b], vel[b], omega[b], pairs, radius, side[b], tilt[b], prm, frictional, force[b], torque[b], ref[b],
+                s == n_steps - 1, work, kick,
             )  # fmt: skip
             done[b] += 1
         if not stopped:
