@@ -61,23 +61,30 @@ DEM_RUN = """
 
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="the CPU models named are x86-64 ones")
 def test_the_vectorised_build_gives_the_scalar_builds_bits(tmp_path):
-    """Tuned for skylake the pair law runs four pairs per instruction; tuned for znver3 (LLVM's Zen 3
-    cost model) it stays scalar. 300 DEM steps with rebuilds and 10 shear cycles: the same bits."""
+    """Tuned for skylake the pair law runs four pairs per instruction; the reference build is tuned
+    for znver3 with LLVM's loop vectoriser off (scalar on any host). Each build compiles afresh into
+    its own cache folder (numba's cache keys kernels by CPU model and features, not by the
+    vectoriser switch). 300 DEM steps and 10 shear cycles: the same bits."""
     import llvmlite.binding as ll
 
     if not ll.get_host_cpu_features().get("avx2", False):
         pytest.skip("no AVX2 on this host")
     code = textwrap.dedent(DEM_RUN)
+    builds = {
+        "vector": {"NUMBA_CPU_NAME": "skylake"},
+        "scalar": {"NUMBA_CPU_NAME": "znver3", "NUMBA_LOOP_VECTORIZE": "0"},
+    }
     vec = {}
-    for model in ("skylake", "znver3"):
+    for name, env in builds.items():
         out = subprocess.run(
-            [sys.executable, "-c", code, str(tmp_path / f"{model}.npz")],
-            env={**os.environ, "NUMBA_CPU_NAME": model}, capture_output=True, text=True,
+            [sys.executable, "-c", code, str(tmp_path / f"{name}.npz")],
+            env={**os.environ, **env, "NUMBA_CACHE_DIR": str(tmp_path / f"cache-{name}")},
+            capture_output=True, text=True,
         )  # fmt: skip
         assert out.returncode == 0, out.stderr[-2000:]
-        vec[model] = int(out.stdout.strip().splitlines()[-1])
-    assert vec["skylake"] > 0 and vec["znver3"] == 0, vec
-    a, b = np.load(tmp_path / "skylake.npz"), np.load(tmp_path / "znver3.npz")
+        vec[name] = int(out.stdout.strip().splitlines()[-1])
+    assert vec["vector"] > 0 and vec["scalar"] == 0, vec
+    a, b = np.load(tmp_path / "vector.npz"), np.load(tmp_path / "scalar.npz")
     for k in a.files:
         assert np.array_equal(a[k], b[k]), k
     assert np.abs(a["h"]).max() > 0  # frictional contacts with tangential history were stepped
