@@ -67,13 +67,6 @@ def child(n: int, order: str = "ordered") -> dict:
     )
 
 
-def _cpu_name() -> str:
-    try:
-        return next(ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        return ""
-
-
 def main():
     max_n = int(sys.argv[sys.argv.index("--max-n") + 1]) if "--max-n" in sys.argv else SIZES[-1]
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
@@ -97,13 +90,13 @@ def main():
             )
     low = min(r["ns_per_particle_step"] for r in rows)
     stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_scale"
-    import llvmlite.binding as ll
+    from bench_dem_ab import cpu_model
 
     import jamjax
 
     res = dict(
         engine="numba",
-        cpu=f"{_cpu_name()} ({ll.get_host_cpu_name()})",
+        cpu=cpu_model(),
         numba_cpu=jamjax.NUMBA_CPU,
         one_core=True,
         load_average=os.getloadavg(),
