@@ -280,7 +280,7 @@ def main():
     results = {
         "machine": platform.processor() or platform.machine(),
         "jax": jax.__version__,
-        "numba_cpu": getattr(jamjax, "NUMBA_CPU", None),  # the CPU model numba tuned for (jamjax.numba_cpu)
+        "numba_cpu": jamjax.NUMBA_CPU,  # the CPU model numba tuned for (jamjax.numba_cpu)
         "params": PARAMS,
         "phi": 0.81,
         "shear": {"gamma_dot": GAMMA_DOT, "cycle_steps": CYCLE},

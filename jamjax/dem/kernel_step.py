@@ -38,7 +38,7 @@ def _open(pos, vel, omega, force, torque, ref, radius, mass, side, tilt, dt, ski
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _kick_factors(radius, mass, dt):
     """(2, N): the half kick's factors of :func:`jamjax.dem.kernel._kick_factors_one` (those of
-    ``_kick_one``), once per call instead of twice per particle and step (2.5-4 % of the step on
+    ``_kick_one``), once per call instead of twice per particle and step (3-7 % of the step on
     AMD Zen 3)."""
     out = np.empty((2, radius.shape[0]))
     for i in range(radius.shape[0]):
