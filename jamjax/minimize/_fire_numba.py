@@ -56,23 +56,35 @@ def pair_table(x, pairs, radii, side, tilt):
     return nv, q, s2, shift
 
 
-@njit
-def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
-    """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
-    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). ``fixed``: each pair's image is the
-    ``shift`` of :func:`pair_table` (skin-bounded lists); otherwise the minimum image of the
-    tilted cell per evaluation (all pairs, no skin).
+BP = 256  # pairs per block of :func:`forces_one` on a skin-bounded list (its two (2, BP) buffers stay in L1)
 
-    Per pair: 1 / sigma comes from the table ``q``; the first end's sum is kept in registers while
-    it stays the same particle (the list is sorted by it), which breaks the store-to-load chain.
-    """
-    n = x.shape[0]
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _law_block(m, p0, d, q, s2, epsilon, f):
+    """f[:, k] = the force on the first end of pair p0 + k from its branch vector d[:, k] (zero
+    when not touching), k < m; returns the number of touching pairs at zero distance (the caller
+    raises: numpy's error model, which lets LLVM vectorise this loop, would give them NaN)."""
+    zero = 0
+    for k_ in range(m):
+        k = np.uint64(k_)
+        p = np.uint64(p0 + k_)
+        d0 = d[0, k]
+        d1 = d[1, k]
+        r2 = d0 * d0 + d1 * d1
+        qp = q[p]
+        r = np.sqrt(r2)
+        mag = epsilon * qp * (1.0 - r * qp) / r
+        touch = r2 < s2[p]
+        f[0, k] = mag * d0 if touch else 0.0
+        f[1, k] = mag * d1 if touch else 0.0
+        zero += touch & (r2 == 0.0)
+    return zero
+
+
+@njit
+def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
+    """:func:`forces_one` of all pairs (no skin): the minimum image of the tilted cell per pair."""
     inv_side = 1.0 / side
-    for i in range(n):
-        out[i, 0] = 0.0
-        out[i, 1] = 0.0
-    if nv == 0:
-        return
     cur = np.uint64(pairs[0, 0])
     acc0 = 0.0
     acc1 = 0.0
@@ -92,16 +104,12 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
             cur = a
             xa0 = x[a, 0]
             xa1 = x[a, 1]
-        if fixed:
-            dr0 = xa0 - x[b, 0] + shift[p, 0]
-            dr1 = xa1 - x[b, 1] + shift[p, 1]
-        else:
-            sy = (xa1 - x[b, 1]) * inv_side
-            sx = (xa0 - x[b, 0]) * inv_side - tilt * sy
-            sy = sy - np.rint(sy)
-            sx = sx - np.rint(sx)
-            dr0 = side * (sx + tilt * sy)
-            dr1 = side * sy
+        sy = (xa1 - x[b, 1]) * inv_side
+        sx = (xa0 - x[b, 0]) * inv_side - tilt * sy
+        sy = sy - np.rint(sy)
+        sx = sx - np.rint(sx)
+        dr0 = side * (sx + tilt * sy)
+        dr1 = side * sy
         r2 = dr0 * dr0 + dr1 * dr1
         if r2 < s2[p]:
             qp = q[p]
@@ -109,6 +117,66 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
             mag = epsilon * qp * (1.0 - r * qp) / r
             f0 = mag * dr0
             f1 = mag * dr1
+            acc0 += f0
+            acc1 += f1
+            out[b, 0] -= f0
+            out[b, 1] -= f1
+    out[cur, 0] += acc0
+    out[cur, 1] += acc1
+
+
+@njit
+def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
+    """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
+    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). ``fixed``: each pair's image is the
+    ``shift`` of :func:`pair_table` (skin-bounded lists); otherwise the minimum image of the
+    tilted cell per evaluation (all pairs, no skin).
+
+    Per pair: 1 / sigma comes from the table ``q``; the first end's sum is kept in registers while
+    it stays the same particle (the list is sorted by it), which breaks the store-to-load chain.
+    On a skin-bounded list the pairs go in blocks of ``BP``: gather the branch vectors, the law
+    over the block (:func:`_law_block`, vectorised: its square roots and divisions four at a time),
+    scatter; the sums in the order of the scalar loop, so the same bits (1.08x faster at N = 2000
+    on AMD Zen 3).
+    """
+    n = x.shape[0]
+    for i in range(n):
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+    if nv == 0:
+        return
+    if not fixed:
+        _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out)
+        return
+    d = np.empty((2, BP))
+    f = np.empty((2, BP))
+    cur = np.uint64(pairs[0, 0])
+    acc0 = 0.0
+    acc1 = 0.0
+    for p0 in range(0, nv, BP):
+        m = min(BP, nv - p0)
+        for k_ in range(m):
+            k = np.uint64(k_)
+            p = np.uint64(p0 + k_)
+            a = np.uint64(pairs[0, p])
+            b = np.uint64(pairs[1, p])
+            d[0, k] = x[a, 0] - x[b, 0] + shift[p, 0]
+            d[1, k] = x[a, 1] - x[b, 1] + shift[p, 1]
+        if _law_block(m, p0, d, q, s2, epsilon, f) > 0:
+            raise ZeroDivisionError("division by zero: two touching particles at the same position")
+        for k_ in range(m):
+            k = np.uint64(k_)
+            p = np.uint64(p0 + k_)
+            a = np.uint64(pairs[0, p])
+            b = np.uint64(pairs[1, p])
+            if a != cur:
+                out[cur, 0] += acc0
+                out[cur, 1] += acc1
+                acc0 = 0.0
+                acc1 = 0.0
+                cur = a
+            f0 = f[0, k]
+            f1 = f[1, k]
             acc0 += f0
             acc1 += f1
             out[b, 0] -= f0
