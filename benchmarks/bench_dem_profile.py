@@ -5,7 +5,8 @@ order) after 2000 settling steps, one sample. Each part of :func:`jamjax.dem.ker
 is timed on its own in a compiled loop over copies of that state (CPU time of the process,
 best of REPEAT): the force pass (``kernel_law.block_forces`` over every block, the pair list held,
 history updated: gather, vectorised law, scatter), the vectorised law alone (``law_block`` over
-the same blocks), the pair list (``pairs_of``, once per rebuild) and the rebuild (cell binning,
+the same blocks, on their inputs gathered once before the loop; before 2026-12-22 it ran on
+buffers never filled, whose garbage made the law 1.7x slower than on a real state), the pair list (``pairs_of``, once per rebuild) and the rebuild (cell binning,
 sorted partners, history carried); the full step loop is timed as it runs (its rebuild count
 recorded), and the rest of it (drag, kicks, drift, skin test) is the full step less the force
 pass and the amortised rebuild. The jax engine's step (``sim.run``) on the same state is the
@@ -104,13 +105,22 @@ CLOCK_GHZ = measured_clock_ghz() if platform.machine() in ("x86_64", "AMD64") el
 def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, fr, force, torque, law_only):
     n, kk = partner.shape
     pairs = kl.pairs_of(partner, hist, radius, mass, fr)
+    start, pi, pj = pairs[0], pairs[1], pairs[2]
     work = kl.work_buffers(kk)
+    # the law alone runs on each block's gathered inputs, gathered once here (as the force pass
+    # gathers them); its in-place history update changes values, not the work of its branch-free loop
+    nblock = (n + kl.BLOCK - 1) // kl.BLOCK
+    gathered = np.empty((nblock,) + work[0].shape)
+    for b in range(nblock):
+        i0 = b * kl.BLOCK
+        i1 = min(i0 + kl.BLOCK, n)
+        kl.gather_block(start[i0], start[i1], pi, pj, pos, vel, omega, radius, side, tilt, fr, gathered[b])
     for _ in range(m):
-        for i0 in range(0, n, kl.BLOCK):
+        for b in range(nblock):
+            i0 = b * kl.BLOCK
             i1 = min(i0 + kl.BLOCK, n)
             if law_only:
-                start = pairs[0]
-                kl.law_block(start[i0], start[i1], work[0], pairs[3], pairs[4], pairs[5], work[1], prm, fr, True)
+                kl.law_block(start[i0], start[i1], gathered[b], pairs[3], pairs[4], pairs[5], work[1], prm, fr, True)
             else:
                 kl.block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fr, True, force, torque, work)
 

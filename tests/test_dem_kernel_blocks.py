@@ -48,7 +48,8 @@ def test_law_block_lanes_are_the_scalar_law_bit_for_bit(frictional, update):
     pair[kl.DX, :m], pair[kl.DY, :m] = q["dx"], q["dy"]
     pair[kl.VR1, :m], pair[kl.VR2, :m] = q["vr"]
     pair[kl.WSUM, :m] = q["wsum"]
-    kl.law_block(0, m, pair, q["radsum"], q["meff"], q["h"].copy(), res, p, frictional, update)
+    h = q["h"].copy()  # law_block writes the new history here
+    kl.law_block(0, m, pair, q["radsum"], q["meff"], h, res, p, frictional, update)
     touch = q["dx"] ** 2 + q["dy"] ** 2 < q["radsum"] ** 2
     assert 0.2 * m < touch.sum() < 0.9 * m
     slid = 0
@@ -61,7 +62,7 @@ def test_law_block_lanes_are_the_scalar_law_bit_for_bit(frictional, update):
         want = (fx, fy, tor3, s1, s2) if touch[k] else (0.0,) * 5
         if frictional and touch[k]:
             slid += bool(np.hypot(fs1, fs2) >= PARAMS["mu"] * fn * (1 - 1e-12))
-        got = [res[r, k] for r in (kl.FX, kl.FY, kl.TOR3, kl.NS1, kl.NS2)]
+        got = [res[kl.FX, k], res[kl.FY, k], res[kl.TOR3, k], h[0, k], h[1, k]]
         n_out = 5 if frictional else 2
         np.testing.assert_array_equal(got[:n_out], want[:n_out])
     if frictional:

@@ -4,8 +4,8 @@
 (LAMMPS gran/hooke/history) operation for operation, its conditionals written as selects;
 ``_branch`` the minimum-image branch vector. ``pairs_of`` turns a sample's (N, K) slots into a flat
 pair list (``history_to_slots`` writes its history back); ``block_forces`` adds the forces of the
-pairs of a block of particles: a gather, ``law_block`` (the law over the block's pairs, a loop
-LLVM vectorises) and a scatter. Used by the time loop (:mod:`jamjax.dem.kernel_step`), setup and
+pairs of a block of particles: a gather (``gather_block``), ``law_block`` (the law over the block's
+pairs, a loop LLVM vectorises; it writes the pairs' new history in place) and a scatter. Used by the time loop (:mod:`jamjax.dem.kernel_step`), setup and
 the per-slot table (:mod:`jamjax.dem.kernel`) and the FIRE kernel (:mod:`jamjax.dem.relax_kernel`).
 Imports numba.
 
@@ -102,16 +102,16 @@ def _branch(pos, i, j, side, tilt):
 
 BLOCK = 128  # particles per block of :func:`block_forces` (its buffers, at most BLOCK K pairs, stay in L1/L2)
 DX, DY, VR1, VR2, WSUM = range(5)  # rows of the gathered ``pair`` buffer
-FX, FY, TOR3, NS1, NS2 = range(5)  # rows of the results ``res``
+FX, FY, TOR3 = range(3)  # rows of the results ``res``
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def work_buffers(kk):
-    """The buffers of :func:`block_forces` for K = ``kk`` slots: (pair, res), each (5, BLOCK K)."""
+    """The buffers of :func:`block_forces` for K = ``kk`` slots: (pair (5, BLOCK K), res (3, BLOCK K))."""
     cap = BLOCK * kk
     # rows 4 KiB apart share one L1 set: pad them by a cache line
     row = cap + 8 if (cap * 8) % 4096 == 0 else cap
-    return np.empty((5, row)), np.empty((5, row))
+    return np.empty((5, row)), np.empty((3, row))
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
@@ -183,15 +183,17 @@ def _law_loop(p0, p1, pair, radsum, meff, h, res, prm, frictional, update):
         res[FX, q] = fx if touch else 0.0
         res[FY, q] = fy if touch else 0.0
         res[TOR3, q] = tor3 if touch else 0.0
-        res[NS1, q] = s1 if touch else 0.0
-        res[NS2, q] = s2 if touch else 0.0
+        # the new history in place (it is read only here): 1.05x the time step against a results
+        # row copied back by the scatter
+        h[0, p] = s1 if touch else 0.0
+        h[1, p] = s2 if touch else 0.0
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update):
     """:func:`_law` of the pairs p0 <= p < p1 (gathered rows of ``pair`` at q = p - p0; their
-    constants and history at p) into ``res[:, q]``; a pair not touching gets zero force and
-    history. No branch inside: LLVM vectorises this loop (4 pairs per AVX2
+    constants and history at p): force and torque into ``res[:, q]``, the new history into
+    ``h[:, p]``; a pair not touching gets zero force and history. No branch inside: LLVM vectorises this loop (4 pairs per AVX2
     instruction), each lane's operations those of the scalar law, bit for bit.
 
     The loop is compiled once per value of the flags (constants in each copy): with the flags as
@@ -206,21 +208,10 @@ def law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update):
         _law_loop(p0, p1, pair, radsum, meff, h, res, prm, False, False)
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy")
-def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, update, force, torque, work):
-    """Add the contact forces and torques of the pairs of particles i0 <= i < i1 (partners j > i,
-    the pair list ``pairs`` of :func:`pairs_of`) to ``force`` and ``torque``; write their new
-    history (zero where not touching).
-
-    Three loops without a data-dependent branch: gather each pair's branch vector and relative
-    velocities, :func:`law_block` on them (vectorised), scatter the results to both particles.
-    Blocks are taken in ascending order, so when a block is done the force and torque of each of
-    its particles are complete: every contribution to particle i comes from pairs (i, j) and
-    (i', i) with i' < i."""
-    start, pi, pj, radsum, meff, h = pairs
-    pair, res = work
-    p0 = start[i0]
-    p1 = start[i1]
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair):
+    """The inputs of :func:`law_block` for the pairs p0 <= p < p1 into ``pair[:, p - p0]``: the
+    branch vector, the relative velocity and R_i w_i + R_j w_j (zero when frictionless)."""
     for p_ in range(p0, p1):
         p = np.uint64(p_)  # unsigned indices: numba adds no negative-index wraparound (see _law_loop)
         q = np.uint64(p_ - p0)
@@ -232,6 +223,25 @@ def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fricti
         pair[VR1, q] = vel[i, 0] - vel[j, 0]
         pair[VR2, q] = vel[i, 1] - vel[j, 1]
         pair[WSUM, q] = radius[i] * omega[i] + radius[j] * omega[j] if frictional else 0.0
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, update, force, torque, work):
+    """Add the contact forces and torques of the pairs of particles i0 <= i < i1 (partners j > i,
+    the pair list ``pairs`` of :func:`pairs_of`) to ``force`` and ``torque``; write their new
+    history (zero where not touching).
+
+    Three loops without a data-dependent branch: gather each pair's branch vector and relative
+    velocities (:func:`gather_block`), :func:`law_block` on them (vectorised), scatter the forces
+    and torques to both particles.
+    Blocks are taken in ascending order, so when a block is done the force and torque of each of
+    its particles are complete: every contribution to particle i comes from pairs (i, j) and
+    (i', i) with i' < i."""
+    start, pi, pj, radsum, meff, h = pairs
+    pair, res = work
+    p0 = start[i0]
+    p1 = start[i1]
+    gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair)
     law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update)
     for p_ in range(p0, p1):
         p = np.uint64(p_)
@@ -245,8 +255,6 @@ def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fricti
         force[j, 0] -= fx
         force[j, 1] -= fy
         if frictional:
-            h[0, p] = res[NS1, q]
-            h[1, p] = res[NS2, q]
             tor3 = res[TOR3, q]
             torque[i] += -(radius[i] * tor3)
             torque[j] += -(radius[j] * tor3)
