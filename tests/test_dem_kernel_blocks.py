@@ -111,3 +111,55 @@ def test_fused_time_step_is_the_separate_passes_bit_for_bit(state):
     assert fused["done"][0] == steps and fused["meta"][0, 4] - np.asarray(st.contacts.builds)[0] >= 2
     for k in ("pos", "vel", "omega", "force", "torque", "ref", "partner", "hist", "meta", "status"):
         np.testing.assert_array_equal(fused[k], sep[k], err_msg=k)
+
+
+@pytest.mark.parametrize("case", ["every wrap case and a NaN", "far drifts, no NaN", "small drifts"])
+def test_vectorised_close_of_a_block_is_the_scalar_passes_bit_for_bit(case):
+    """``kernel_step._close_block`` (drag, two half kicks, drift with the wrap and the skin test, in
+    a vectorised loop, with a scalar redo of the coordinates outside [-1, 2)) against the separate
+    scalar passes, with drifts that land in each case of the wrap."""
+    from jamjax.dem import kernel as kn
+    from jamjax.dem import kernel_step as ks
+
+    rng = np.random.default_rng(11)
+    n, side, tilt, dt, eta, skin = 203, 20.0, 0.13, 0.01, 0.3, 0.5
+    pos = rng.random((n, 2))
+    ref = (pos + rng.normal(scale=0.002, size=(n, 2))) % 1.0
+    vel = rng.normal(scale=0.5, size=(n, 2))
+    force = rng.normal(size=(n, 2))
+    torque, omega = rng.normal(size=n), rng.normal(size=n)
+    radius, mass = rng.uniform(0.5, 0.7, n), rng.uniform(0.8, 1.2, n)
+    if case != "small drifts":
+        # x after the drift (vy = 0, no net force: dsx = dt vx / side): each range of the wrap, its
+        # edges, x + 1 rounding up to 1, and (first case) a NaN
+        lands = [0.5, 1.0, 1.5, 2.0 - 1e-16, 2.0, 3.7, -1e-18, -0.5, -1.0, -1.0 - 1e-16, -2.3, 1e3]
+        if case.endswith("a NaN"):
+            lands.append(np.nan)
+        for k, x in enumerate(lands):
+            i = 3 + 7 * k
+            pos[i, 0] = 0.25
+            vel[i] = ((x - 0.25) * side / dt, 0.0)
+            force[i] = eta * vel[i]
+    kick = ks._kick_factors(radius, mass, dt)
+    lim = (0.5 * skin) ** 2
+
+    want = [a.copy() for a in (pos, vel, omega, force, torque)]
+    wp, wv, wo, wf, wt = want
+    kn._drag(wf, wv, eta)
+    kn._kick(wv, wo, wf, wt, radius, mass, dt, True)
+    kn._kick(wv, wo, wf, wt, radius, mass, dt, True)
+    kn._zero(wf, wt, True)
+    rebuild = kn._drift_and_test(wp, wv, ref, side, tilt, dt, skin)
+
+    got = [a.copy() for a in (pos, vel, omega, force, torque)]
+    gp, gv, go, gf, gt = got
+    flat = (gp.reshape(2 * n), gv.reshape(2 * n), gf.reshape(2 * n), ref.reshape(2 * n))
+    big, nan = False, False
+    for i0 in range(0, n, 64):
+        big, nan = ks._close_block(i0, min(i0 + 64, n), flat, go, gt, kick, eta, dt, lim, side, tilt, True, big, nan)
+    assert (big and not nan) == rebuild
+    assert rebuild == (case == "far drifts, no NaN")
+    assert nan == case.endswith("a NaN")
+    for name, w, g in zip(("pos", "vel", "omega", "force", "torque"), want, got):
+        np.testing.assert_array_equal(g, w, err_msg=name)
+    assert np.all((gp[np.isfinite(gp)] >= 0) & (gp[np.isfinite(gp)] < 1))

@@ -238,17 +238,25 @@ def _kick(vel, omega, force, torque, radius, mass, dt, frictional):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _wrap_near(x):
+    """(:func:`_wrap` of x for x in [-1, 2), whether x is outside that range (or NaN)), as selects
+    (no branch: a loop of them vectorises). The three cases are exact, or the one rounding of
+    x + 1 that fmod's path does too."""
+    up = x + 1.0
+    up = 0.0 if up >= 1.0 else up
+    r = x if x < 1.0 else x - 1.0
+    r = up if x < 0.0 else r
+    return r, not (-1.0 <= x < 2.0)
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _wrap(x):
     """x mod 1 in [0, 1) as jnp.mod (the sign of the divisor); a value that rounds up to 1 becomes 0
-    (cell.displace). A drift moves a fractional coordinate by far less than 1: the first three
-    cases are exact (or the one rounding of x + 1 that fmod's path does too) and skip fmod's libm call."""
-    if 0.0 <= x < 1.0:
-        return x
-    if 1.0 <= x < 2.0:
-        return x - 1.0
-    if -1.0 <= x < 0.0:
-        r = x + 1.0
-        return 0.0 if r >= 1.0 else r
+    (cell.displace). A drift moves a fractional coordinate by far less than 1: within [-1, 2)
+    :func:`_wrap_near` has it without fmod's libm call."""
+    near, outside = _wrap_near(x)
+    if not outside:
+        return near
     r = np.fmod(x, 1.0)
     if r < 0.0:
         r = r + 1.0
@@ -258,33 +266,57 @@ def _wrap(x):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _drift_one(pos, vel, ref, i, side, tilt, dt):
-    """Drift particle i (cell.displace of dt v); its squared distance from the reference."""
-    dsy = (dt * vel[i, 1]) / side
-    dsx = (dt * vel[i, 0]) / side - tilt * dsy
-    sx = _wrap(pos[i, 0] + dsx)
-    sy = _wrap(pos[i, 1] + dsy)
-    pos[i, 0] = sx
-    pos[i, 1] = sy
-    ex = sx - ref[i, 0]
-    ey = sy - ref[i, 1]
-    ex = ex - np.rint(ex)
-    ey = ey - np.rint(ey)
+def _rint_small(x):
+    """np.rint(x) for |x| < 2**51, NaN and inf as np.rint (up to the sign of a zero): x rounded
+    onto the float64 grid of step 1, half to even. Plain arithmetic, so a loop of it vectorises
+    (numba's np.rint is a call)."""
+    return (x + 6755399441055744.0) - 6755399441055744.0
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _image_d2(ex, ey, side, tilt):
+    """|d|^2 of the fractional displacement (ex, ey), already reduced to its minimum image, in the
+    tilted cell."""
     dx = side * (ex + tilt * ey)
     dy = side * ey
     return dx * dx + dy * dy
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _drift_tested(pos, vel, ref, i, side, tilt, dt, lim, big, nan):
-    """Drift particle i and fold its skin test into (big, nan): whether a particle moved more than
-    skin/2 (``lim`` = (skin/2)^2), whether a displacement is not finite."""
-    d2 = _drift_one(pos, vel, ref, i, side, tilt, dt)
+def _skin_fold(d2, lim, big, nan):
+    """Fold one particle's squared displacement into the skin test's (big, nan) (:func:`_drift_tested`)."""
     if d2 > lim:
         big = True
     elif not (d2 <= lim):
         nan = True
     return big, nan
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _frac_step(vx, vy, side, tilt, dt):
+    """The fractional displacement of a drift dt v in the tilted cell (cell.displace)."""
+    dsy = (dt * vy) / side
+    return (dt * vx) / side - tilt * dsy, dsy
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _drift_one(pos, vel, ref, i, side, tilt, dt):
+    """Drift particle i (cell.displace of dt v); its squared distance from the reference."""
+    dsx, dsy = _frac_step(vel[i, 0], vel[i, 1], side, tilt, dt)
+    sx = _wrap(pos[i, 0] + dsx)
+    sy = _wrap(pos[i, 1] + dsy)
+    pos[i, 0] = sx
+    pos[i, 1] = sy
+    ex = sx - ref[i, 0]
+    ey = sy - ref[i, 1]
+    return _image_d2(ex - np.rint(ex), ey - np.rint(ey), side, tilt)
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _drift_tested(pos, vel, ref, i, side, tilt, dt, lim, big, nan):
+    """Drift particle i and fold its skin test into (big, nan): whether a particle moved more than
+    skin/2 (``lim`` = (skin/2)^2), whether a displacement is not finite."""
+    return _skin_fold(_drift_one(pos, vel, ref, i, side, tilt, dt), lim, big, nan)
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")

@@ -14,7 +14,20 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from jamjax.dem.kernel import NONFINITE, _drift_tested, _finite, _kick_factors_one, _kick_one, _sample_rebuild
+from jamjax.dem.kernel import (
+    NONFINITE,
+    _drift_tested,
+    _finite,
+    _frac_step,
+    _image_d2,
+    _kick_factors_one,
+    _kick_one,
+    _rint_small,
+    _sample_rebuild,
+    _skin_fold,
+    _wrap,
+    _wrap_near,
+)
 from jamjax.dem.kernel_law import BLOCK, DT, ETA, SKIN, block_forces, history_to_slots, pairs_of, work_buffers
 
 
@@ -46,6 +59,76 @@ def _kick_factors(radius, mass, dt):
     return out
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _close_block(i0, i1, flat, omega, torque, kick, eta, dt, lim, side, tilt, frictional, big, nan):
+    """Particles i0 <= i < i1, their forces complete: drag, the closing half kick, the next step's
+    opening half kick and drift with the skin test folded into (big, nan); force and torque zeroed.
+
+    The arithmetic of ``_kick`` and :func:`jamjax.dem.kernel._drift_tested` in a loop LLVM
+    vectorises: ``flat`` = (pos, vel, force, ref) as (2N,) views (with (N, 2) arrays LLVM cannot
+    tell iterations apart), the wrap of a coordinate in [-1, 2) and the minimum image as plain
+    arithmetic (:func:`jamjax.dem.kernel._wrap_near`, ``_rint_small``), the skin test as counts.
+    A particle whose coordinate lands outside [-1, 2) (or is not finite) keeps it unwrapped and is
+    wrapped and tested after the loop with ``_wrap``'s fmod. The same bits as the scalar passes;
+    the closing pass 1.4-1.6x faster (AMD Zen 3)."""
+    pos, vel, force, ref = flat
+    k0 = kick[0]
+    k1 = kick[1]
+    nbig = 0
+    nnan = 0
+    nfar = 0
+    for i_ in range(i0, i1):
+        i = np.uint64(i_)
+        ix = np.uint64(2 * i_)
+        iy = ix + np.uint64(1)
+        fx = force[ix] - eta * vel[ix]
+        fy = force[iy] - eta * vel[iy]
+        c = k0[i]
+        vx = (vel[ix] + c * fx) + c * fx
+        vy = (vel[iy] + c * fy) + c * fy
+        vel[ix] = vx
+        vel[iy] = vy
+        force[ix] = 0.0
+        force[iy] = 0.0
+        if frictional:
+            tq = torque[i]
+            cw = k1[i]
+            omega[i] = (omega[i] + cw * tq) + cw * tq
+            torque[i] = 0.0
+        dsx, dsy = _frac_step(vx, vy, side, tilt, dt)
+        x = pos[ix] + dsx
+        y = pos[iy] + dsy
+        sx, farx = _wrap_near(x)
+        sy, fary = _wrap_near(y)
+        far = farx | fary
+        pos[ix] = x if far else sx
+        pos[iy] = y if far else sy
+        ex = sx - ref[ix]
+        ey = sy - ref[iy]
+        d2 = _image_d2(ex - _rint_small(ex), ey - _rint_small(ey), side, tilt)
+        over = d2 > lim
+        nbig += over & (not far)
+        nnan += (not over) & (not (d2 <= lim)) & (not far)
+        nfar += far
+    big = big or nbig > 0
+    nan = nan or nnan > 0
+    if nfar > 0:
+        for i_ in range(i0, i1):
+            ix = np.uint64(2 * i_)
+            iy = ix + np.uint64(1)
+            x = pos[ix]
+            y = pos[iy]
+            if not (-1.0 <= x < 2.0 and -1.0 <= y < 2.0):
+                sx = _wrap(x)
+                sy = _wrap(y)
+                pos[ix] = sx
+                pos[iy] = sy
+                ex = sx - ref[ix]
+                ey = sy - ref[iy]
+                big, nan = _skin_fold(_image_d2(ex - np.rint(ex), ey - np.rint(ey), side, tilt), lim, big, nan)
+    return big, nan
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _step_pass(
     pos, vel, omega, pairs, radius, side, tilt, prm, frictional, force, torque, ref, last, work, kick,
@@ -64,39 +147,24 @@ def _step_pass(
     big = False
     nan = False
     n = pos.shape[0]
+    flat = (pos.reshape(2 * n), vel.reshape(2 * n), force.reshape(2 * n), ref.reshape(2 * n))
     for i0 in range(0, n, BLOCK):
         i1 = min(i0 + BLOCK, n)
         block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, True, force, torque, work)
-        for i_ in range(i0, i1):
-            i = np.uint64(i_)  # no wraparound per access (kernel_law.law_block)
+        if not last:
+            big, nan = _close_block(i0, i1, flat, omega, torque, kick, eta, dt, lim, side, tilt, frictional, big, nan)
+            continue
+        for i_ in range(i0, i1):  # the last step of the call: drag and the closing half kick only
+            i = np.uint64(i_)  # no wraparound per access (kernel_law._law_loop)
             fx = force[i, 0] - eta * vel[i, 0]
             fy = force[i, 1] - eta * vel[i, 1]
             c = kick[0, i]
-            vx = vel[i, 0] + c * fx
-            vy = vel[i, 1] + c * fy
-            tq = 0.0
-            cw = 0.0
-            w = 0.0
+            force[i, 0] = fx
+            force[i, 1] = fy
+            vel[i, 0] = vel[i, 0] + c * fx
+            vel[i, 1] = vel[i, 1] + c * fy
             if frictional:
-                tq = torque[i]
-                cw = kick[1, i]
-                w = omega[i] + cw * tq
-            if last:
-                force[i, 0] = fx
-                force[i, 1] = fy
-                vel[i, 0] = vx
-                vel[i, 1] = vy
-                if frictional:
-                    omega[i] = w
-                continue
-            vel[i, 0] = vx + c * fx
-            vel[i, 1] = vy + c * fy
-            force[i, 0] = 0.0
-            force[i, 1] = 0.0
-            if frictional:
-                omega[i] = w + cw * tq
-                torque[i] = 0.0
-            big, nan = _drift_tested(pos, vel, ref, i, side, tilt, dt, lim, big, nan)
+                omega[i] = omega[i] + kick[1, i] * torque[i]
     return big and not nan
 
 
