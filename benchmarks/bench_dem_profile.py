@@ -284,4 +284,7 @@ def main():
 
 
 if __name__ == "__main__":
+    if {"-h", "--help"} & set(sys.argv[1:]):  # the flags are read by hand: say what they are, run nothing
+        print(__doc__)
+        sys.exit(0)
     main()

@@ -136,6 +136,9 @@ def main():
 
 
 if __name__ == "__main__":
+    if {"-h", "--help"} & set(sys.argv[1:]):  # the flags are read by hand: say what they are, run nothing
+        print(__doc__)
+        sys.exit(0)
     if "--child" in sys.argv:
         i = sys.argv.index("--child")
         print(json.dumps(child(int(sys.argv[i + 1]), *sys.argv[i + 2 : i + 3])))

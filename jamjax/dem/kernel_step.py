@@ -70,7 +70,7 @@ def _close_block(i0, i1, flat, omega, torque, kick, eta, dt, lim, side, tilt, fr
     arithmetic (:func:`jamjax.dem.kernel._wrap_near`, ``_rint_small``), the skin test as counts.
     A particle whose coordinate lands outside [-1, 2) (or is not finite) keeps it unwrapped and is
     wrapped and tested after the loop with ``_wrap``'s fmod. The same bits as the scalar passes;
-    the closing pass 1.4-1.6x faster (AMD Zen 3)."""
+    the whole step 1.02-1.04x faster (AMD Zen 3, N = 2000 and 16384)."""
     pos, vel, force, ref = flat
     k0 = kick[0]
     k1 = kick[1]
