@@ -8,9 +8,10 @@ m1 < m2 and reports the CPU-time difference per particle-step, so that the fixed
 call (state conversion, the first rebuild) drop out. Memory: the bytes of the DEM state per
 particle and the peak resident set of the process. Writes
 ``benchmarks/results/dem_scale.json`` and ``dem_scale.png``.
-Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576] [--no-random] [--out STEM]``
-(``--no-random``: the protocols' order only; ``--out``: results as STEM.json and STEM.png,
-default ``dem_scale``).
+Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576] [--no-random] [--out STEM]
+[--before FILE]`` (``--no-random``: the protocols' order only; ``--out``: results as STEM.json and
+STEM.png, default ``dem_scale``; ``--before``: another run's results file, drawn in the figure too);
+``--replot STEM [--before FILE]`` redraws STEM.png from STEM.json without running.
 """
 
 from __future__ import annotations
@@ -111,14 +112,34 @@ def main():
     )
     RES.mkdir(parents=True, exist_ok=True)
     (RES / f"{stem}.json").write_text(json.dumps(res, indent=1))
+    plot(stem, res, _before())
+
+
+def _before() -> dict | None:
+    """The results file given by ``--before`` (a path), drawn next to this run's curve."""
+    return (
+        json.loads(pathlib.Path(sys.argv[sys.argv.index("--before") + 1]).read_text())
+        if "--before" in sys.argv
+        else None
+    )
+
+
+def plot(stem: str, res: dict, before: dict | None = None) -> None:
+    """STEM.png from the results ``res`` (and a ``before`` run's rows, dotted)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ns = [r["n"] for r in rows]
+    rows, unordered = res["rows"], res["random_order_rows"]
+    low = min(r["ns_per_particle_step"] for r in rows)
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ax.semilogx(ns, [r["ns_per_particle_step"] for r in rows], "o-", label="numba, the protocols' start")
+    ax.semilogx(
+        [r["n"] for r in rows],
+        [r["ns_per_particle_step"] for r in rows],
+        "o-",
+        label="after" if before else "numba, the protocols' start",
+    )
     if unordered:
         ax.semilogx(
             [r["n"] for r in unordered],
@@ -126,10 +147,18 @@ def main():
             "s--",
             label="numba, random particle order",
         )
+    if before:
+        ax.semilogx(
+            [r["n"] for r in before["rows"]],
+            [r["ns_per_particle_step"] for r in before["rows"]],
+            "^:",
+            color="grey",
+            label=f"before ({before.get('tree', 'earlier run')})",
+        )
     ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label="1.3 x minimum")
     ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="DEM cost against N (phi = 0.81, mu = 1)")
     ax.set_ylim(0, None)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(RES / f"{stem}.png", dpi=120)
     print(f"wrote {RES / (stem + '.json')} and {RES / (stem + '.png')}")
@@ -142,5 +171,8 @@ if __name__ == "__main__":
     if "--child" in sys.argv:
         i = sys.argv.index("--child")
         print(json.dumps(child(int(sys.argv[i + 1]), *sys.argv[i + 2 : i + 3])))
+    elif "--replot" in sys.argv:  # redraw STEM.png from STEM.json, nothing run
+        stem = sys.argv[sys.argv.index("--replot") + 1]
+        plot(stem, json.loads((RES / f"{stem}.json").read_text()), _before())
     else:
         main()

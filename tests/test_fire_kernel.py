@@ -97,6 +97,26 @@ def test_a_stale_trial_step_is_not_taken():
     assert np.array_equal(ks.x, before)
 
 
+def test_calls_of_odd_and_even_lengths_give_the_bits_of_one_call():
+    # the kernel's positions and forces trade places with scratch arrays at each iteration: after an
+    # odd number of them the result is copied back; a missed or doubled copy changes these bits
+    radii, x, sides, tilts = _batch([0.9, 0.88], tilts=[0.0, 0.1])
+    nm = NeighborManager(radii, mode="cell-list")
+    x = Minimizer(radii, 1e-3, 100_000, nm, engine="numba").minimize(x, sides, tilts).x  # moves stay in the skin
+    idx = nm.build(x, sides, tilts)
+    args = (np.asarray(idx), np.asarray(box_matrix(sides, tilts)), np.asarray(radii))
+    k = fire_kernel.FireKernel(1e-14, skin=nm.skin)
+    one = k.apply(k.init(np.asarray(x), *args), 40, *args)
+    assert one.it.tolist() == [40, 40] and not one.stale.any()
+    st = k.init(np.asarray(x), *args)
+    for cap in (1, 2, 5, 6, 13, 40):  # 1, 1, 3, 1, 7 and 27 iterations a call
+        st = k.apply(st, cap, *args)
+        assert st.it.tolist() == [cap, cap]
+    assert np.abs(st.x - np.asarray(x)).max() > 1e-4  # the samples moved
+    for a in ("x", "v", "f", "dt", "alpha", "n_pos"):
+        assert np.array_equal(getattr(st, a), getattr(one, a)), a
+
+
 def test_iteration_cap_per_sample_and_batch_independence():
     radii, x, sides, tilts = _batch([0.5, 0.9])
     r = Minimizer(radii, 1e-12, 300, engine="numba").minimize(x, sides, tilts)
