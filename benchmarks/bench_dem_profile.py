@@ -4,11 +4,11 @@ The state is bench_dem's start (phi = 0.81, mu = 1, paper parameters, the protoc
 order) after 2000 settling steps, one sample. Each part of :func:`jamjax.dem.kernel_step.run_steps`
 is timed on its own in a compiled loop over copies of that state (CPU time of the process,
 best of REPEAT): the force pass (``kernel_law.block_forces`` over every block, the pair list held,
-history updated: gather, vectorised law, scatter), the vectorised law alone (``law_block`` over
+history updated: gather, vectorised law, scatter), the gather alone, the vectorised law alone (``law_block`` over
 the same blocks, on their inputs gathered once before the loop; before 2026-12-22 it ran on
 buffers never filled, whose garbage made the law 1.7x slower than on a real state), the pair list (``pairs_of``, once per rebuild) and the rebuild (cell binning,
 sorted partners, history carried); the full step loop is timed as it runs (its rebuild count
-recorded), and the rest of it (drag, kicks, drift, skin test) is the full step less the force
+recorded); the scatter is the force pass less the gather and the law, and the rest of the step (drag, kicks, drift, skin test) is the full step less the force
 pass and the amortised rebuild. The jax engine's step (``sim.run``) on the same state is the
 "before". Per pair: candidate pairs (within R_i + R_j + skin), ns, cycles at the core's clock,
 and the share of the core's peak arithmetic (two FMA units: 32 float64 flops per cycle with
@@ -102,7 +102,8 @@ CLOCK_GHZ = measured_clock_ghz() if platform.machine() in ("x86_64", "AMD64") el
 
 
 @nb.njit(cache=False)
-def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, fr, force, torque, law_only):
+def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, fr, force, torque, part):
+    """``m`` force passes (part 0), the law alone on gathered inputs (1) or the gather alone (2)."""
     n, kk = partner.shape
     pairs = kl.pairs_of(partner, hist, radius, mass, fr)
     start, pi, pj = pairs[0], pairs[1], pairs[2]
@@ -119,8 +120,10 @@ def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, pr
         for b in range(nblock):
             i0 = b * kl.BLOCK
             i1 = min(i0 + kl.BLOCK, n)
-            if law_only:
+            if part == 1:
                 kl.law_block(start[i0], start[i1], gathered[b], pairs[3], pairs[4], pairs[5], work[1], prm, fr, True)
+            elif part == 2:
+                kl.gather_block(start[i0], start[i1], pi, pj, pos, vel, omega, radius, side, tilt, fr, work[0])
             else:
                 kl.block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fr, True, force, torque, work)
 
@@ -164,15 +167,18 @@ def profile(n, steps, rebuilds):
     b = 0
     arg = lambda a: (a["pos"][b], a["vel"][b], a["omega"][b], a["partner"][b], a["hist"][b])  # noqa: E731
 
-    def forces(law_only=False):
+    def forces(part=0):
         x = fresh()
         _loop_forces(
             steps, *arg(x), model.radius, model.mass, x["side"][b], x["tilt"][b], model.prm, fr, x["force"][b],
-            x["torque"][b], law_only,
+            x["torque"][b], part,
         )  # fmt: skip
 
     def law():
-        forces(law_only=True)
+        forces(1)
+
+    def gather():
+        forces(2)
 
     def pair_list():
         x = fresh()
@@ -194,11 +200,11 @@ def profile(n, steps, rebuilds):
     def copy_only():
         fresh()
 
-    for f in (forces, law, pair_list, rebuild, full):  # compile
+    for f in (forces, law, gather, pair_list, rebuild, full):  # compile
         f()
-    t = {name: cpu_best(f) for name, f in [("forces", forces), ("law", law), ("pair_list", pair_list),
+    t = {name: cpu_best(f) for name, f in [("forces", forces), ("law", law), ("gather", gather), ("pair_list", pair_list),
                                              ("rebuild", rebuild), ("full", full), ("copy", copy_only)]}  # fmt: skip
-    for k in ("forces", "law", "full"):
+    for k in ("forces", "law", "gather", "full"):
         t[k] = (t[k] - t["copy"]) / steps
     for k in ("rebuild", "pair_list"):
         t[k] = (t[k] - t["copy"]) / rebuilds
@@ -221,6 +227,8 @@ def profile(n, steps, rebuilds):
         "s_per_step": {
             "force_pass": t["forces"],
             "of_which_the_vectorised_law": t["law"],
+            "of_which_the_gather": t["gather"],
+            "of_which_the_scatter": t["forces"] - t["law"] - t["gather"],
             "rebuild_and_pair_list_amortised": per_step_rebuild,
             "drag_kicks_drift_skin_test": t["full"] - t["forces"] - per_step_rebuild,
             "full_step_numba": t["full"],
