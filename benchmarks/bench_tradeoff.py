@@ -364,7 +364,7 @@ def write_doc(results, load):
         "Engine: each saved table records the DEM engine it ran with (`engine` in its JSON; tables without it ran "
         "on the jitted JAX step, the default before the numba engine). The two engines give the same results to "
         "round-off (docs/dem.md), so the error columns hold for both; the numba engine's DEM time per step is "
-        "about 2.5x lower (docs/performance.md), so compare the work column, not the wall times, across engines.",
+        "about 5x lower (docs/performance.md), so compare the work column, not the wall times, across engines.",
         "",
         "A row is *within tolerance* when " + ", ".join(f"{k[4:]} <= {v:g}" for k, v in TOL.items()) + ".",
         "",
