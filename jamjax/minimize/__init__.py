@@ -9,8 +9,8 @@ Build a minimiser once, use it many times::
 Modules: :mod:`~jamjax.minimize.result` (MinimizeResult), :mod:`~jamjax.minimize.minimizer`
 (Minimizer: settings, engine, backend chosen once), :mod:`~jamjax.minimize.backends` (JaxFire,
 NumbaFire, Lbfgs: the host loops), :mod:`~jamjax.minimize.fire` (FIRE in a ``lax.while_loop``,
-``DEFAULTS``), :mod:`~jamjax.minimize.fire_kernel` and :mod:`~jamjax.minimize._fire_numba` (the numba
-FIRE engine), :mod:`~jamjax.minimize.lbfgs` (optax L-BFGS), :mod:`~jamjax.minimize.paths` (AQS
+``DEFAULTS``), :mod:`~jamjax.minimize.fire_kernel`, :mod:`~jamjax.minimize._fire_numba` and
+:mod:`~jamjax.minimize._fire_forces` (the numba FIRE engine and its forces), :mod:`~jamjax.minimize.lbfgs` (optax L-BFGS), :mod:`~jamjax.minimize.paths` (AQS
 paths of a batch, each sample on its own host loop).
 """
 

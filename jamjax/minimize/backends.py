@@ -192,7 +192,7 @@ class NumbaFire:
             rebuilt = True
 
     def minimize_one(self, x, side: float, tilt: float) -> MinimizeResult:
-        from jamjax.minimize import _fire_numba
+        from jamjax.minimize import _fire_forces
 
         x, sides, tilts = _one(x, side, tilt)
         k = self.kernel
@@ -201,7 +201,7 @@ class NumbaFire:
             idx = self.neighbors.build(x, sides, tilts)
         pairs = self._pairs_np(idx, 1)
         f = np.empty_like(x)
-        _fire_numba.forces_one_sample(x[0], pairs[0], boxes[0], self._radii, k.epsilon, k.fixed_images, f[0])
+        _fire_forces.forces_one_sample(x[0], pairs[0], boxes[0], self._radii, k.epsilon, k.fixed_images, f[0])
         st = k.state(x, f)
         pb, _ = self._host_loop_one(st, 0, pairs[0], sides[0], tilts[0], boxes[0])
         return self._result(st, None if idx is None else pb[None])

@@ -11,7 +11,7 @@ The arithmetic is that of :mod:`jamjax.minimize.fire` (Bitzek et al. 2006, veloc
 :func:`jamjax.soft_disks.forces` (minimum image of the tilted cell, analytic pair forces on the
 half list), operation by operation, with two differences: the order of the per-particle and
 global sums, and, on a skin-bounded list, each pair's periodic image, taken once per kernel call
-(a shift per pair, :func:`jamjax.minimize._fire_numba.pair_table`) instead of a minimum image per
+(a shift per pair, :func:`jamjax.minimize._fire_forces.pair_table`) instead of a minimum image per
 evaluation (25-40 % of the force loop at N = 2000). The two engines agree to round-off over the
 first iterations and reach the same minimum.
 
@@ -52,9 +52,9 @@ class KernelState:
 
 
 def _build():
-    from jamjax.minimize import _fire_numba
+    from jamjax.minimize import _fire_forces, _fire_numba
 
-    return _fire_numba.run_batch, _fire_numba.forces_batch
+    return _fire_numba.run_batch, _fire_forces.forces_batch
 
 
 def all_pairs(n: int, batch: int) -> np.ndarray:

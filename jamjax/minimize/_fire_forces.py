@@ -1,0 +1,193 @@
+"""numba force kernels of the FIRE engine (:mod:`jamjax.minimize._fire_numba`, :func:`jamjax.minimize.fire_kernel.forces`):
+the soft-disk forces of one sample on a half list, with fixed pair images on a skin-bounded list
+(:func:`pair_table`) or the minimum image per pair. Module-level functions so that numba's on-disk
+cache (``cache=True``) holds across processes; importing this module imports numba.
+"""
+
+import numba
+import numpy as np
+from numba import prange
+
+njit = numba.njit(cache=True, nogil=True)
+
+
+@njit
+def pair_table(x, pairs, radii, side, tilt):
+    """(nv, q, s2, shift): the number of real pairs (the padding with N comes last), 1 / sigma,
+    sigma^2 and the Cartesian image shift (nv, 2) of each pair's minimum image at x (the FIRE
+    kernels pass x_ref, where the list was built).
+
+    Between rebuilds of a skin-bounded list no particle moves more than skin / 2 from x_ref, so
+    the image of a pair taken at x_ref stays the one within reach (two images of j within the
+    cutoff of i would need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use ``shift``
+    instead of a minimum image per pair and evaluation.
+    """
+    n = radii.shape[0]
+    P = pairs.shape[1]
+    nv = 0
+    while nv < P and pairs[0, nv] < n:
+        nv += 1
+    q = np.empty(nv)
+    s2 = np.empty(nv)
+    shift = np.empty((nv, 2))
+    inv_side = 1.0 / side
+    for p in range(nv):
+        a = pairs[0, p]
+        b = pairs[1, p]
+        sigma = radii[a] + radii[b]
+        q[p] = 1.0 / sigma
+        s2[p] = sigma * sigma
+        sy = (x[a, 1] - x[b, 1]) * inv_side
+        sx = (x[a, 0] - x[b, 0]) * inv_side - tilt * sy
+        ky = np.rint(sy)
+        kx = np.rint(sx)
+        shift[p, 0] = -side * (kx + tilt * ky)
+        shift[p, 1] = -side * ky
+    return nv, q, s2, shift
+
+
+BP = 256  # pairs per block of :func:`forces_one` on a skin-bounded list (its two (2, BP) buffers stay in L1)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _law_block(m, p0, d, q, s2, epsilon, f):
+    """f[:, k] = the force on the first end of pair p0 + k from its branch vector d[:, k] (zero
+    when not touching), k < m; returns the number of touching pairs at zero distance (the caller
+    raises: numpy's error model, which lets LLVM vectorise this loop, would give them NaN)."""
+    zero = 0
+    for k_ in range(m):
+        k = np.uint64(k_)
+        p = np.uint64(p0 + k_)
+        d0 = d[0, k]
+        d1 = d[1, k]
+        r2 = d0 * d0 + d1 * d1
+        qp = q[p]
+        r = np.sqrt(r2)
+        mag = epsilon * qp * (1.0 - r * qp) / r
+        touch = r2 < s2[p]
+        f[0, k] = mag * d0 if touch else 0.0
+        f[1, k] = mag * d1 if touch else 0.0
+        zero += touch & (r2 == 0.0)
+    return zero
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _flush(out, cur, acc0, acc1):
+    """Add the first end's sums, kept in registers over its run of pairs, to ``out[cur]``; returns the
+    cleared sums. The list is sorted by the first end: a run ends when it changes."""
+    out[cur, 0] += acc0
+    out[cur, 1] += acc1
+    return 0.0, 0.0
+
+
+@njit
+def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
+    """:func:`forces_one` of all pairs (no skin): the minimum image of the tilted cell per pair."""
+    inv_side = 1.0 / side
+    cur = np.uint64(pairs[0, 0])
+    acc0 = 0.0
+    acc1 = 0.0
+    xa0 = x[cur, 0]
+    xa1 = x[cur, 1]
+    for p_ in range(nv):
+        # unsigned indices: numba adds a negative-index check and add per access for signed ones
+        # (this loop: 1.2x faster without, measured on AMD Zen 3; the same bits)
+        p = np.uint64(p_)
+        a = np.uint64(pairs[0, p])
+        b = np.uint64(pairs[1, p])
+        if a != cur:
+            acc0, acc1 = _flush(out, cur, acc0, acc1)
+            cur = a
+            xa0 = x[a, 0]
+            xa1 = x[a, 1]
+        sy = (xa1 - x[b, 1]) * inv_side
+        sx = (xa0 - x[b, 0]) * inv_side - tilt * sy
+        sy = sy - np.rint(sy)
+        sx = sx - np.rint(sx)
+        dr0 = side * (sx + tilt * sy)
+        dr1 = side * sy
+        r2 = dr0 * dr0 + dr1 * dr1
+        if r2 < s2[p]:
+            qp = q[p]
+            r = np.sqrt(r2)
+            mag = epsilon * qp * (1.0 - r * qp) / r
+            f0 = mag * dr0
+            f1 = mag * dr1
+            acc0 += f0
+            acc1 += f1
+            out[b, 0] -= f0
+            out[b, 1] -= f1
+    _flush(out, cur, acc0, acc1)
+
+
+@njit
+def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
+    """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
+    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). ``fixed``: each pair's image is the
+    ``shift`` of :func:`pair_table` (skin-bounded lists); otherwise the minimum image of the
+    tilted cell per evaluation (all pairs, no skin).
+
+    Per pair: 1 / sigma comes from the table ``q``; the first end's sum is kept in registers while
+    it stays the same particle (the list is sorted by it), which breaks the store-to-load chain.
+    On a skin-bounded list the pairs go in blocks of ``BP``: gather the branch vectors, the law
+    over the block (:func:`_law_block`, vectorised: its square roots and divisions four at a time),
+    scatter; the sums in the order of the scalar loop, so the same bits (1.08x faster at N = 2000
+    on AMD Zen 3).
+    """
+    n = x.shape[0]
+    for i in range(n):
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+    if nv == 0:
+        return
+    if not fixed:
+        _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out)
+        return
+    d = np.empty((2, BP))
+    f = np.empty((2, BP))
+    cur = np.uint64(pairs[0, 0])
+    acc0 = 0.0
+    acc1 = 0.0
+    for p0 in range(0, nv, BP):
+        m = min(BP, nv - p0)
+        for k_ in range(m):
+            k = np.uint64(k_)
+            p = np.uint64(p0 + k_)
+            a = np.uint64(pairs[0, p])
+            b = np.uint64(pairs[1, p])
+            d[0, k] = x[a, 0] - x[b, 0] + shift[p, 0]
+            d[1, k] = x[a, 1] - x[b, 1] + shift[p, 1]
+        if _law_block(m, p0, d, q, s2, epsilon, f) > 0:
+            raise ZeroDivisionError("division by zero: two touching particles at the same position")
+        for k_ in range(m):
+            k = np.uint64(k_)
+            p = np.uint64(p0 + k_)
+            a = np.uint64(pairs[0, p])
+            b = np.uint64(pairs[1, p])
+            if a != cur:
+                acc0, acc1 = _flush(out, cur, acc0, acc1)
+                cur = a
+            f0 = f[0, k]
+            f1 = f[1, k]
+            acc0 += f0
+            acc1 += f1
+            out[b, 0] -= f0
+            out[b, 1] -= f1
+    _flush(out, cur, acc0, acc1)
+
+
+@njit
+def forces_one_sample(x, pairs, box, radii, epsilon, fixed, out):
+    """One sample of :func:`forces_batch` on the calling thread."""
+    side, tilt = box[0, 0], box[0, 1] / box[0, 0]
+    nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
+    forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out)
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def forces_batch(x, pairs, boxes, radii, epsilon, fixed, out):
+    for b in prange(x.shape[0]):
+        side = boxes[b, 0, 0]
+        tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
+        nv, q, s2, shift = pair_table(x[b], pairs[b], radii, side, tilt)
+        forces_one(x[b], pairs[b], nv, q, s2, shift, fixed, side, tilt, epsilon, out[b])
