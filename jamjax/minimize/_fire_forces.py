@@ -80,6 +80,14 @@ def _flush(out, cur, acc0, acc1):
     return 0.0, 0.0
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _scatter(out, b, f0, f1, acc0, acc1):
+    """A pair's force f on its first end: +f to that end's register sums (returned), -f to ``out[b]``."""
+    out[b, 0] -= f0
+    out[b, 1] -= f1
+    return acc0 + f0, acc1 + f1
+
+
 @njit
 def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
     """:func:`forces_one` of all pairs (no skin): the minimum image of the tilted cell per pair."""
@@ -111,12 +119,7 @@ def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
             qp = q[p]
             r = np.sqrt(r2)
             mag = epsilon * qp * (1.0 - r * qp) / r
-            f0 = mag * dr0
-            f1 = mag * dr1
-            acc0 += f0
-            acc1 += f1
-            out[b, 0] -= f0
-            out[b, 1] -= f1
+            acc0, acc1 = _scatter(out, b, mag * dr0, mag * dr1, acc0, acc1)
     _flush(out, cur, acc0, acc1)
 
 
@@ -167,12 +170,7 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
             if a != cur:
                 acc0, acc1 = _flush(out, cur, acc0, acc1)
                 cur = a
-            f0 = f[0, k]
-            f1 = f[1, k]
-            acc0 += f0
-            acc1 += f1
-            out[b, 0] -= f0
-            out[b, 1] -= f1
+            acc0, acc1 = _scatter(out, b, f[0, k], f[1, k], acc0, acc1)
     _flush(out, cur, acc0, acc1)
 
 
