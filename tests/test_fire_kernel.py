@@ -43,6 +43,29 @@ def test_forces_match_soft_disks_on_a_half_list():
         np.testing.assert_allclose(fk[b], fj, rtol=0, atol=1e-14)
 
 
+@pytest.mark.parametrize("fixed_images", [True, False])
+def test_two_touching_disks_at_one_position_raise_instead_of_giving_nan(fixed_images):
+    # the blocked loop (skin-bounded lists) counts them in its vectorised law, the minimum-image loop
+    # divides by zero in numba's Python error model: both raise, neither returns NaN forces
+    from jamjax.minimize import _fire_forces
+
+    x = np.array([[1.0, 1.0], [1.0, 1.0], [3.0, 1.0]])
+    radii = np.array([0.5, 0.7, 0.5])
+    box = np.array([[10.0, 0.0], [0.0, 10.0]])
+    pairs = fire_kernel.all_pairs(3, 1)
+    out = np.empty_like(x)
+    _fire_forces.forces_one_sample(
+        x + [[0.0, 0.0], [0.3, 0.0], [0.0, 0.0]], pairs[0], box, radii, 1.0, fixed_images, out
+    )
+    assert np.abs(out).max() > 0.1 and np.isfinite(out).all()
+    with pytest.raises(ZeroDivisionError):
+        _fire_forces.forces_one_sample(x, pairs[0], box, radii, 1.0, fixed_images, out)
+    # the batch runs in numba's parallel loop, which reports the same error as the cause of a SystemError
+    with pytest.raises(SystemError) as err:
+        fire_kernel.forces(x[None], pairs, box[None], radii, fixed_images=fixed_images)
+    assert isinstance(err.value.__cause__, ZeroDivisionError)
+
+
 def test_same_iterations_as_jax_fire_to_roundoff():
     # all-pairs: no rebuilds; 300 iterations of two different samples (one in a tilted cell)
     radii, x, sides, tilts = _batch([0.88, 0.9], tilts=[0.0, 0.2])

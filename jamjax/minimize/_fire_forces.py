@@ -49,6 +49,14 @@ def pair_table(x, pairs, radii, side, tilt):
 BP = 256  # pairs per block of :func:`forces_one` on a skin-bounded list (its two (2, BP) buffers stay in L1)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _magnitude(r2, qp, epsilon):
+    """|f| / r of a touching pair at squared distance r2, qp = 1 / sigma: (eps / sigma)(1 - r / sigma) / r
+    (soft_disks.forces)."""
+    r = np.sqrt(r2)
+    return epsilon * qp * (1.0 - r * qp) / r
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _law_block(m, p0, d, q, s2, epsilon, f):
     """f[:, k] = the force on the first end of pair p0 + k from its branch vector d[:, k] (zero
@@ -61,9 +69,7 @@ def _law_block(m, p0, d, q, s2, epsilon, f):
         d0 = d[0, k]
         d1 = d[1, k]
         r2 = d0 * d0 + d1 * d1
-        qp = q[p]
-        r = np.sqrt(r2)
-        mag = epsilon * qp * (1.0 - r * qp) / r
+        mag = _magnitude(r2, q[p], epsilon)
         touch = r2 < s2[p]
         f[0, k] = mag * d0 if touch else 0.0
         f[1, k] = mag * d1 if touch else 0.0
@@ -116,9 +122,7 @@ def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
         dr1 = side * sy
         r2 = dr0 * dr0 + dr1 * dr1
         if r2 < s2[p]:
-            qp = q[p]
-            r = np.sqrt(r2)
-            mag = epsilon * qp * (1.0 - r * qp) / r
+            mag = _magnitude(r2, q[p], epsilon)
             acc0, acc1 = _scatter(out, b, mag * dr0, mag * dr1, acc0, acc1)
     _flush(out, cur, acc0, acc1)
 
