@@ -14,6 +14,15 @@ class InputError(JamjaxError, ValueError):
     """A user-supplied value is impossible or unreachable; the message names it."""
 
 
+class CoincidentError(InputError, ZeroDivisionError):
+    """Two touching particles at one position: their contact force has no direction. Also a
+    ``ZeroDivisionError``, what the numba FIRE engine raised for it before."""
+
+
+class NonFiniteError(JamjaxError, FloatingPointError):
+    """A computation produced NaN or infinity from finite inputs; the message says where."""
+
+
 class CapacityError(JamjaxError, RuntimeError):
     """A fixed-size buffer (neighbour or contact list) kept overflowing after repeated growth."""
 

@@ -243,6 +243,28 @@ def test_aqs_starts_from_a_lammps_data_file(tmp_path):
         aqs.run(scene.load(bad), tmp_path / "bad", progress=False, log=lambda *a: None)
 
 
+@pytest.mark.parametrize("engine", ["numba", "jax"])
+def test_a_start_with_a_repeated_position_is_refused_in_one_line(tmp_path, capsys, engine):
+    # before: the numba engine's batch lost the error in its parallel loop ("internal error:
+    # SystemError"), the jax engine said only "non-finite values"; now both name the two particles
+    from jamjax import lammps_io
+
+    p = jamjax.random_packing(32, 0.86, seed=9)
+    pos = np.array(p.positions)
+    pos[7] = pos[3]
+    lammps_io.write_data(tmp_path / "start.data", jamjax.Packing(p.radii, p.side, pos, tilt=0.2, strain=0.2))
+    scene_file = tmp_path / "scene.toml"
+    scene_file.write_text(
+        '[protocol]\nkind = "aqs"\ndg = 0.002\ngamma_max = 0.004\n'
+        '[system]\nn = 32\nsamples = 2\n[initial]\nlammps_data = "start.data"\n[outputs]\nplot = false\n'
+    )
+    rc = main(["run", str(scene_file), "--out", str(tmp_path / "out"), "--set", f"mechanics.engine={engine}"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1
+    assert "sample 0: particles 3 and 7" in err and "one position" in err
+    assert not (tmp_path / "out").exists()
+
+
 def test_moduli_columns_are_zero_unjammed_and_positive_jammed(tmp_path):
     _run(tmp_path, ["system.phi=0.87", "prepare.anneal=false", "outputs.moduli=true", "protocol.gamma_max=0.004"])
     d = read_steps(tmp_path / "steps.csv")

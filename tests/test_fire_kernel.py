@@ -7,6 +7,7 @@ import pytest
 import jamjax
 from jamjax import soft_disks
 from jamjax.cell import box_matrix
+from jamjax.errors import CoincidentError, InputError
 from jamjax.minimize import Minimizer, fire_kernel
 from jamjax.neighbors import NeighborManager
 
@@ -44,26 +45,85 @@ def test_forces_match_soft_disks_on_a_half_list():
 
 
 @pytest.mark.parametrize("fixed_images", [True, False])
-def test_two_touching_disks_at_one_position_raise_instead_of_giving_nan(fixed_images):
+def test_two_touching_disks_at_one_position_are_named_instead_of_giving_nan(fixed_images):
     # the blocked loop (skin-bounded lists) counts them in its vectorised law, the minimum-image loop
-    # divides by zero in numba's Python error model: both raise, neither returns NaN forces
+    # tests each touching pair: both return 1 + the pair's index and never raise inside the kernel
     from jamjax.minimize import _fire_forces
 
-    x = np.array([[1.0, 1.0], [1.0, 1.0], [3.0, 1.0]])
+    x = np.array([[3.0, 1.0], [1.0, 1.0], [1.0, 1.0]])
     radii = np.array([0.5, 0.7, 0.5])
     box = np.array([[10.0, 0.0], [0.0, 10.0]])
-    pairs = fire_kernel.all_pairs(3, 1)
+    pairs = fire_kernel.all_pairs(3, 1)  # (0, 1), (0, 2), (1, 2)
     out = np.empty_like(x)
-    _fire_forces.forces_one_sample(
-        x + [[0.0, 0.0], [0.3, 0.0], [0.0, 0.0]], pairs[0], box, radii, 1.0, fixed_images, out
-    )
+    apart = x + [[0.0, 0.0], [0.3, 0.0], [0.0, 0.0]]
+    assert _fire_forces.forces_one_sample(apart, pairs[0], box, radii, 1.0, fixed_images, out) == 0
     assert np.abs(out).max() > 0.1 and np.isfinite(out).all()
-    with pytest.raises(ZeroDivisionError):
-        _fire_forces.forces_one_sample(x, pairs[0], box, radii, 1.0, fixed_images, out)
-    # the batch runs in numba's parallel loop, which reports the same error as the cause of a SystemError
-    with pytest.raises(SystemError) as err:
-        fire_kernel.forces(x[None], pairs, box[None], radii, fixed_images=fixed_images)
-    assert isinstance(err.value.__cause__, ZeroDivisionError)
+    assert _fire_forces.forces_one_sample(x, pairs[0], box, radii, 1.0, fixed_images, out) == 3
+    # in a batch, the bad sample second: numba's parallel loop used to lose an exception raised there
+    # and return that sample's forces as zeros
+    xb = np.stack([apart, x])
+    with pytest.raises(CoincidentError, match="sample 1: particles 1 and 2 touch at one position"):
+        fire_kernel.forces(xb, np.concatenate([pairs, pairs]), np.stack([box, box]), radii, fixed_images=fixed_images)
+    assert issubclass(CoincidentError, ZeroDivisionError)  # what this engine raised for it before
+
+
+@pytest.mark.parametrize("variant", ["fire", "fire2"])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_particles_meeting_during_fire_are_named_and_the_other_samples_are_unharmed(variant, threads):
+    # equal forces and zero velocities move two coincident disks together: the first trial step's
+    # forces find them; the kernel stops that sample with its code, the host names the pair
+    import numba
+
+    radii, x, sides, tilts = _batch([0.9, 0.9])
+    x = np.array(x)
+    boxes = np.asarray(box_matrix(sides, tilts))
+    k = fire_kernel.FireKernel(1e-12, variant=variant)
+    pairs = fire_kernel.all_pairs(x.shape[1], 2)
+    st = k.init(x, pairs, boxes, radii)
+    st.x[1, 7] = st.x[1, 3]
+    st.f[1, 7] = st.f[1, 3]
+    before = st.x[1].copy()
+    good = k.init(x[:1], pairs[:1], boxes[:1], radii)
+    k.apply(good, 50, pairs[:1], boxes[:1], radii)
+    old = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        with pytest.raises(CoincidentError, match="sample 1: particles 3 and 7 touch at one position after 0 FIRE"):
+            k.apply(st, 50, pairs, boxes, radii)
+    finally:
+        numba.set_num_threads(old)
+    np.testing.assert_array_equal(st.x[0], good.x[0])  # the other sample ran its 50 iterations
+    if variant == "fire":  # the failed trial step is not taken
+        np.testing.assert_array_equal(st.x[1], before)
+    one = k.init(x, pairs, boxes, radii)
+    one.x[1, 7], one.f[1, 7] = one.x[1, 3], one.f[1, 3]
+    with pytest.raises(CoincidentError, match="sample 1: particles 3 and 7"):
+        k.apply_one(one, 1, 50, pairs[1], boxes[1], radii)
+
+
+@pytest.mark.parametrize("engine", ["jax", "numba"])
+@pytest.mark.parametrize("mode", ["all-pairs", "cell-list"])
+def test_the_minimizer_refuses_coincident_and_non_finite_positions_in_one_line(engine, mode):
+    # before: coincident disks gave the jax engine NaN and the numba engine's parallel batch a lost
+    # error (zero forces, "converged"); a NaN position gave the jax cell list a converged NaN sample
+    radii, x, sides, tilts = _batch([0.9, 0.9], n=300)
+    m = Minimizer(radii, 1e-12, 200, NeighborManager(radii, mode=mode), engine=engine)
+    dup = np.array(x)
+    dup[1, 9] = dup[1, 5]
+    with pytest.raises(CoincidentError, match="sample 1: particles 5 and 9"):
+        m.minimize(dup, sides, tilts)
+    with pytest.raises(CoincidentError, match="sample 0: particles 5 and 9"):
+        m.minimize_one(dup[1], float(sides[1]), float(tilts[1]))
+    nan = np.array(x)
+    nan[1, 4, 0] = np.nan
+    with pytest.raises(InputError, match=r"x\[1, 4\] = \[nan, "):
+        m.minimize(nan, sides, tilts)
+    with pytest.raises(InputError, match=r"sides\[0\] = -1.0: must be a positive finite number"):
+        m.minimize(x, -np.asarray(sides) / np.asarray(sides), tilts)
+    with pytest.raises(InputError, match=r"positions of shape \(2, 300, 3\)"):
+        m.minimize(np.zeros((2, 300, 3)), sides, tilts)
+    r = m.minimize(x, sides, tilts)  # and the valid batch still runs
+    assert np.isfinite(np.asarray(r.x)).all() and np.isfinite(r.max_force).all()
 
 
 def test_same_iterations_as_jax_fire_to_roundoff():

@@ -60,8 +60,8 @@ def _magnitude(r2, qp, epsilon):
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _law_block(m, p0, d, q, s2, epsilon, f):
     """f[:, k] = the force on the first end of pair p0 + k from its branch vector d[:, k] (zero
-    when not touching), k < m; returns the number of touching pairs at zero distance (the caller
-    raises: numpy's error model, which lets LLVM vectorise this loop, would give them NaN)."""
+    when not touching), k < m; returns the number of touching pairs at zero distance (numpy's
+    error model, which lets LLVM vectorise this loop, gives them NaN: the caller reports them)."""
     zero = 0
     for k_ in range(m):
         k = np.uint64(k_)
@@ -94,7 +94,7 @@ def _scatter(out, b, f0, f1, acc0, acc1):
     return acc0 + f0, acc1 + f1
 
 
-@njit
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
     """:func:`forces_one` of all pairs (no skin): the minimum image of the tilted cell per pair."""
     inv_side = 1.0 / side
@@ -122,15 +122,32 @@ def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
         dr1 = side * sy
         r2 = dr0 * dr0 + dr1 * dr1
         if r2 < s2[p]:
+            if r2 == 0.0:
+                return p_ + 1
             mag = _magnitude(r2, q[p], epsilon)
             acc0, acc1 = _scatter(out, b, mag * dr0, mag * dr1, acc0, acc1)
     _flush(out, cur, acc0, acc1)
+    return 0
+
+
+@njit
+def _first_at_zero_distance(m, p0, d, s2):
+    """1 + the index of the first pair of a block (branch vectors d, as :func:`_law_block`) that
+    touches at zero distance; 0 if none."""
+    for k in range(m):
+        r2 = d[0, k] * d[0, k] + d[1, k] * d[1, k]
+        if r2 == 0.0 and r2 < s2[p0 + k]:
+            return p0 + k + 1
+    return 0
 
 
 @njit
 def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
     """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
-    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). ``fixed``: each pair's image is the
+    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). Returns 0, or 1 + the index of a pair
+    that touches at zero distance, where the force has no direction (``out`` is then not the
+    forces): the kernels never raise, because an exception inside numba's parallel loops is lost
+    or garbled; the host names the pair (:func:`jamjax.minimize.fire_kernel.check_code`). ``fixed``: each pair's image is the
     ``shift`` of :func:`pair_table` (skin-bounded lists); otherwise the minimum image of the
     tilted cell per evaluation (all pairs, no skin).
 
@@ -146,10 +163,9 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
         out[i, 0] = 0.0
         out[i, 1] = 0.0
     if nv == 0:
-        return
+        return 0
     if not fixed:
-        _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out)
-        return
+        return _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out)
     d = np.empty((2, BP))
     f = np.empty((2, BP))
     cur = np.uint64(pairs[0, 0])
@@ -165,7 +181,7 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
             d[0, k] = x[a, 0] - x[b, 0] + shift[p, 0]
             d[1, k] = x[a, 1] - x[b, 1] + shift[p, 1]
         if _law_block(m, p0, d, q, s2, epsilon, f) > 0:
-            raise ZeroDivisionError("division by zero: two touching particles at the same position")
+            return _first_at_zero_distance(m, p0, d, s2)
         for k_ in range(m):
             k = np.uint64(k_)
             p = np.uint64(p0 + k_)
@@ -176,20 +192,22 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
                 cur = a
             acc0, acc1 = _scatter(out, b, f[0, k], f[1, k], acc0, acc1)
     _flush(out, cur, acc0, acc1)
+    return 0
 
 
 @njit
 def forces_one_sample(x, pairs, box, radii, epsilon, fixed, out):
-    """One sample of :func:`forces_batch` on the calling thread."""
+    """One sample of :func:`forces_batch` on the calling thread; returns :func:`forces_one`'s code."""
     side, tilt = box[0, 0], box[0, 1] / box[0, 0]
     nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
-    forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out)
+    return forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
-def forces_batch(x, pairs, boxes, radii, epsilon, fixed, out):
+def forces_batch(x, pairs, boxes, radii, epsilon, fixed, out, code):
+    """out[b] = F(x[b]) and code[b] = :func:`forces_one`'s code, each sample on its own thread."""
     for b in prange(x.shape[0]):
         side = boxes[b, 0, 0]
         tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
         nv, q, s2, shift = pair_table(x[b], pairs[b], radii, side, tilt)
-        forces_one(x[b], pairs[b], nv, q, s2, shift, fixed, side, tilt, epsilon, out[b])
+        code[b] = forces_one(x[b], pairs[b], nv, q, s2, shift, fixed, side, tilt, epsilon, out[b])

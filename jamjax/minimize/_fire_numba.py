@@ -54,7 +54,10 @@ def max_f2(f):
 
 @njit
 def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_iterations):
-    """Bitzek FIRE (jamjax.minimize.fire.step) on one sample. st_f = [dt, alpha], st_i = [n_pos, it, stale].
+    """Bitzek FIRE (jamjax.minimize.fire.step) on one sample. st_f = [dt, alpha], st_i = [n_pos, it,
+    stale, code]: ``code`` is :func:`jamjax.minimize._fire_forces.forces_one`'s (0, or 1 + the
+    pair that touches at zero distance at the trial positions: the iteration stops there, the
+    state that of the iteration before).
 
     Three passes over the particles per iteration (same arithmetic, same order of every sum as
     jamjax.minimize.fire): the trial move into a scratch array with its skin test
@@ -97,7 +100,11 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
             stale = True  # the trial step is not taken; the host rebuilds at x
             break
         x, xt = xt, x
-        forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, fn)
+        code = forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, fn)
+        if code:
+            st_i[3] = code
+            x, xt = xt, x
+            break
         hdt = 0.5 * dt
         power = 0.0
         vv = 0.0
@@ -168,6 +175,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
 
     The power P = F.v decides dt/alpha/v before the Euler step. The whole iteration is a trial: if it would leave skin/2 from
     x_ref nothing is changed. prm[N_MIN] = N_delay, prm[DT_MIN] = dt_min, prm[INITIAL_DELAY] = 1 for the initial delay.
+    st_i[3]: the code of :func:`fire_one` (the state is then that of the failed iteration; the host raises).
     """
     f_tol_sq, half_skin_sq, max_step = prm[F_TOL_SQ], prm[HALF_SKIN_SQ], prm[MAX_STEP]
     dt_max, f_inc, f_dec = prm[DT_MAX], prm[F_INC], prm[F_DEC]
@@ -242,7 +250,10 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
             x[i, 1] = x[i, 1] + (new_dt * w1 - back * v[i, 1]) * scale
             v[i, 0] = w0 * scale
             v[i, 1] = w1 * scale
-        forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, f)
+        code = forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, f)
+        if code:
+            st_i[3] = code
+            break
         fmax2 = max_f2(f)
         dt, alpha, n_pos = new_dt, new_alpha, new_pos
         it += 1

@@ -193,6 +193,7 @@ class NumbaFire:
 
     def minimize_one(self, x, side: float, tilt: float) -> MinimizeResult:
         from jamjax.minimize import _fire_forces
+        from jamjax.minimize.fire_kernel import check_codes
 
         x, sides, tilts = _one(x, side, tilt)
         k = self.kernel
@@ -201,7 +202,8 @@ class NumbaFire:
             idx = self.neighbors.build(x, sides, tilts)
         pairs = self._pairs_np(idx, 1)
         f = np.empty_like(x)
-        _fire_forces.forces_one_sample(x[0], pairs[0], boxes[0], self._radii, k.epsilon, k.fixed_images, f[0])
+        code = _fire_forces.forces_one_sample(x[0], pairs[0], boxes[0], self._radii, k.epsilon, k.fixed_images, f[0])
+        check_codes([code], pairs)
         st = k.state(x, f)
         pb, _ = self._host_loop_one(st, 0, pairs[0], sides[0], tilts[0], boxes[0])
         return self._result(st, None if idx is None else pb[None])

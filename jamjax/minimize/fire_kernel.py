@@ -28,6 +28,7 @@ import dataclasses
 
 import numpy as np
 
+from jamjax.errors import CoincidentError
 from jamjax.minimize.fire import DEFAULTS
 
 VARIANTS = ("fire", "fire2")
@@ -63,23 +64,45 @@ def all_pairs(n: int, batch: int) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.stack([a, b]).astype(np.int64), (batch, 2, a.size)))
 
 
+def check_codes(codes, pairs, iterations=None, first: int = 0) -> None:
+    """Raise :class:`jamjax.errors.CoincidentError` naming the sample and the two particles if a
+    kernel's code (B,) (0: fine; 1 + a pair index into ``pairs`` (B, 2, P)) reports a pair that
+    touches at zero distance; ``iterations`` (B,): the samples' FIRE iterations then; ``first``:
+    the batch index of sample 0."""
+    bad = np.flatnonzero(np.asarray(codes))
+    if bad.size:
+        b = int(bad[0])
+        p = int(codes[b]) - 1
+        i, j = int(pairs[b][0, p]), int(pairs[b][1, p])
+        when = "" if iterations is None else f" after {int(iterations[b])} FIRE iterations"
+        raise CoincidentError(
+            f"sample {first + b}: particles {i} and {j} touch at one position{when}, where their contact force "
+            "has no direction; separate them (a packing with a repeated position?)"
+        )
+
+
 def forces(x, pairs, boxes, radii, epsilon: float = 1.0, fixed_images: bool = False) -> np.ndarray:
     """F (B, N, 2) for positions x (B, N, 2) on half lists (B, 2, P) in boxes (B, 2, 2).
 
     ``fixed_images``: each pair's periodic image is taken once, at x (what the kernel does on a
-    skin-bounded list); otherwise the minimum image per pair (all pairs)."""
+    skin-bounded list); otherwise the minimum image per pair (all pairs). Two touching particles
+    at one position raise :class:`jamjax.errors.CoincidentError`."""
     _, forces_batch = _build()
     x = np.ascontiguousarray(x, np.float64)
+    pairs = np.ascontiguousarray(pairs)
     out = np.empty_like(x)
+    codes = np.zeros(x.shape[0], np.int64)
     forces_batch(
         x,
-        np.ascontiguousarray(pairs),
+        pairs,
         np.ascontiguousarray(boxes, np.float64),
         np.ascontiguousarray(radii, np.float64),
         float(epsilon),
         bool(fixed_images),
         out,
+        codes,
     )
+    check_codes(codes, pairs)
     return out
 
 
@@ -163,7 +186,8 @@ class FireKernel:
         """Iterate in place (see the module docstring for when each sample stops); returns ``st``."""
         run_batch, _ = _build()
         st_f = np.stack([st.dt, st.alpha], 1)
-        st_i = np.stack([st.n_pos, st.it, st.stale.astype(np.int64)], 1)
+        st_i = np.stack([st.n_pos, st.it, st.stale.astype(np.int64), np.zeros_like(st.it)], 1)
+        pairs = np.ascontiguousarray(pairs)
         run_batch(
             st.x,
             st.v,
@@ -171,7 +195,7 @@ class FireKernel:
             st_f,
             st_i,
             st.x_ref,
-            np.ascontiguousarray(pairs),
+            pairs,
             np.ascontiguousarray(boxes, np.float64),
             np.ascontiguousarray(radii, np.float64),
             self.prm,
@@ -180,6 +204,7 @@ class FireKernel:
         )
         st.dt, st.alpha = st_f[:, 0].copy(), st_f[:, 1].copy()
         st.n_pos, st.it, st.stale = st_i[:, 0].copy(), st_i[:, 1].copy(), st_i[:, 2].astype(bool)
+        check_codes(st_i[:, 3], pairs, st_i[:, 1])
         return st
 
     def apply_one(self, st: KernelState, b: int, max_iterations: int, pairs, box, radii) -> None:
@@ -188,7 +213,8 @@ class FireKernel:
         from jamjax.minimize import _fire_numba
 
         st_f = np.array([st.dt[b], st.alpha[b]])
-        st_i = np.array([st.n_pos[b], st.it[b], int(st.stale[b])], np.int64)
+        st_i = np.array([st.n_pos[b], st.it[b], int(st.stale[b]), 0], np.int64)
+        pairs = np.ascontiguousarray(pairs)
         _fire_numba.run_one(
             st.x[b],
             st.v[b],
@@ -196,7 +222,7 @@ class FireKernel:
             st_f,
             st_i,
             st.x_ref[b],
-            np.ascontiguousarray(pairs),
+            pairs,
             np.ascontiguousarray(box, np.float64),
             np.ascontiguousarray(radii, np.float64),
             self.prm,
@@ -205,6 +231,7 @@ class FireKernel:
         )
         st.dt[b], st.alpha[b] = st_f
         st.n_pos[b], st.it[b], st.stale[b] = st_i[0], st_i[1], bool(st_i[2])
+        check_codes(st_i[3:], pairs[None], st_i[1:2], first=b)
 
     @staticmethod
     def rebase(st: KernelState) -> KernelState:

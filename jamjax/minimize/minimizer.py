@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jamjax.engines import neighbor_builder, resolve_engine
-from jamjax.errors import InputError, check_tolerance
+from jamjax.errors import CoincidentError, InputError, NonFiniteError, check_tolerance
 from jamjax.minimize.backends import Backend, make_backend
 from jamjax.minimize.fire import DEFAULTS
 from jamjax.minimize.result import MinimizeResult
@@ -80,11 +80,62 @@ class Minimizer:
         )
 
     def minimize(self, x, sides, tilts) -> MinimizeResult:
-        """Relax a batch x (B, N, 2) in boxes of ``sides``, ``tilts`` (B,)."""
-        return self.backend.minimize(x, sides, tilts)
+        """Relax a batch x (B, N, 2) in boxes of ``sides``, ``tilts`` (B,).
+
+        Non-finite inputs raise :class:`jamjax.errors.InputError`, two touching particles at one
+        position :class:`jamjax.errors.CoincidentError`, and forces that stop being finite
+        :class:`jamjax.errors.NonFiniteError`: a result is never NaN."""
+        x_np = self._check_input(x, sides, tilts)
+        return self._check_result(self.backend.minimize(x, sides, tilts), x_np)
 
     def minimize_one(self, x, side: float, tilt: float) -> MinimizeResult:
         """One sample x (N, 2) on the calling thread (thread-safe on the numba engine: several threads
         may call it at once); a result of batch 1, with the same bits as :meth:`minimize` gives that
-        sample. The jax engine (and L-BFGS) call :meth:`minimize` with a batch of one."""
-        return self.backend.minimize_one(x, side, tilt)
+        sample. The jax engine (and L-BFGS) call :meth:`minimize` with a batch of one. Errors as
+        :meth:`minimize`'s."""
+        x_np = self._check_input(np.asarray(x)[None], [side], [tilt])
+        return self._check_result(self.backend.minimize_one(x, side, tilt), x_np)
+
+    def _check_input(self, x, sides, tilts) -> np.ndarray:
+        """x (B, N, 2) as NumPy, after refusing a wrong shape or a non-finite position, side or tilt."""
+        x = np.asarray(x, np.float64)
+        n = self.radii.shape[0]
+        if x.ndim != 3 or x.shape[1:] != (n, 2):
+            raise InputError(f"positions of shape {x.shape}: expected (batch, {n}, 2) for these {n} radii")
+        for name, v in (("sides", sides), ("tilts", tilts)):
+            v = np.asarray(v, np.float64)
+            if v.shape != (x.shape[0],):
+                raise InputError(f"{name} of shape {v.shape}: expected ({x.shape[0]},), one per sample")
+            ok = np.isfinite(v) & ((v > 0) if name == "sides" else True)
+            if not ok.all():
+                b = int(np.flatnonzero(~ok)[0])
+                what = "a positive finite number" if name == "sides" else "a finite number"
+                raise InputError(f"{name}[{b}] = {float(v[b])!r}: must be {what}")
+        bad = ~np.isfinite(x).all(-1)
+        if bad.any():
+            b, i = (int(k[0]) for k in np.nonzero(bad))
+            raise InputError(f"x[{b}, {i}] = {x[b, i].tolist()}: positions must be finite numbers")
+        return x
+
+    @staticmethod
+    def _check_result(res: MinimizeResult, x) -> MinimizeResult:
+        """``res``, unless some sample's forces or positions are not finite: then the error that says
+        why (two particles at one position in the input ``x`` (B, N, 2), or non-finite forces)."""
+        fmax = np.asarray(res.max_force)
+        bad = np.flatnonzero(~(np.isfinite(fmax) & np.isfinite(np.asarray(res.x)).all((1, 2))))
+        if bad.size == 0:
+            return res
+        b = int(bad[0])
+        _, first, counts = np.unique(x[b], axis=0, return_index=True, return_counts=True)
+        if (counts > 1).any():
+            i = int(first[np.argmax(counts > 1)])
+            j = int(np.flatnonzero((x[b] == x[b, i]).all(-1))[1])
+            raise CoincidentError(
+                f"sample {b}: particles {i} and {j} at one position {x[b, i].tolist()}, where their contact "
+                "force has no direction; separate them (a packing with a repeated position?)"
+            )
+        raise NonFiniteError(
+            f"sample {b}: the forces or positions stopped being finite (max |F| = {fmax[b]}) after "
+            f"{int(res.iterations[b])} "
+            "iterations from finite positions; report this with the input packing"
+        )
