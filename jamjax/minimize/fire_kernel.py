@@ -5,7 +5,11 @@ the contract of :func:`jamjax.minimize.fire.fire`'s ``apply_fn``: per sample, it
 ``max_i |F_i| < f_tol``, until ``it`` reaches ``max_iterations``, or until a trial step would move
 some particle more than ``skin / 2`` from ``x_ref`` (then the step is not taken and ``stale`` is
 set; the host rebuilds the list and calls again). Samples run in parallel (``numba.prange``), each
-one sequentially, so results do not depend on the batch size or the thread count.
+one sequentially, so results do not depend on the batch size or the thread count. The kernels never
+raise: an exception inside numba's parallel loop is lost in a batch of two or more (that sample
+comes back with zero forces) or reaches Python as a ``SystemError``. Two touching particles at one
+position stop their sample with a code (``st_i[:, 3]``: 1 + the pair's index), which the host turns
+into :class:`jamjax.errors.CoincidentError` naming the sample and the particles (:func:`check_codes`).
 
 The arithmetic is that of :mod:`jamjax.minimize.fire` (Bitzek et al. 2006, velocity Verlet) and of
 :func:`jamjax.soft_disks.forces` (minimum image of the tilted cell, analytic pair forces on the
