@@ -76,6 +76,11 @@ def test_threads_are_the_samples_up_to_the_cores(monkeypatch):
     four = scene_mod.load("dem-run-small", ["system.samples=4"])
     assert cost._threads(one.config) == 1 and cost._threads(four.config) == 2
     assert cost._rounds(four.config) == 2
+    # a sample alone with particles enough for two parts of SPLIT_PART_MIN runs over both threads
+    assert cost._dem_rounds(four.config, 16384) == 2 and cost._dem_rounds(one.config, 2000) == 1
+    assert cost._dem_rounds(one.config, 16384) == 1 / (2 * cost.SPLIT_EFFICIENCY)
+    big = cost.estimate(scene_mod.load("dem-run-small", ["system.samples=1", "system.n=16384"]))
+    assert "each split over 2 threads" in big.basis[0]
 
 
 def test_memory_refusal_names_the_estimate_and_what_is_available(monkeypatch, tmp_path):

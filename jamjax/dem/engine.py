@@ -25,6 +25,17 @@ from jamjax.dem.relax import FireParams, FireState, compiled_fire
 from jamjax.dem.state import DEMState
 from jamjax.errors import check_threads
 
+# a sample of a batch smaller than the thread count runs over several threads (jamjax.dem.kernel_split)
+# in parts of at least this many particles: 1.5-1.7x the wall speed of one thread from N = 4096 on
+# 2 threads, 0.76x at N = 2048 (docs/performance.md, benchmarks/bench_dem_split.py)
+SPLIT_PART_MIN = 2048
+
+
+def split_parts(batch: int, n: int, threads: int) -> int:
+    """Threads each sample of the numba engine's time loop runs over: 1 (samples in parallel, one
+    per thread) unless the batch is smaller than ``threads``; then ``min(threads, n // SPLIT_PART_MIN)``."""
+    return max(1, min(threads, n // SPLIT_PART_MIN)) if batch < threads else 1
+
 
 class Engine(Protocol):
     """What runs a simulator's batched calls (each on a batch, no overflow handling)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jamjax.dem import engine, kernel_split
 from jamjax.dem.kernel import LOST_CONTACT, OVERFLOW, _check_compiled_constants, setup
 from jamjax.dem.kernel_step import run_steps
 
@@ -89,11 +90,19 @@ def from_arrays(model: Model, states, a: dict):
 
 
 def _steps(model: Model, a: dict, n_steps: int) -> None:
-    run_steps(
+    import numba
+
+    args = (
         int(n_steps), model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"],
         a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"],
         a["status"], a["done"],
     )  # fmt: skip
+    parts = engine.split_parts(a["pos"].shape[0], a["pos"].shape[1], numba.get_num_threads())
+    if parts > 1:  # fewer samples than threads: one sample after the other, each over `parts` threads
+        for b in range(a["pos"].shape[0]):
+            kernel_split.run_steps_split(b, parts, *args)
+    else:
+        run_steps(*args)
 
 
 def _setup(model: Model, a: dict) -> None:

@@ -47,6 +47,9 @@ SERIES_ANALYSIS_S = 4.5
 # starts, a quiet core) times DEM_LOAD, the protocols' measured cost over the bench's here
 DEM_NS = ((128, 52.0), (1024, 52.3), (4096, 60.2), (16384, 73.2), (65536, 79.4), (262144, 97.6))
 DEM_LOAD = 2.5
+# one sample split over P threads runs SPLIT_EFFICIENCY x P times as fast as on one (0.77-0.86 at P = 2,
+# N = 4096 .. 65,536: benchmarks/results/dem_split.json)
+SPLIT_EFFICIENCY = 0.8
 # each call into the DEM kernels from the host: one finite-rate shear cycle (affine step, setup
 # forces) or one dem-run chunk of outputs.save_every steps (CYCLE_S), one check of a quasi-static
 # relaxation (contact tables, kinetic energy, criteria: CHECK_S)
@@ -147,6 +150,21 @@ def _rounds(cfg) -> int:
     return math.ceil(cfg["system"]["samples"] / _threads(cfg))
 
 
+def _split_parts(cfg, n: int) -> int:
+    """Threads each DEM sample runs over (:func:`jamjax.dem.engine.split_parts`; 1: one per thread)."""
+    from jamjax.dem.engine import split_parts
+
+    return split_parts(cfg["system"]["samples"], n, min(cores(), cfg["mechanics"].get("threads") or cores()))
+
+
+def _dem_rounds(cfg, n: int) -> float:
+    """One-thread sample-steps a DEM step of the batch costs: :func:`_rounds`, or, for a batch smaller
+    than the threads (each sample split over P threads, :func:`_split_parts`), samples /
+    (``SPLIT_EFFICIENCY`` x P)."""
+    parts = _split_parts(cfg, n)
+    return cfg["system"]["samples"] / (SPLIT_EFFICIENCY * parts) if parts > 1 else _rounds(cfg)
+
+
 def data_file_n(scene) -> int | None:
     """N of ``initial.lammps_data`` from its header (None without one, or if it cannot be read)."""
     f = scene.data_file(must_exist=False)
@@ -180,7 +198,7 @@ def _dem_dt(cfg) -> float:
 def _dem_preparation(scene, n: int) -> tuple[str, float]:
     cfg = scene.config
     pr = cfg.get("prepare", {})
-    per = _dem_s_per_particle_step(n) * n * _rounds(cfg)
+    per = _dem_s_per_particle_step(n) * n * _dem_rounds(cfg, n)
     if cfg["initial"]["lammps_data"]:
         return "start from the data file", 0.0
     if pr.get("minimize"):
@@ -201,11 +219,17 @@ def _fire_s_per_iteration(n: int, all_pairs: bool) -> float:
 def _estimate_dem(scene, label: str) -> Estimate:
     cfg, kind = scene.config, scene.kind
     n, b = _n(scene), cfg["system"]["samples"]
-    per_step = _dem_s_per_particle_step(n) * n * _rounds(cfg)  # one DEM step of the batch
+    per_step = _dem_s_per_particle_step(n) * n * _dem_rounds(cfg, n)  # one DEM step of the batch
     parts = [("start-up", STARTUP_S[kind]), _dem_preparation(scene, n)]
+    parts_ = _split_parts(cfg, n)
+    run_on = (
+        f"one after another, each split over {parts_} threads ({SPLIT_EFFICIENCY:g} x {parts_} the speed of one)"
+        if parts_ > 1
+        else f"on {_threads(cfg)} threads"
+    )
     basis = [
-        f"N = {n} x {b} samples on {_threads(cfg)} threads; numba DEM at "
-        f"{1 / _dem_s_per_particle_step(n):.3g} particle-steps/s per thread"
+        f"N = {n} x {b} samples {run_on}; numba DEM at {1 / _dem_s_per_particle_step(n):.3g} particle-steps/s "
+        "per thread"
     ]
     if kind == "dem-run":
         steps = cfg["protocol"]["steps"]

@@ -1,0 +1,175 @@
+"""One sample's numba DEM time steps split over the cores, the same bits as :mod:`jamjax.dem.kernel_step`.
+
+:func:`jamjax.dem.kernel_step.run_steps` runs one sample per thread: a batch smaller than the
+thread count leaves cores idle, and a single large sample runs on one. :func:`run_steps_split`
+runs one sample on every numba thread, each step in two parallel passes:
+
+1. the pair law of every pair (each thread a contiguous range of the pair list, gathered and
+   evaluated in blocks as in :func:`jamjax.dem.kernel_law.block_forces`, the new history in
+   place), the force and torque of each pair into a per-pair table;
+2. per particle (each thread a contiguous range), its force and torque summed from that table in
+   the order of the serial scatter (the pairs where it is the second end, in list order, then those
+   where it is the first; the list is sorted by the first end, so these are the serial additions
+   one by one), then its drag, kicks, drift and skin test (:func:`jamjax.dem.kernel_step._close_block`).
+
+The pair list never changes within a step and every particle's arithmetic is that of the serial
+kernel, so the results are the same bits whatever the thread count; a rebuild runs on one thread.
+The host (:mod:`jamjax.dem.kernel_host`) takes this path for batches smaller than the thread count,
+in parts of at least :data:`jamjax.dem.engine.SPLIT_PART_MIN` particles. This module imports numba.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from jamjax.dem.kernel import NONFINITE, _finite, _sample_rebuild
+from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, history_to_slots, law_block, pairs_of
+from jamjax.dem.kernel_step import _close_block, _kick_factors, _open
+
+PAIR_BLOCK = 1024  # pairs per gathered block of pass 1 (its two buffers, 64 KiB, stay in L2)
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def incoming(pairs, n):
+    """(start (N + 1,), p (P,)): for each particle k the pairs whose second end is k, in list order (CSR)."""
+    pj = pairs[2]
+    total = pairs[0][n]
+    start = np.zeros(n + 1, np.int64)
+    for p in range(total):
+        start[pj[p] + 1] += 1
+    for k in range(n):
+        start[k + 1] += start[k]
+    fill = start[:n].copy()
+    out = np.empty(total, np.int64)
+    for p in range(total):
+        k = pj[p]
+        out[fill[k]] = p
+        fill[k] += 1
+    return start, out
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, table):
+    """Pass 1 for thread t of nt: the law of its pairs (history increment on), each pair's (fx, fy,
+    tor3) into ``table`` (3, P)."""
+    start, pi, pj, radsum, meff, h = pairs
+    total = start[pos.shape[0]]
+    gathered = np.empty((5, PAIR_BLOCK + 8))  # rows 8 KiB apart would share L1 sets: a cache line more
+    res = np.empty((3, PAIR_BLOCK + 8))
+    for p0 in range(total * t // nt, total * (t + 1) // nt, PAIR_BLOCK):
+        p1 = min(p0 + PAIR_BLOCK, total * (t + 1) // nt)
+        gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, gathered)
+        law_block(p0, p1, gathered, radsum, meff, h, res, prm, frictional, True)
+        for p_ in range(p0, p1):
+            p = np.uint64(p_)
+            q = np.uint64(p_ - p0)
+            table[0, p] = res[0, q]
+            table[1, p] = res[1, q]
+            table[2, p] = res[2, q]
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _particle_range(
+    t, nt, pairs, inc, table, pos, vel, omega, radius, side, tilt, prm, frictional, force, torque, ref, last, kick
+):
+    """Pass 2 for thread t of nt: each of its particles' force and torque from ``table`` in the
+    serial order, then its close (:func:`jamjax.dem.kernel_step._step_pass`'s, ``last`` as
+    there). Returns the skin test's (big, nan) of its particles."""
+    start = pairs[0]
+    in_start, in_p = inc
+    eta = prm[ETA]
+    dt = prm[DT]
+    lim = (0.5 * prm[SKIN]) * (0.5 * prm[SKIN])
+    n = pos.shape[0]
+    k0 = n * t // nt
+    k1 = n * (t + 1) // nt
+    for k_ in range(k0, k1):
+        k = np.uint64(k_)
+        fx = force[k, 0]
+        fy = force[k, 1]
+        tq = torque[k] if frictional else 0.0
+        rk = radius[k]
+        for m in range(in_start[k], in_start[k + 1]):  # k the second end: force[j] -= f
+            p = np.uint64(in_p[m])
+            fx -= table[0, p]
+            fy -= table[1, p]
+            if frictional:
+                tq += -(rk * table[2, p])
+        for p_ in range(start[k], start[k + 1]):  # k the first end: force[i] += f
+            p = np.uint64(p_)
+            fx += table[0, p]
+            fy += table[1, p]
+            if frictional:
+                tq += -(rk * table[2, p])
+        force[k, 0] = fx
+        force[k, 1] = fy
+        if frictional:
+            torque[k] = tq
+    if not last:
+        flat = (pos.reshape(2 * n), vel.reshape(2 * n), force.reshape(2 * n), ref.reshape(2 * n))
+        return _close_block(k0, k1, flat, omega, torque, kick, eta, dt, lim, side, tilt, frictional, False, False)
+    for k_ in range(k0, k1):  # the last step of the call: drag and the closing half kick only
+        k = np.uint64(k_)
+        fx = force[k, 0] - eta * vel[k, 0]
+        fy = force[k, 1] - eta * vel[k, 1]
+        c = kick[0, k]
+        force[k, 0] = fx
+        force[k, 1] = fy
+        vel[k, 0] = vel[k, 0] + c * fx
+        vel[k, 1] = vel[k, 1] + c * fy
+        if frictional:
+            omega[k] = omega[k] + kick[1, k] * torque[k]
+    return False, False
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
+def run_steps_split(
+    b, nt, n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid,
+    meta, status, done,
+):  # fmt: skip
+    """:func:`jamjax.dem.kernel_step.run_steps` for sample ``b`` of the batch arrays alone, each step
+    in ``nt`` parts over the numba threads (``numba.get_num_threads()``, given by the host: read
+    inside a kernel it would keep numba from caching it); the same bits for every ``nt``."""
+    dt = prm[DT]
+    n = pos.shape[1]
+    kick = _kick_factors(radius, mass, dt)
+    pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
+    inc = incoming(pairs, n)
+    table = np.empty((3, pairs[1].shape[0]))
+    flags = np.zeros((nt, 2), np.bool_)
+    stopped = False
+    rebuild = False
+    if n_steps > 0:
+        rebuild = _open(
+            pos[b], vel[b], omega[b], force[b], torque[b], ref[b], radius, mass, side[b], tilt[b], dt, prm[SKIN],
+            frictional,
+        )  # fmt: skip
+    for s in range(n_steps):
+        if rebuild:
+            history_to_slots(pairs, hist[b], frictional)
+            if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
+                stopped = True
+                break
+            pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
+            inc = incoming(pairs, n)
+            table = np.empty((3, pairs[1].shape[0]))
+        for t in nb.prange(nt):
+            _pair_range(t, nt, pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional, table)
+        last = s == n_steps - 1
+        for t in nb.prange(nt):
+            flags[t, 0], flags[t, 1] = _particle_range(
+                t, nt, pairs, inc, table, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional,
+                force[b], torque[b], ref[b], last, kick,
+            )  # fmt: skip
+        big = False
+        nan = False
+        for t in range(nt):
+            big = big or flags[t, 0]
+            nan = nan or flags[t, 1]
+        rebuild = big and not nan
+        done[b] += 1
+    if not stopped:
+        history_to_slots(pairs, hist[b], frictional)
+    if not stopped and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
+        status[b] |= NONFINITE

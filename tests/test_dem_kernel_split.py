@@ -1,0 +1,83 @@
+"""One sample's time steps split over the threads (jamjax/dem/kernel_split.py) against the serial
+numba kernel (kernel_step.run_steps, itself tested against the JAX reference in test_dem_kernel.py):
+the same bits for every number of parts, with rebuilds, sticking and sliding contacts, a tilted
+cell and shear."""
+
+import jax
+import numba
+import numpy as np
+import pytest
+
+import jamjax  # noqa: F401
+from jamjax import dem, packing
+from jamjax.dem import engine, kernel_host, kernel_split
+from jamjax.dem.kernel_step import run_steps
+
+N = 600
+
+
+@pytest.fixture(scope="module")
+def start():
+    p = packing.random_packing(N, 0.84, seed=5)
+    pre = dem.simulator(p.radii, p.side, dem.DEMParams(frictional=False))
+    s = np.asarray(pre.run(dem.stack([pre.init(p.positions)]), 300).position[0])
+    return p, s
+
+
+def _state(p, s, frictional):
+    sim = dem.simulator(p.radii, p.side, dem.DEMParams(mu=0.5, frictional=frictional), engine="numba")
+    rng = np.random.default_rng(7)
+    kw = dict(omega=0.5 * rng.normal(size=N)) if frictional else {}
+    return sim, dem.stack([sim.init(s, tilt=0.1, velocity=0.3 * rng.normal(size=(N, 2)), **kw)])
+
+
+def _model(sim, st, monkeypatch):
+    """The engine's :class:`kernel_host.Model` (what its time loop passes to the kernels)."""
+    models = []
+    with monkeypatch.context() as m:
+        m.setattr(kernel_host, "_steps", lambda model, a, n: models.append(model))
+        sim.run(st, 1)
+    return models[0]
+
+
+def _args(model, a, n_steps):
+    return (
+        n_steps, model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"], a["partner"],
+        a["hist"], a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"], a["status"],
+        a["done"],
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_every_number_of_parts_gives_the_bits_of_the_serial_kernel(start, frictional, monkeypatch):
+    sim, st = _state(*start, frictional)
+    model = _model(sim, st, monkeypatch)
+    ref = kernel_host.to_arrays(model, st)
+    run_steps(*_args(model, ref, 300))
+    assert ref["meta"][0, 4] - int(np.asarray(st.contacts.builds)[0]) >= 3, "the run must hold rebuilds"
+    if frictional:
+        h = np.abs(ref["hist"]).max(-1)
+        assert (h > 0).sum() > 100  # contacts with tangential history
+    for nt in (1, 2, 3):
+        a = kernel_host.to_arrays(model, st)
+        kernel_split.run_steps_split(0, nt, *_args(model, a, 300))
+        for k in ref:
+            np.testing.assert_array_equal(a[k], ref[k], err_msg=f"{k}, {nt} parts")
+
+
+def test_the_engine_splits_a_sample_smaller_than_the_thread_count_with_the_same_bits(start, monkeypatch):
+    if numba.get_num_threads() < 2:
+        pytest.skip("one numba thread: nothing to split over")
+    sim, st = _state(*start, True)
+    threads = numba.get_num_threads()
+    assert engine.split_parts(1, N, threads) == 1  # N = 600: parts of 2048 or more, so the serial kernel
+    serial = sim.shear(sim.run(st, 100), 3, 1e-3, 40)
+    calls = []
+    split = kernel_split.run_steps_split
+    monkeypatch.setattr(engine, "SPLIT_PART_MIN", 100)
+    monkeypatch.setattr(kernel_split, "run_steps_split", lambda *a: calls.append(a[1]) or split(*a))
+    assert engine.split_parts(1, N, threads) == min(threads, 6) and engine.split_parts(threads, N, threads) == 1
+    two = sim.shear(sim.run(st, 100), 3, 1e-3, 40)
+    assert calls and set(calls) == {min(threads, 6)}
+    for x, y in zip(jax.tree_util.tree_leaves(two), jax.tree_util.tree_leaves(serial)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
