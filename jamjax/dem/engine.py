@@ -105,7 +105,8 @@ class JaxEngine:
 
 class NumbaEngine:
     """The numba kernels (:mod:`jamjax.dem.kernel`, imported on the first call: numba compiles or loads
-    its cache then), samples of a batch on parallel threads.
+    its cache then), samples of a batch on parallel threads; a batch smaller than the thread count
+    runs each sample over several (:func:`split_parts`, :mod:`jamjax.dem.kernel_split`).
 
     Args:
       params: the checked parameters (float leaves, dt resolved); radii, mass: (N,); grid0: the

@@ -15,6 +15,8 @@ default, the number of cores, overridable with ``NUMBA_NUM_THREADS`` or the simu
 * :mod:`jamjax.dem.kernel_step`: the time loop (``run_steps``: half kick, drift with the
   tilted-cell wrap, the skin test, a rebuild when it fails, forces, drag, half kick; one pass
   over the particles per step);
+* :mod:`jamjax.dem.kernel_split`: the same time loop for one sample over several threads (a
+  batch smaller than the thread count), the same bits;
 * here: the rebuild (the candidate list of :func:`jamjax.dem.contacts.build`: pairs j > i
   within R_i + R_j + skin from a 3 x 3 cell stencil or all pairs, partners sorted ascending,
   history carried by partner index, ``overflow`` when a particle has more than K candidates,

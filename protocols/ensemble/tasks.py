@@ -72,9 +72,12 @@ class Task:
 
 def sample_scene(scene, sample: int):
     """The one-sample scene of sample ``sample``: ``system.samples = 1``, ``system.seed = seed +
-    sample``, no figures (the driver draws them for the whole ensemble)."""
+    sample``, one numba thread (a worker runs as many tasks at once as it has threads: a sample split
+    over all of them by each task would oversubscribe its cores; the same bits either way), no
+    figures (the driver draws them for the whole ensemble)."""
     cfg = copy.deepcopy(scene.config)
     cfg["system"]["samples"] = 1
+    cfg["mechanics"]["threads"] = 1
     cfg["system"]["seed"] = int(cfg["system"]["seed"]) + int(sample)
     cfg["outputs"]["plot"] = False
     return type(scene)(cfg, scene.source, scene.path, scene.overrides)
