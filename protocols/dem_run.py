@@ -53,7 +53,12 @@ SCHEMA = {
             choices=("auto", "numba", "jax"),
             doc="what runs the time loop: numba kernels (CPU) or the jitted JAX step; auto = numba on a CPU",
         ),
-        "threads": Field(int, 0, lo=0, doc="numba engine: threads for the samples of a batch, or for each sample split over them when the batch is smaller (0 = every core)"),
+        "threads": Field(
+            int,
+            0,
+            lo=0,
+            doc="numba engine: threads for the samples of a batch, or for each sample split over them when the batch is smaller (0 = every core)",
+        ),
     },
     "protocol": {
         "steps": Field(int, 1000, lo=0, doc="time steps to run"),
