@@ -25,7 +25,7 @@ import numpy as np
 
 from jamjax.dem.kernel import NONFINITE, _finite, _sample_rebuild
 from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, history_to_slots, law_block, pairs_of
-from jamjax.dem.kernel_step import _close_block, _kick_factors, _open
+from jamjax.dem.kernel_step import _close_block, _close_last, _kick_factors, _open
 
 PAIR_BLOCK = 1024  # pairs per gathered block of pass 1 (its two buffers, 64 KiB, stay in L2)
 
@@ -109,17 +109,7 @@ def _particle_range(
     if not last:
         flat = (pos.reshape(2 * n), vel.reshape(2 * n), force.reshape(2 * n), ref.reshape(2 * n))
         return _close_block(k0, k1, flat, omega, torque, kick, eta, dt, lim, side, tilt, frictional, False, False)
-    for k_ in range(k0, k1):  # the last step of the call: drag and the closing half kick only
-        k = np.uint64(k_)
-        fx = force[k, 0] - eta * vel[k, 0]
-        fy = force[k, 1] - eta * vel[k, 1]
-        c = kick[0, k]
-        force[k, 0] = fx
-        force[k, 1] = fy
-        vel[k, 0] = vel[k, 0] + c * fx
-        vel[k, 1] = vel[k, 1] + c * fy
-        if frictional:
-            omega[k] = omega[k] + kick[1, k] * torque[k]
+    _close_last(k0, k1, vel, omega, force, torque, kick, eta, frictional)
     return False, False
 
 

@@ -129,6 +129,23 @@ def _close_block(i0, i1, flat, omega, torque, kick, eta, dt, lim, side, tilt, fr
     return big, nan
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _close_last(i0, i1, vel, omega, force, torque, kick, eta, frictional):
+    """Particles i0 <= i < i1 at the last step of a call: drag (kept in ``force``) and the closing
+    half kick only."""
+    for i_ in range(i0, i1):
+        i = np.uint64(i_)  # no wraparound per access (kernel_law._law_loop)
+        fx = force[i, 0] - eta * vel[i, 0]
+        fy = force[i, 1] - eta * vel[i, 1]
+        c = kick[0, i]
+        force[i, 0] = fx
+        force[i, 1] = fy
+        vel[i, 0] = vel[i, 0] + c * fx
+        vel[i, 1] = vel[i, 1] + c * fy
+        if frictional:
+            omega[i] = omega[i] + kick[1, i] * torque[i]
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _step_pass(
     pos, vel, omega, pairs, radius, side, tilt, prm, frictional, force, torque, ref, last, work, kick,
@@ -154,17 +171,7 @@ def _step_pass(
         if not last:
             big, nan = _close_block(i0, i1, flat, omega, torque, kick, eta, dt, lim, side, tilt, frictional, big, nan)
             continue
-        for i_ in range(i0, i1):  # the last step of the call: drag and the closing half kick only
-            i = np.uint64(i_)  # no wraparound per access (kernel_law._law_loop)
-            fx = force[i, 0] - eta * vel[i, 0]
-            fy = force[i, 1] - eta * vel[i, 1]
-            c = kick[0, i]
-            force[i, 0] = fx
-            force[i, 1] = fy
-            vel[i, 0] = vel[i, 0] + c * fx
-            vel[i, 1] = vel[i, 1] + c * fy
-            if frictional:
-                omega[i] = omega[i] + kick[1, i] * torque[i]
+        _close_last(i0, i1, vel, omega, force, torque, kick, eta, frictional)
     return big and not nan
 
 
