@@ -81,3 +81,26 @@ def test_the_engine_splits_a_sample_smaller_than_the_thread_count_with_the_same_
     assert calls and set(calls) == {min(threads, 6)}
     for x, y in zip(jax.tree_util.tree_leaves(two), jax.tree_util.tree_leaves(serial)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_a_rebuild_that_overflows_stops_the_split_sample_where_the_serial_kernel_stops(start, monkeypatch):
+    # the candidate slots cut to the current list's widest row: a later rebuild overflows; both
+    # kernels must stop at the same step with the same status, counters and (mid-step) arrays
+    sim, st = _state(*start, True)
+    model = _model(sim, st, monkeypatch)
+    base = kernel_host.to_arrays(model, st)
+    k = int((base["partner"][0] < N).sum(-1).max())
+    base["partner"] = np.ascontiguousarray(base["partner"][:, :, :k])
+    base["hist"] = np.ascontiguousarray(base["hist"][:, :, :k])
+    base["vel"] *= 4.0  # fast: the neighbourhoods change
+    runs = []
+    for split in (False, True):
+        a = {key: v.copy() for key, v in base.items()}
+        if split:
+            kernel_split.run_steps_split(0, 2, *_args(model, a, 400))
+        else:
+            run_steps(*_args(model, a, 400))
+        runs.append(a)
+    assert runs[0]["status"][0] & int(dem.OVERFLOW) and runs[0]["done"][0] < 400
+    for key in base:
+        np.testing.assert_array_equal(runs[1][key], runs[0][key], err_msg=key)
