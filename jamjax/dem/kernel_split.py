@@ -23,9 +23,15 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from jamjax.dem.kernel import NONFINITE, _finite, _sample_rebuild
-from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, history_to_slots, law_block, pairs_of
-from jamjax.dem.kernel_step import _close_block, _close_last, _kick_factors, _open
+from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, law_block, pairs_of
+from jamjax.dem.kernel_step import (
+    _close_block,
+    _close_last,
+    _finish_sample,
+    _kick_factors,
+    _open_sample,
+    _rebuild_sample,
+)
 
 PAIR_BLOCK = 1024  # pairs per gathered block of pass 1 (its two buffers, 64 KiB, stay in L2)
 
@@ -129,19 +135,16 @@ def run_steps_split(
     table = np.empty((3, pairs[1].shape[0]))
     flags = np.zeros((nt, 2), np.bool_)
     stopped = False
-    rebuild = False
-    if n_steps > 0:
-        rebuild = _open(
-            pos[b], vel[b], omega[b], force[b], torque[b], ref[b], radius, mass, side[b], tilt[b], dt, prm[SKIN],
-            frictional,
-        )  # fmt: skip
+    rebuild = n_steps > 0 and _open_sample(
+        b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional
+    )
     for s in range(n_steps):
         if rebuild:
-            history_to_slots(pairs, hist[b], frictional)
-            if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
-                stopped = True
+            stopped, pairs = _rebuild_sample(
+                b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional
+            )  # fmt: skip
+            if stopped:
                 break
-            pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
             inc = incoming(pairs, n)
             table = np.empty((3, pairs[1].shape[0]))
         for t in nb.prange(nt):
@@ -159,7 +162,4 @@ def run_steps_split(
             nan = nan or flags[t, 1]
         rebuild = big and not nan
         done[b] += 1
-    if not stopped:
-        history_to_slots(pairs, hist[b], frictional)
-    if not stopped and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
-        status[b] |= NONFINITE
+    _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status)

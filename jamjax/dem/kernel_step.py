@@ -175,6 +175,35 @@ def _step_pass(
     return big and not nan
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _open_sample(b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional):
+    """:func:`_open` of sample b of the batch arrays; returns whether it needs a rebuild."""
+    return _open(
+        pos[b], vel[b], omega[b], force[b], torque[b], ref[b], radius, mass, side[b], tilt[b], prm[DT], prm[SKIN],
+        frictional,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _rebuild_sample(b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional):
+    """A rebuild of sample b between steps: the pair list's history back to its slots, the rebuild,
+    the new pair list. Returns (stopped: the rebuild overflowed or lost a contact, the pair list)."""
+    history_to_slots(pairs, hist[b], frictional)
+    if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
+        return True, pairs
+    return False, pairs_of(partner[b], hist[b], radius, mass, frictional)
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status):
+    """The end of sample b's call: its history back to the slots and the finiteness check (unless
+    a rebuild stopped it: the driver redoes the call)."""
+    if not stopped:
+        history_to_slots(pairs, hist[b], frictional)
+    if not stopped and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
+        status[b] |= NONFINITE
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def run_steps(
     n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta,
@@ -197,25 +226,19 @@ def run_steps(
         kick = _kick_factors(radius, mass, dt)
         pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
         stopped = False
-        rebuild = False
-        if n_steps > 0:
-            rebuild = _open(
-                pos[b], vel[b], omega[b], force[b], torque[b], ref[b], radius, mass, side[b], tilt[b], dt, prm[SKIN],
-                frictional,
-            )  # fmt: skip
+        rebuild = n_steps > 0 and _open_sample(
+            b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional
+        )
         for s in range(n_steps):
             if rebuild:
-                history_to_slots(pairs, hist[b], frictional)
-                if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
-                    stopped = True
+                stopped, pairs = _rebuild_sample(
+                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional
+                )  # fmt: skip
+                if stopped:
                     break
-                pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
             rebuild = _step_pass(
                 pos[b], vel[b], omega[b], pairs, radius, side[b], tilt[b], prm, frictional, force[b], torque[b], ref[b],
                 s == n_steps - 1, work, kick,
             )  # fmt: skip
             done[b] += 1
-        if not stopped:
-            history_to_slots(pairs, hist[b], frictional)
-        if not stopped and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
-            status[b] |= NONFINITE
+        _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status)
