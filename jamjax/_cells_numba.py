@@ -24,11 +24,22 @@ def grid_shape(side: float, r_cut: float) -> tuple[int, int]:
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def rint_small(x):
+    """np.rint(x) for |x| < 2**51, NaN and inf as np.rint (up to the sign of a zero): x rounded
+    onto the float64 grid of step 1, half to even. Plain arithmetic, so a loop of it vectorises
+    (numba's np.rint is a call)."""
+    return (x + 6755399441055744.0) - 6755399441055744.0
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def within(pos, i, j, side, tilt, radius, skin):
+    """Whether (i, j) is a candidate: minimum-image distance below R_i + R_j + skin (:func:`rint_small`
+    is np.rint for the fractional differences up to a zero's sign, which the squared distance does
+    not see: the same answers, 1.x faster rebuilds)."""
     dsx = pos[i, 0] - pos[j, 0]
     dsy = pos[i, 1] - pos[j, 1]
-    dsx = dsx - np.rint(dsx)
-    dsy = dsy - np.rint(dsy)
+    dsx = dsx - rint_small(dsx)
+    dsy = dsy - rint_small(dsy)
     dx = side * (dsx + tilt * dsy)
     dy = side * dsy
     reach = radius[i] + radius[j] + skin
@@ -67,6 +78,17 @@ def bin_cells(pos, nx, ny):
     return cid, count, order, max_cell
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _wrap_cell(c, n):
+    """c mod n for c in [-1, n]: a neighbour cell's index without an integer division (two per
+    cell of the stencil were a third of the candidate search)."""
+    if c < 0:
+        return c + n
+    if c >= n:
+        return c - n
+    return c
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def above(pos, i, side, tilt, radius, skin, nx, ny, cid, start, order, buf):
     """Write the candidates j > i of particle i into ``buf`` in ascending order; returns their
@@ -77,9 +99,9 @@ def above(pos, i, side, tilt, radius, skin, nx, ny, cid, start, order, buf):
         ix = cid[i] // ny
         iy = cid[i] - ix * ny
         for ox in range(-1, 2):
-            jx = (ix + ox) % nx
+            jx = _wrap_cell(ix + ox, nx)
             for oy in range(-1, 2):
-                c = jx * ny + (iy + oy) % ny
+                c = jx * ny + _wrap_cell(iy + oy, ny)
                 for a in range(start[c], start[c + 1]):
                     j = order[a]
                     if j > i and within(pos, i, j, side, tilt, radius, skin):

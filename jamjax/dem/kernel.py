@@ -268,14 +268,6 @@ def _wrap(x):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _rint_small(x):
-    """np.rint(x) for |x| < 2**51, NaN and inf as np.rint (up to the sign of a zero): x rounded
-    onto the float64 grid of step 1, half to even. Plain arithmetic, so a loop of it vectorises
-    (numba's np.rint is a call)."""
-    return (x + 6755399441055744.0) - 6755399441055744.0
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _image_d2(ex, ey, side, tilt):
     """|d|^2 of the fractional displacement (ex, ey), already reduced to its minimum image, in the
     tilted cell."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from jamjax._cells_numba import rint_small as _rint_small
 from jamjax.dem.kernel import (
     NONFINITE,
     _drift_tested,
@@ -22,7 +23,6 @@ from jamjax.dem.kernel import (
     _image_d2,
     _kick_factors_one,
     _kick_one,
-    _rint_small,
     _sample_rebuild,
     _skin_fold,
     _wrap,
@@ -67,7 +67,7 @@ def _close_block(i0, i1, flat, omega, torque, kick, eta, dt, lim, side, tilt, fr
     The arithmetic of ``_kick`` and :func:`jamjax.dem.kernel._drift_tested` in a loop LLVM
     vectorises: ``flat`` = (pos, vel, force, ref) as (2N,) views (with (N, 2) arrays LLVM cannot
     tell iterations apart), the wrap of a coordinate in [-1, 2) and the minimum image as plain
-    arithmetic (:func:`jamjax.dem.kernel._wrap_near`, ``_rint_small``), the skin test as counts.
+    arithmetic (:func:`jamjax.dem.kernel._wrap_near`, :func:`jamjax._cells_numba.rint_small`), the skin test as counts.
     A particle whose coordinate lands outside [-1, 2) (or is not finite) keeps it unwrapped and is
     wrapped and tested after the loop with ``_wrap``'s fmod. The same bits as the scalar passes;
     the whole step 1.02-1.04x faster (AMD Zen 3, N = 2000 and 16384)."""
