@@ -18,6 +18,14 @@ class CoincidentError(InputError, ZeroDivisionError):
     """Two touching particles at one position: their contact force has no direction. Also a
     ``ZeroDivisionError``, what the numba FIRE engine raised for it before."""
 
+    @classmethod
+    def of(cls, sample: int, i: int, j: int, detail: str = "") -> "CoincidentError":
+        """The error naming sample ``sample``'s particles i and j; ``detail`` follows "one position"."""
+        return cls(
+            f"sample {sample}: particles {i} and {j} touch at one position{detail}, where their contact force "
+            "has no direction; separate them (a packing with a repeated position?)"
+        )
+
 
 class NonFiniteError(JamjaxError, FloatingPointError):
     """A computation produced NaN or infinity from finite inputs; the message says where."""

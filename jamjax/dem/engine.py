@@ -26,8 +26,9 @@ from jamjax.dem.state import DEMState
 from jamjax.errors import check_threads
 
 # a sample of a batch smaller than the thread count runs over several threads (jamjax.dem.kernel_split)
-# in parts of at least this many particles: 1.5-1.7x the wall speed of one thread from N = 4096 on
-# 2 threads, 0.76x at N = 2048 (docs/performance.md, benchmarks/bench_dem_split.py)
+# in parts of at least this many particles: 1.50-1.71x the wall speed of one thread from N = 4096 on
+# 2 threads in every run; N = 2048 gave 0.76-0.80x in two runs of five (docs/performance.md,
+# benchmarks/bench_dem_split.py)
 SPLIT_PART_MIN = 2048
 
 

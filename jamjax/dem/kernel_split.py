@@ -55,14 +55,19 @@ def incoming(pairs, n):
     return start, out
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _pair_buffers(nt):
+    """(gathered (nt, 5, B), res (nt, 3, B)): each part's pass-1 buffers, B = PAIR_BLOCK + 8 (rows
+    8 KiB apart would share L1 sets: a cache line more)."""
+    return np.empty((nt, 5, PAIR_BLOCK + 8)), np.empty((nt, 3, PAIR_BLOCK + 8))
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, table):
+def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, table, gathered, res):
     """Pass 1 for thread t of nt: the law of its pairs (history increment on), each pair's (fx, fy,
-    tor3) into ``table`` (3, P)."""
+    tor3) into ``table`` (3, P); ``gathered``, ``res``: that part's buffers (:func:`_pair_buffers`)."""
     start, pi, pj, radsum, meff, h = pairs
     total = start[pos.shape[0]]
-    gathered = np.empty((5, PAIR_BLOCK + 8))  # rows 8 KiB apart would share L1 sets: a cache line more
-    res = np.empty((3, PAIR_BLOCK + 8))
     for p0 in range(total * t // nt, total * (t + 1) // nt, PAIR_BLOCK):
         p1 = min(p0 + PAIR_BLOCK, total * (t + 1) // nt)
         gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, gathered)
@@ -134,6 +139,7 @@ def run_steps_split(
     inc = incoming(pairs, n)
     table = np.empty((3, pairs[1].shape[0]))
     flags = np.zeros((nt, 2), np.bool_)
+    gathered, res = _pair_buffers(nt)
     stopped = False
     rebuild = n_steps > 0 and _open_sample(
         b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional
@@ -148,7 +154,10 @@ def run_steps_split(
             inc = incoming(pairs, n)
             table = np.empty((3, pairs[1].shape[0]))
         for t in nb.prange(nt):
-            _pair_range(t, nt, pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional, table)
+            _pair_range(
+                t, nt, pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional, table, gathered[t],
+                res[t],
+            )  # fmt: skip
         last = s == n_steps - 1
         for t in nb.prange(nt):
             flags[t, 0], flags[t, 1] = _particle_range(

@@ -147,7 +147,7 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
     (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). Returns 0, or 1 + the index of a pair
     that touches at zero distance, where the force has no direction (``out`` is then not the
     forces): the kernels never raise, because an exception inside numba's parallel loops is lost
-    or garbled; the host names the pair (:func:`jamjax.minimize.fire_kernel.check_code`). ``fixed``: each pair's image is the
+    or garbled; the host names the pair (:func:`jamjax.minimize.fire_kernel.check_codes`). ``fixed``: each pair's image is the
     ``shift`` of :func:`pair_table` (skin-bounded lists); otherwise the minimum image of the
     tilted cell per evaluation (all pairs, no skin).
 

@@ -79,10 +79,7 @@ def check_codes(codes, pairs, iterations=None, first: int = 0) -> None:
         p = int(codes[b]) - 1
         i, j = int(pairs[b][0, p]), int(pairs[b][1, p])
         when = "" if iterations is None else f" after {int(iterations[b])} FIRE iterations"
-        raise CoincidentError(
-            f"sample {first + b}: particles {i} and {j} touch at one position{when}, where their contact force "
-            "has no direction; separate them (a packing with a repeated position?)"
-        )
+        raise CoincidentError.of(first + b, i, j, when)
 
 
 def forces(x, pairs, boxes, radii, epsilon: float = 1.0, fixed_images: bool = False) -> np.ndarray:

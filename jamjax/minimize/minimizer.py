@@ -130,10 +130,7 @@ class Minimizer:
         if (counts > 1).any():
             i = int(first[np.argmax(counts > 1)])
             j = int(np.flatnonzero((x[b] == x[b, i]).all(-1))[1])
-            raise CoincidentError(
-                f"sample {b}: particles {i} and {j} at one position {x[b, i].tolist()}, where their contact "
-                "force has no direction; separate them (a packing with a repeated position?)"
-            )
+            raise CoincidentError.of(b, i, j, f" {x[b, i].tolist()}")
         raise NonFiniteError(
             f"sample {b}: the forces or positions stopped being finite (max |F| = {fmax[b]}) after "
             f"{int(res.iterations[b])} "
