@@ -93,7 +93,7 @@ def test_fused_time_step_is_the_separate_passes_bit_for_bit(state):
     ks.run_steps(
         steps, True, fused["pos"], fused["vel"], fused["omega"], fused["force"], fused["torque"], fused["ref"],
         fused["partner"], fused["hist"], fused["side"], fused["tilt"], model.radius, model.mass, model.prm, model.grid,
-        fused["meta"], fused["status"], fused["done"],
+        fused["meta"], fused["status"], fused["done"], fused["built"],
     )  # fmt: skip
     a, prm, dt = sep, model.prm, float(model.prm[kn.DT])
     for _ in range(steps):

@@ -44,7 +44,7 @@ def _args(model, a, n_steps):
     return (
         n_steps, model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"], a["partner"],
         a["hist"], a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"], a["status"],
-        a["done"],
+        a["done"], a["built"],
     )  # fmt: skip
 
 

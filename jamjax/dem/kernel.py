@@ -354,17 +354,62 @@ def _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, m
     return over or lost
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def skin_lim(skin, tilt, built, rmax):
+    """The skin test's limit on a particle's squared displacement since the list's build, in a cell
+    sheared by d = |tilt - built| since then (``built``: the tilt at the build; NaN: unknown).
+
+    A pair touching now (|r| < R_i + R_j <= 2 rmax) was at the build at most (1 + d)(|r| + 2 m)
+    apart, m the largest displacement measured in the current cell: the affine change of a
+    separation r is d r_y, and a displacement measured in the build's cell is at most (1 + d) the
+    one measured now. It was a candidate (closer than R_i + R_j + skin) while
+    m <= s / 2, s = (skin - 2 rmax d) / (1 + d); at d = 0, s = skin (the Verlet rule, exactly). The
+    limit is (s / 2)^2, or -1 (every particle fails: rebuild) when s <= 0 or d is NaN."""
+    d = abs(tilt - built)
+    s = (skin - 2.0 * rmax * d) / (1.0 + d)
+    return (0.5 * s) * (0.5 * s) if s > 0.0 else -1.0
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy")
+def _list_holds(pos, ref, side, tilt, lim):
+    """Whether every particle's displacement since the build passes the skin test of limit ``lim``
+    (:func:`skin_lim`; False when one is not finite: rebuild)."""
+    for i in range(pos.shape[0]):
+        ex = pos[i, 0] - ref[i, 0]
+        ey = pos[i, 1] - ref[i, 1]
+        if not (_image_d2(ex - np.rint(ex), ey - np.rint(ey), side, tilt) <= lim):
+            return False
+    return True
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def setup(
-    frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status
-):
-    """Rebuild, then the run-setup forces (no history increment; the Coulomb cap applies) of
-    every sample, in place (arrays as in :func:`run_steps`)."""
+    frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status,
+    built,
+):  # fmt: skip
+    """The run-setup forces (no history increment; the Coulomb cap applies) of every sample, in
+    place (arrays as in :func:`jamjax.dem.kernel_step.run_steps`), after a rebuild unless the list
+    built at tilt ``built[b]`` still holds every touching pair (:func:`skin_lim`); ``built`` (B,):
+    NaN rebuilds; set to the tilt where a sample rebuilt."""
+    rmax = np.max(radius)
     for b in nb.prange(pos.shape[0]):
-        _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)
+        if not _list_holds(pos[b], ref[b], side[b], tilt[b], skin_lim(prm[SKIN], tilt[b], built[b], rmax)):
+            _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)
+            built[b] = tilt[b]
         _forces(
             pos[b], vel[b], omega[b], partner[b], hist[b], radius, mass, side[b], tilt[b], prm, frictional, False,
             force[b], torque[b],
         )  # fmt: skip
         if not _finite(pos[b], vel[b], omega[b], force[b], frictional):
             status[b] |= NONFINITE
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
+def rebuild_sheared(frictional, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, built):
+    """Rebuild the list of every sample whose list was built at another tilt (``built[b] != tilt[b]``)
+    and whose status holds no overflow or lost contact: afterwards every list passes the plain
+    skin test at its cell, the rule every other call assumes of a state."""
+    for b in nb.prange(pos.shape[0]):
+        if built[b] != tilt[b] and not (status[b] & (OVERFLOW | LOST_CONTACT)):
+            _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)
+            built[b] = tilt[b]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from jamjax.dem import engine, kernel_split
-from jamjax.dem.kernel import LOST_CONTACT, OVERFLOW, _check_compiled_constants, setup
+from jamjax.dem.kernel import LOST_CONTACT, OVERFLOW, _check_compiled_constants, rebuild_sheared, setup
 from jamjax.dem.kernel_step import run_steps
 
 
@@ -51,6 +51,8 @@ def to_arrays(model: Model, states) -> dict:
         meta=np.ascontiguousarray(meta),
         status=cp(states.status, np.int32),
         done=np.zeros(b, np.int64),
+        # the tilt of each list's build: a state's list passes the plain skin test in its own cell
+        built=cp(states.cell.tilt),
     )
 
 
@@ -95,7 +97,7 @@ def _steps(model: Model, a: dict, n_steps: int) -> None:
     args = (
         int(n_steps), model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"],
         a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"],
-        a["status"], a["done"],
+        a["status"], a["done"], a["built"],
     )  # fmt: skip
     parts = engine.split_parts(a["pos"].shape[0], a["pos"].shape[1], numba.get_num_threads())
     if parts > 1:  # fewer samples than threads: one sample after the other, each over `parts` threads
@@ -105,20 +107,26 @@ def _steps(model: Model, a: dict, n_steps: int) -> None:
         run_steps(*args)
 
 
-def _setup(model: Model, a: dict) -> None:
+def _setup(model: Model, a: dict, keep: bool = False) -> None:
+    """The run-setup forces; a rebuild first, or (``keep``) only where the list built at
+    ``a["built"]`` no longer holds every touching pair (:func:`jamjax.dem.kernel.skin_lim`)."""
+    if not keep:
+        a["built"][:] = np.nan
     setup(
         model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"], a["partner"], a["hist"],
-        a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"], a["status"],
+        a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"], a["status"], a["built"],
     )  # fmt: skip
 
 
 def _affine(a: dict, dg: float) -> None:
-    """cell.shear_cell on the arrays: tilt and strain += dg at fixed s, remapped past 1/2."""
+    """cell.shear_cell on the arrays: tilt and strain += dg at fixed s, remapped past 1/2 (a
+    remapped sample's list counts as built nowhere: its positions moved against the reference)."""
     tilt = a["tilt"] + dg
     shift = np.round(tilt)
     a["tilt"] = tilt - shift
     a["pos"][..., 0] = np.mod(a["pos"][..., 0] + shift[:, None] * a["pos"][..., 1], 1.0)
     a["strain"] = a["strain"] + dg
+    a["built"][shift != 0] = np.nan
 
 
 def _transient(a: dict) -> bool:
@@ -147,16 +155,26 @@ def affine(model: Model, states, dg: float):
     return from_arrays(model, states, a)
 
 
-def shear(model: Model, states, n_cycles: int, dg: float, n_steps: int):
+def shear(model: Model, states, n_cycles: int, dg: float, n_steps: int, keep: bool = True):
     """``n_cycles`` x {affine step dg + setup, ``n_steps`` time steps}; stops at the first
-    overflow (the driver redoes the call with larger capacities)."""
+    overflow (the driver redoes the call with larger capacities).
+
+    Each cycle's setup keeps the list while it holds every touching pair of the sheared cell
+    (``keep``; False: a rebuild every cycle, LAMMPS's run setup after change_box): a rebuild
+    changes no result bit, so both give the same bits (tests/test_dem_kept_lists.py). A list still
+    built at another tilt at the end is rebuilt, so that the state returned passes the plain skin
+    test in its cell, as every state does."""
     a = to_arrays(model, states)
     for _ in range(int(n_cycles)):
         _affine(a, float(dg))
-        _setup(model, a)
+        _setup(model, a, keep)
         if _transient(a):
             break
         _steps(model, a, n_steps)
         if _transient(a):
             break
+    rebuild_sheared(
+        model.frictional, a["pos"], a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.prm,
+        model.grid, a["meta"], a["status"], a["built"],
+    )  # fmt: skip
     return from_arrays(model, states, a)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from jamjax.dem.kernel import skin_lim
 from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, law_block, pairs_of
 from jamjax.dem.kernel_step import (
     _close_block,
@@ -82,16 +83,16 @@ def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, friction
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _particle_range(
-    t, nt, pairs, inc, table, pos, vel, omega, radius, side, tilt, prm, frictional, force, torque, ref, last, kick
+    t, nt, pairs, inc, table, pos, vel, omega, radius, side, tilt, prm, frictional, force, torque, ref, last, kick, lim
 ):
     """Pass 2 for thread t of nt: each of its particles' force and torque from ``table`` in the
     serial order, then its close (:func:`jamjax.dem.kernel_step._step_pass`'s, ``last`` as
-    there). Returns the skin test's (big, nan) of its particles."""
+    there; ``lim``: :func:`jamjax.dem.kernel.skin_lim`). Returns the skin test's (big, nan) of its
+    particles."""
     start = pairs[0]
     in_start, in_p = inc
     eta = prm[ETA]
     dt = prm[DT]
-    lim = (0.5 * prm[SKIN]) * (0.5 * prm[SKIN])
     n = pos.shape[0]
     k0 = n * t // nt
     k1 = n * (t + 1) // nt
@@ -127,13 +128,14 @@ def _particle_range(
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def run_steps_split(
     b, nt, n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid,
-    meta, status, done,
+    meta, status, done, built,
 ):  # fmt: skip
     """:func:`jamjax.dem.kernel_step.run_steps` for sample ``b`` of the batch arrays alone, each step
     in ``nt`` parts over the numba threads (``numba.get_num_threads()``, given by the host: read
     inside a kernel it would keep numba from caching it); the same bits for every ``nt``."""
     dt = prm[DT]
     n = pos.shape[1]
+    rmax = np.max(radius)
     kick = _kick_factors(radius, mass, dt)
     pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
     inc = incoming(pairs, n)
@@ -141,16 +143,18 @@ def run_steps_split(
     flags = np.zeros((nt, 2), np.bool_)
     gathered, res = _pair_buffers(nt)
     stopped = False
+    lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
     rebuild = n_steps > 0 and _open_sample(
-        b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional
+        b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional, lim
     )
     for s in range(n_steps):
         if rebuild:
             stopped, pairs = _rebuild_sample(
-                b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional
+                b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional, built
             )  # fmt: skip
             if stopped:
                 break
+            lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
             inc = incoming(pairs, n)
             table = np.empty((3, pairs[1].shape[0]))
         for t in nb.prange(nt):
@@ -162,7 +166,7 @@ def run_steps_split(
         for t in nb.prange(nt):
             flags[t, 0], flags[t, 1] = _particle_range(
                 t, nt, pairs, inc, table, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional,
-                force[b], torque[b], ref[b], last, kick,
+                force[b], torque[b], ref[b], last, kick, lim,
             )  # fmt: skip
         big = False
         nan = False

@@ -27,15 +27,16 @@ from jamjax.dem.kernel import (
     _skin_fold,
     _wrap,
     _wrap_near,
+    skin_lim,
 )
 from jamjax.dem.kernel_law import BLOCK, DT, ETA, SKIN, block_forces, history_to_slots, pairs_of, work_buffers
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
-def _open(pos, vel, omega, force, torque, ref, radius, mass, side, tilt, dt, skin, frictional):
+def _open(pos, vel, omega, force, torque, ref, radius, mass, side, tilt, dt, lim, frictional):
     """The opening half kick and the drift of a time step, one pass; the force and torque sums
-    are zeroed behind it for the coming force pass. Returns :func:`_drift_and_test`'s answer."""
-    lim = (0.5 * skin) * (0.5 * skin)
+    are zeroed behind it for the coming force pass. Returns :func:`_drift_and_test`'s answer
+    (``lim``: :func:`jamjax.dem.kernel.skin_lim`)."""
     big = False
     nan = False
     for i in range(pos.shape[0]):
@@ -148,7 +149,7 @@ def _close_last(i0, i1, vel, omega, force, torque, kick, eta, frictional):
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def _step_pass(
-    pos, vel, omega, pairs, radius, side, tilt, prm, frictional, force, torque, ref, last, work, kick,
+    pos, vel, omega, pairs, radius, side, tilt, prm, frictional, force, torque, ref, last, work, kick, lim,
 ):  # fmt: skip
     """The force pass of a time step fused with its integration (``force``, ``torque`` zeroed).
 
@@ -156,11 +157,11 @@ def _step_pass(
     complete and no later block reads their positions or velocities (partners are j > i): their
     drag, closing half kick and, unless ``last``, the next step's opening half kick and drift run
     right there, in the arithmetic of the separate passes :func:`jamjax.dem.kernel._forces`,
-    ``_kick`` and ``_drift_and_test`` (the same bits; ``kick``: :func:`_kick_factors`). Returns
-    whether the next step needs a rebuild (False when ``last``)."""
+    ``_kick`` and ``_drift_and_test`` (the same bits; ``kick``: :func:`_kick_factors`; ``lim``:
+    :func:`jamjax.dem.kernel.skin_lim`). Returns whether the next step needs a rebuild (False when
+    ``last``)."""
     eta = prm[ETA]
     dt = prm[DT]
-    lim = (0.5 * prm[SKIN]) * (0.5 * prm[SKIN])
     big = False
     nan = False
     n = pos.shape[0]
@@ -176,19 +177,23 @@ def _step_pass(
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _open_sample(b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional):
+def _open_sample(b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional, lim):
     """:func:`_open` of sample b of the batch arrays; returns whether it needs a rebuild."""
     return _open(
-        pos[b], vel[b], omega[b], force[b], torque[b], ref[b], radius, mass, side[b], tilt[b], prm[DT], prm[SKIN],
+        pos[b], vel[b], omega[b], force[b], torque[b], ref[b], radius, mass, side[b], tilt[b], prm[DT], lim,
         frictional,
     )  # fmt: skip
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _rebuild_sample(b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional):
-    """A rebuild of sample b between steps: the pair list's history back to its slots, the rebuild,
-    the new pair list. Returns (stopped: the rebuild overflowed or lost a contact, the pair list)."""
+def _rebuild_sample(
+    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional, built
+):  # fmt: skip
+    """A rebuild of sample b between steps: the pair list's history back to its slots, the rebuild
+    (``built[b]`` set to the tilt), the new pair list. Returns (stopped: the rebuild overflowed or
+    lost a contact, the pair list)."""
     history_to_slots(pairs, hist[b], frictional)
+    built[b] = tilt[b]
     if _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional):
         return True, pairs
     return False, pairs_of(partner[b], hist[b], radius, mass, frictional)
@@ -207,7 +212,7 @@ def _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def run_steps(
     n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta,
-    status, done,
+    status, done, built,
 ):  # fmt: skip
     """``n_steps`` time steps of every sample of a batch, in place.
 
@@ -215,30 +220,36 @@ def run_steps(
     partner (B, N, K) int32; hist (B, N, K, 2) (frictionless: any (B, 1, 1, 2)); side, tilt (B,);
     radius, mass (N,); prm = DEMParams.vector() (kn, kt, gn, gt, mu, eta, dt, skin); grid (2,) = nx, ny (0: all
     pairs); meta (B, 5) int64 = max_candidates, max_cell, overflow, lost, builds (updated at
-    each rebuild); status (B,) int32 (bits or-ed in); done (B,) int64: steps completed. A sample
+    each rebuild); status (B,) int32 (bits or-ed in); done (B,) int64: steps completed; built (B,)
+    float64: the tilt at which each list was built (the skin test of :func:`jamjax.dem.kernel.skin_lim`
+    counts the shear since then; NaN rebuilds at the first step), set at a rebuild. A sample
     stops at a rebuild that overflows or loses a contact (done < n_steps; its arrays are then
     mid-step: the driver redoes the call from its input). One pass over the particles per step
     (:func:`_step_pass`)."""
     nb_ = pos.shape[0]
     dt = prm[DT]
+    rmax = np.max(radius)
     for b in nb.prange(nb_):
         work = work_buffers(partner.shape[2])
         kick = _kick_factors(radius, mass, dt)
         pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
         stopped = False
+        lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
         rebuild = n_steps > 0 and _open_sample(
-            b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional
+            b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional, lim
         )
         for s in range(n_steps):
             if rebuild:
                 stopped, pairs = _rebuild_sample(
-                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional
+                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional,
+                    built,
                 )  # fmt: skip
                 if stopped:
                     break
+                lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
             rebuild = _step_pass(
                 pos[b], vel[b], omega[b], pairs, radius, side[b], tilt[b], prm, frictional, force[b], torque[b], ref[b],
-                s == n_steps - 1, work, kick,
+                s == n_steps - 1, work, kick, lim,
             )  # fmt: skip
             done[b] += 1
         _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status)

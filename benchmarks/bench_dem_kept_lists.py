@@ -1,0 +1,151 @@
+"""Finite-rate shear cycles with the neighbour list kept across affine steps against a rebuild at
+every cycle's setup (what LAMMPS's ``run`` setup does after ``change_box``), numba engine.
+
+For each N a fresh process prepares the start of ``bench_dem.py`` (phi = 0.81, frictional, the
+protocols' spatial order), then times ``sim.shear`` on a batch of one sample on one thread at
+GAMMA_DOT, for several DEM steps per cycle (the cycle's strain step is GAMMA_DOT dt x steps), the
+two ways alternated ROUNDS times (``jamjax.dem.kernel_host.shear``'s ``keep``), best of the rounds,
+with a bit-for-bit check of the two end states and the rebuilds each made. Writes
+``benchmarks/results/dem_kept_lists.json`` and ``.png``.
+Usage: ``python benchmarks/bench_dem_kept_lists.py [--sizes 2000,16384] [--out STEM]``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import platform
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results"
+SIZES = (2000, 16384)
+STEPS_PER_CYCLE = (1, 3, 10, 30, 100)
+GAMMA_DOT = 1e-3
+ROUNDS = 3
+
+
+def child(n: int) -> dict:
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    sys.path.insert(0, str(ROOT))
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import functools
+
+    import jax
+    import numpy as np
+    from bench_dem import PARAMS, start
+
+    from jamjax import dem
+    from jamjax.dem import kernel_host
+
+    pk, v, w = start(n)
+    sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
+    st = jax.block_until_ready(sim.run(dem.stack([sim.init(pk.positions, velocity=v, omega=w)]), 100, chunk=100))
+    shear = kernel_host.shear
+    total = max(300, int(3e6 // n))  # DEM steps per timed call
+
+    def timed(keep: bool, spc: int):
+        kernel_host.shear = functools.partial(shear, keep=keep)
+        cycles = max(1, total // spc)
+        c, t = time.process_time(), time.perf_counter()
+        out = jax.block_until_ready(sim.shear(st, cycles, GAMMA_DOT * sim.dt * spc, spc))
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
+        kernel_host.shear = shear
+        return wall / (cycles * spc), cpu / (cycles * spc), out, int(out.contacts.builds[0] - st.contacts.builds[0])
+
+    for keep in (False, True):
+        timed(keep, 10)  # compile or load
+    rows = []
+    for spc in STEPS_PER_CYCLE:
+        best = {k: [float("inf"), float("inf")] for k in ("rebuild", "kept")}
+        ends, builds = {}, {}
+        for _ in range(ROUNDS):
+            for name in ("rebuild", "kept"):
+                wall, cpu, out, b = timed(name == "kept", spc)
+                best[name] = [min(best[name][0], wall), min(best[name][1], cpu)]
+                ends[name], builds[name] = out, b
+        same = all(
+            np.array_equal(np.asarray(a), np.asarray(b))
+            for a, b in zip(
+                (ends["rebuild"].position, ends["rebuild"].velocity, ends["rebuild"].omega, ends["rebuild"].force),
+                (ends["kept"].position, ends["kept"].velocity, ends["kept"].omega, ends["kept"].force),
+            )
+        )
+        cycles = max(1, total // spc)
+        row = dict(steps_per_cycle=spc, cycles=cycles, same_bits=bool(same), load_average=os.getloadavg())
+        for name, (wall, cpu) in best.items():
+            row[f"{name}_wall_us_per_step"] = 1e6 * wall
+            row[f"{name}_cpu_us_per_step"] = 1e6 * cpu
+            row[f"{name}_rebuilds_per_cycle"] = builds[name] / cycles
+        row["wall_speedup"] = row["rebuild_wall_us_per_step"] / row["kept_wall_us_per_step"]
+        row["cpu_speedup"] = row["rebuild_cpu_us_per_step"] / row["kept_cpu_us_per_step"]
+        rows.append(row)
+        print(
+            f"N = {n:6d}  {spc:3d} steps/cycle: rebuild {row['rebuild_wall_us_per_step']:8.1f} us/step "
+            f"({row['rebuild_rebuilds_per_cycle']:.2f} builds/cycle), kept {row['kept_wall_us_per_step']:8.1f} "
+            f"({row['kept_rebuilds_per_cycle']:.3f}): {row['wall_speedup']:.2f}x, same bits {same}",
+            file=sys.stderr,
+            flush=True,
+        )
+    return dict(n=n, gamma_dot=GAMMA_DOT, dt=float(sim.dt), rows=rows)
+
+
+def plot(res, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for r in res["results"]:
+        x = [row["steps_per_cycle"] for row in r["rows"]]
+        for name, style in (("rebuild", "o--"), ("kept", "s-")):
+            y = [1e3 * row[f"{name}_wall_us_per_step"] / r["n"] for row in r["rows"]]
+            ax.plot(x, y, style, label=f"N = {r['n']}, {'list kept' if name == 'kept' else 'rebuild every cycle'}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("DEM steps per shear cycle")
+    ax.set_ylabel("wall ns per particle-step (one thread)")
+    ax.set_title(f"finite-rate shear, numba engine ({res['cpu']})", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main():
+    if "--child" in sys.argv:
+        print(json.dumps(child(int(sys.argv[sys.argv.index("--child") + 1]))))
+        return
+    sizes = SIZES
+    if "--sizes" in sys.argv:
+        sizes = tuple(int(x) for x in sys.argv[sys.argv.index("--sizes") + 1].split(","))
+    stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_kept_lists"
+    sys.path.insert(0, str(ROOT))
+    from jamjax import numba_cpu
+
+    res = dict(
+        cpu=f"{platform.machine()} {numba_cpu.host_model()}",
+        load_average_start=os.getloadavg(),
+        threads=1,
+        results=[],
+    )
+    for n in sizes:
+        out = subprocess.run(
+            [sys.executable, __file__, "--child", str(n)], capture_output=True, text=True, check=False
+        )
+        sys.stderr.write(out.stderr[-4000:])
+        if out.returncode:
+            raise SystemExit(f"bench_dem_kept_lists: the child for N = {n} failed")
+        res["results"].append(json.loads(out.stdout.strip().splitlines()[-1]))
+    res["load_average_end"] = os.getloadavg()
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / f"{stem}.json").write_text(json.dumps(res, indent=1))
+    plot(res, OUT / f"{stem}.png")
+    print(f"wrote {OUT / (stem + '.json')} and .png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,161 @@
+"""Finite-rate shear cycles of the numba engine that keep the neighbour list across affine steps
+(jamjax/dem/kernel_host.py ``shear``, the skin rule ``kernel.skin_lim``): the same bits as a
+rebuild every cycle, far fewer rebuilds, and a list that holds every touching pair at every cycle,
+checked by brute force; the plain Verlet rule, which ignores the affine change of separations,
+misses touching pairs in the same case."""
+
+import numpy as np
+import pytest
+
+import jamjax  # noqa: F401
+from jamjax import dem, packing
+from jamjax.dem import contacts as dc
+from jamjax.dem import kernel, kernel_host
+
+N = 300
+
+
+@pytest.fixture(scope="module")
+def start():
+    p = packing.random_packing(N, 0.84, seed=11)
+    pre = dem.simulator(p.radii, p.side, dem.DEMParams(frictional=False))
+    s = np.asarray(pre.run(dem.stack([pre.init(p.positions)]), 300).position[0])
+    return p, s
+
+
+def _batch(p, s, frictional, tilt):
+    sim = dem.simulator(p.radii, p.side, dem.DEMParams(mu=0.5, frictional=frictional), engine="numba")
+    out = []
+    for seed in (1, 2):
+        rng = np.random.default_rng(seed)
+        kw = dict(omega=0.3 * rng.normal(size=N)) if frictional else {}
+        out.append(sim.init(s, tilt=tilt, velocity=0.05 * rng.normal(size=(N, 2)), **kw))
+    return sim, dem.stack(out)
+
+
+def _model(sim, states, monkeypatch):
+    """The engine's :class:`kernel_host.Model` (what its calls pass to the kernels)."""
+    models = []
+    with monkeypatch.context() as m:
+        m.setattr(kernel_host, "_steps", lambda model, a, n: models.append(model))
+        sim.run(states, 1)
+    return models[0]
+
+
+def touching_pairs(pos, side, tilt, radius):
+    """All pairs i < j closer than R_i + R_j, by brute force over every pair (minimum image in
+    fractional coordinates, as the engines take it)."""
+    d = pos[:, None, :] - pos[None, :, :]
+    d -= np.rint(d)
+    dx = side * (d[..., 0] + tilt * d[..., 1])
+    dy = side * d[..., 1]
+    r = radius[:, None] + radius[None, :]
+    i, j = np.nonzero(np.triu(dx * dx + dy * dy < r * r, 1))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def listed(partner):
+    n = partner.shape[0]
+    return {(i, int(j)) for i in range(n) for j in partner[i] if j < n}
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_kept_lists_give_the_bits_of_a_rebuild_every_cycle(start, frictional, monkeypatch):
+    """Through 120 cycles of 3 steps with a remap on the way (tilt 0.4 -> past 0.5): every array
+    of the state bit for bit, with about a tenth of the rebuilds."""
+    p, s = start
+    sim, st = _batch(p, s, frictional, tilt=0.4)
+    model = _model(sim, st, monkeypatch)
+    dg = 1e-3
+    kept = kernel_host.shear(model, st, 120, dg, 3, keep=True)
+    every = kernel_host.shear(model, st, 120, dg, 3, keep=False)
+    assert float(kept.tilt[0]) < 0, "the run must cross a remap"
+    names = ["position", "velocity", "force", "step", "status", "cell.tilt", "cell.strain"]
+    names += ["omega", "torque"] if frictional else []
+    for name in names:
+        x, y = kept, every
+        for part in name.split("."):
+            x, y = getattr(x, part), getattr(y, part)
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes(), name
+    for x, y in zip(dem.unstack(kept), dem.unstack(every)) if frictional else ():
+        hx, hy = dc.pair_history(x.contacts), dc.pair_history(y.contacts)
+        assert hx.keys() == hy.keys() and len(hy) > 100
+        assert all(np.asarray(hx[k]).tobytes() == np.asarray(hy[k]).tobytes() for k in hy)
+    b0 = np.asarray(st.contacts.builds)
+    built_kept, built_every = np.asarray(kept.contacts.builds) - b0, np.asarray(every.contacts.builds) - b0
+    assert np.all(built_every >= 120) and np.all(built_kept <= 12), (built_kept, built_every)
+    # the state handed back passes the plain skin test in its own cell (what every call assumes)
+    for x in dem.unstack(kept):
+        pos, ref = np.asarray(x.position), np.asarray(x.contacts.reference)
+        assert kernel._list_holds(pos, ref, float(x.side), float(x.tilt), (0.5 * sim.params.skin) ** 2)
+
+
+def _cycle_by_cycle(model, st, n_cycles, dg, n_steps, plain):
+    """The host's shear loop, cycle by cycle, with the list checked against the brute-force
+    touching pairs after each setup and each cycle. ``plain``: the skin test of an unsheared cell
+    (a list counted as built at the current tilt), the rule that ignores the affine change.
+    Returns (touching pairs missing from the list, summed over the checks; rebuilds)."""
+    a = kernel_host.to_arrays(model, st)
+    missing = 0
+    builds0 = a["meta"][:, 4].copy()
+    for _ in range(n_cycles):
+        kernel_host._affine(a, dg)
+        if plain:
+            a["built"][:] = a["tilt"]
+        kernel_host._setup(model, a, keep=True)
+        for check in range(2):
+            for b in range(a["pos"].shape[0]):
+                touch = touching_pairs(a["pos"][b], a["side"][b], a["tilt"][b], model.radius)
+                missing += len(touch - listed(a["partner"][b]))
+            if check == 0:
+                if plain:
+                    a["built"][:] = a["tilt"]
+                kernel_host._steps(model, a, n_steps)
+        assert not np.any(a["status"])
+    return missing, a["meta"][:, 4] - builds0
+
+
+def test_the_sheared_skin_rule_never_misses_a_touching_pair_and_the_plain_rule_does(start, monkeypatch):
+    """Large affine steps (dg = 0.01, 30 cycles of 2 steps, slow particles): the affine change of
+    separations exceeds the skin long before any particle moves skin/2. The sheared rule keeps
+    every touching pair listed and rebuilds when the shear has used the skin; the plain Verlet rule never rebuilds
+    and lets touching pairs fall out of the list."""
+    p, s = start
+    sim, st = _batch(p, s, True, tilt=0.0)
+    model = _model(sim, st, monkeypatch)
+    missing, builds = _cycle_by_cycle(model, st, 30, 0.01, 2, plain=False)
+    assert missing == 0
+    assert np.all(builds >= 1) and np.all(builds < 30), builds
+    missing_plain, builds_plain = _cycle_by_cycle(model, st, 30, 0.01, 2, plain=True)
+    assert missing_plain > 0 and np.all(builds_plain == 0), (missing_plain, builds_plain)
+
+
+def test_the_skin_limit_is_the_verlet_rule_unsheared_and_rebuilds_past_its_budget():
+    skin, rmax = 0.3, 0.7
+    assert kernel.skin_lim(skin, 0.25, 0.25, rmax) == (0.5 * skin) * (0.5 * skin)
+    d = 0.02
+    s = (skin - 2 * rmax * d) / (1 + d)
+    assert kernel.skin_lim(skin, 0.1 + d, 0.1, rmax) == pytest.approx((0.5 * s) ** 2, rel=1e-12)
+    assert kernel.skin_lim(skin, 0.1 - d, 0.1, rmax) == pytest.approx((0.5 * s) ** 2, rel=1e-12)
+    assert kernel.skin_lim(skin, skin / (2 * rmax), 0.0, rmax) == -1.0  # the shear used the whole skin
+    assert kernel.skin_lim(skin, 0.1, np.nan, rmax) == -1.0  # built nowhere: rebuild
+
+
+def test_the_engine_shear_call_keeps_lists_and_agrees_with_the_jax_reference(start):
+    """sim.shear on both engines from one start: the JAX chunk rebuilds at every cycle's setup,
+    the numba engine keeps its lists; the states agree to round-off and the numba engine built
+    far fewer lists."""
+    p, s = start
+    out = {}
+    for engine in ("jax", "numba"):
+        sim = dem.simulator(p.radii, p.side, dem.DEMParams(mu=0.5), engine=engine)
+        rng = np.random.default_rng(3)
+        st = dem.stack([sim.init(s, tilt=0.1, velocity=0.05 * rng.normal(size=(N, 2)), omega=0.3 * rng.normal(size=N))])
+        b0 = int(st.contacts.builds[0])
+        sh = sim.shear(st, 40, 1e-3, 5)
+        out[engine] = sh, int(sh.contacts.builds[0]) - b0
+    (j, bj), (n, bn) = out["jax"], out["numba"]
+    for x, y in ((n.position, j.position), (n.velocity, j.velocity), (n.omega, j.omega), (n.force, j.force)):
+        x, y = np.asarray(x), np.asarray(y)
+        assert np.max(np.abs(x - y)) <= 1e-12 * np.max(np.abs(y))
+    assert bj >= 40 and bn <= 8, (bj, bn)
