@@ -1,11 +1,14 @@
 """Finite-rate shear cycles with the neighbour list kept across affine steps against a rebuild at
-every cycle's setup (what LAMMPS's ``run`` setup does after ``change_box``), numba engine.
+every cycle's setup (what LAMMPS's ``run`` setup does after ``change_box``), numba engine: the
+host loop (one setup and one time-step kernel call per cycle) with a rebuild every cycle
+(``rebuild``) and with kept lists (``kept_loop``), and all the cycles in one kernel call with kept
+lists (``kept``, ``jamjax.dem.kernel_cycles``, what ``sim.shear`` runs on one thread per sample).
 
 For each N a fresh process prepares the start of ``bench_dem.py`` (phi = 0.81, frictional, the
 protocols' spatial order), then times ``sim.shear`` on a batch of one sample on one thread at
 GAMMA_DOT, for several DEM steps per cycle (the cycle's strain step is GAMMA_DOT dt x steps), the
-two ways alternated ROUNDS times (``jamjax.dem.kernel_host.shear``'s ``keep``), best of the rounds,
-with a bit-for-bit check of the two end states and the rebuilds each made. Writes
+three ways alternated ROUNDS times, best of the rounds, with a bit-for-bit check of the end states
+and the rebuilds each made. Writes
 ``benchmarks/results/dem_kept_lists.json`` and ``.png``.
 Usage: ``python benchmarks/bench_dem_kept_lists.py [--sizes 2000,16384] [--out STEM]``.
 """
@@ -39,40 +42,49 @@ def child(n: int) -> dict:
     from bench_dem import PARAMS, start
 
     from jamjax import dem
+    from jamjax.dem import contacts as dc
     from jamjax.dem import kernel_host
 
     pk, v, w = start(n)
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
     st = jax.block_until_ready(sim.run(dem.stack([sim.init(pk.positions, velocity=v, omega=w)]), 100, chunk=100))
-    shear = kernel_host.shear
+    shear, cycles_kernel = kernel_host.shear, kernel_host._cycles
     total = max(300, int(3e6 // n))  # DEM steps per timed call
 
-    def timed(keep: bool, spc: int):
-        kernel_host.shear = functools.partial(shear, keep=keep)
+    def loop(model, a, n_cycles, dg, n_steps):
+        kernel_host._shear_loop(model, a, n_cycles, dg, n_steps, True)
+
+    def timed(name: str, spc: int):
+        kernel_host.shear = functools.partial(shear, keep=name != "rebuild")
+        kernel_host._cycles = loop if name == "kept_loop" else cycles_kernel
         cycles = max(1, total // spc)
         c, t = time.process_time(), time.perf_counter()
         out = jax.block_until_ready(sim.shear(st, cycles, GAMMA_DOT * sim.dt * spc, spc))
         wall, cpu = time.perf_counter() - t, time.process_time() - c
-        kernel_host.shear = shear
+        kernel_host.shear, kernel_host._cycles = shear, cycles_kernel
         return wall / (cycles * spc), cpu / (cycles * spc), out, int(out.contacts.builds[0] - st.contacts.builds[0])
 
-    for keep in (False, True):
-        timed(keep, 10)  # compile or load
+    names = ("rebuild", "kept_loop", "kept")
+    for name in names:
+        timed(name, 10)  # compile or load
     rows = []
     for spc in STEPS_PER_CYCLE:
-        best = {k: [float("inf"), float("inf")] for k in ("rebuild", "kept")}
+        best = {k: [float("inf"), float("inf")] for k in names}
         ends, builds = {}, {}
         for _ in range(ROUNDS):
-            for name in ("rebuild", "kept"):
-                wall, cpu, out, b = timed(name == "kept", spc)
+            for name in names:
+                wall, cpu, out, b = timed(name, spc)
                 best[name] = [min(best[name][0], wall), min(best[name][1], cpu)]
                 ends[name], builds[name] = out, b
+        # the history by pair (the slots of a pair depend on when its list was built)
+        leaves = lambda x: (x.position, x.velocity, x.omega, x.force, x.torque)  # noqa: E731
+        hist = lambda x: dc.pair_history(dem.unstack(x)[0].contacts)  # noqa: E731
+        h0 = hist(ends["rebuild"])
         same = all(
-            np.array_equal(np.asarray(a), np.asarray(b))
-            for a, b in zip(
-                (ends["rebuild"].position, ends["rebuild"].velocity, ends["rebuild"].omega, ends["rebuild"].force),
-                (ends["kept"].position, ends["kept"].velocity, ends["kept"].omega, ends["kept"].force),
-            )
+            all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(leaves(ends["rebuild"]), leaves(ends[o])))
+            and h0.keys() == (h := hist(ends[o])).keys()
+            and all(np.array_equal(h0[k], v) for k, v in h.items())
+            for o in ("kept_loop", "kept")
         )
         cycles = max(1, total // spc)
         row = dict(steps_per_cycle=spc, cycles=cycles, same_bits=bool(same), load_average=os.getloadavg())
@@ -82,10 +94,12 @@ def child(n: int) -> dict:
             row[f"{name}_rebuilds_per_cycle"] = builds[name] / cycles
         row["wall_speedup"] = row["rebuild_wall_us_per_step"] / row["kept_wall_us_per_step"]
         row["cpu_speedup"] = row["rebuild_cpu_us_per_step"] / row["kept_cpu_us_per_step"]
+        row["loop_wall_speedup"] = row["rebuild_wall_us_per_step"] / row["kept_loop_wall_us_per_step"]
         rows.append(row)
         print(
             f"N = {n:6d}  {spc:3d} steps/cycle: rebuild {row['rebuild_wall_us_per_step']:8.1f} us/step "
-            f"({row['rebuild_rebuilds_per_cycle']:.2f} builds/cycle), kept {row['kept_wall_us_per_step']:8.1f} "
+            f"({row['rebuild_rebuilds_per_cycle']:.2f} builds/cycle), kept loop {row['kept_loop_wall_us_per_step']:8.1f}"
+            f" ({row['loop_wall_speedup']:.2f}x), kept {row['kept_wall_us_per_step']:8.1f} "
             f"({row['kept_rebuilds_per_cycle']:.3f}): {row['wall_speedup']:.2f}x, same bits {same}",
             file=sys.stderr,
             flush=True,
@@ -102,9 +116,10 @@ def plot(res, path):
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for r in res["results"]:
         x = [row["steps_per_cycle"] for row in r["rows"]]
-        for name, style in (("rebuild", "o--"), ("kept", "s-")):
+        labels = {"rebuild": "rebuild every cycle", "kept_loop": "list kept, host loop", "kept": "list kept, one call"}
+        for name, style in (("rebuild", "o--"), ("kept_loop", "^:"), ("kept", "s-")):
             y = [1e3 * row[f"{name}_wall_us_per_step"] / r["n"] for row in r["rows"]]
-            ax.plot(x, y, style, label=f"N = {r['n']}, {'list kept' if name == 'kept' else 'rebuild every cycle'}")
+            ax.plot(x, y, style, label=f"N = {r['n']}, {labels[name]}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("DEM steps per shear cycle")
@@ -133,9 +148,7 @@ def main():
         results=[],
     )
     for n in sizes:
-        out = subprocess.run(
-            [sys.executable, __file__, "--child", str(n)], capture_output=True, text=True, check=False
-        )
+        out = subprocess.run([sys.executable, __file__, "--child", str(n)], capture_output=True, text=True, check=False)
         sys.stderr.write(out.stderr[-4000:])
         if out.returncode:
             raise SystemExit(f"bench_dem_kept_lists: the child for N = {n} failed")

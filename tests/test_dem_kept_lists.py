@@ -159,3 +159,26 @@ def test_the_engine_shear_call_keeps_lists_and_agrees_with_the_jax_reference(sta
         x, y = np.asarray(x), np.asarray(y)
         assert np.max(np.abs(x - y)) <= 1e-12 * np.max(np.abs(y))
     assert bj >= 40 and bn <= 8, (bj, bn)
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_the_cycles_in_one_kernel_call_are_the_host_loop_bit_for_bit(start, frictional, monkeypatch):
+    """kernel_cycles.run_cycles against the host loop (affine step in NumPy, then the setup and
+    time-step kernels per cycle) with the same kept-list rule: every array, the lists, rebuild
+    counters and references included, bit for bit; through a remap, 1 and 4 steps per cycle, and a
+    sample whose state is not finite (flagged in both, the other sample unharmed)."""
+    p, s = start
+    sim, st = _batch(p, s, frictional, tilt=0.45)
+    model = _model(sim, st, monkeypatch)
+    for n_steps, bad in ((1, False), (4, True)):
+        a0 = kernel_host.to_arrays(model, st)
+        if bad:
+            a0["vel"][1, 17, 0] = np.nan
+        fused = {k: v.copy() for k, v in a0.items()}
+        loop = {k: v.copy() for k, v in a0.items()}
+        kernel_host._cycles(model, fused, 90, 1e-3, n_steps)
+        kernel_host._shear_loop(model, loop, 90, 1e-3, n_steps, keep=True)
+        assert fused["tilt"][0] < 0 and fused["meta"][0, 4] - a0["meta"][0, 4] >= 1  # a remap, a rebuild
+        for k in fused:
+            np.testing.assert_array_equal(fused[k], loop[k], err_msg=k)
+        assert bool(fused["status"][1] & int(dem.NONFINITE)) == bad and fused["status"][0] == 0

@@ -206,3 +206,22 @@ def test_contact_table_of_the_numba_engine_equals_the_jax_one(start, frictional)
             assert rel(cn[k], cj[k]) < 1e-13, k
         if frictional:
             assert 0 < rigidity.mobilized(cj["fn"], cj["ft"], sj.params.mu).sum() and float(np.max(cj["ft"])) > 0
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_the_finiteness_check_finds_every_nan_and_infinity(frictional):
+    """kernel._finite (a vectorised flag, no early exit) against np.isfinite: a NaN, +inf, -inf or
+    the largest double in each array at each of several places; a frictionless run's spins unread."""
+    from jamjax.dem import kernel
+
+    rng = np.random.default_rng(0)
+    n = 37
+    arrays = [rng.normal(size=(n, 2)), rng.normal(size=(n, 2)), rng.normal(size=n), rng.normal(size=(n, 2))]
+    assert kernel._finite(arrays[0], arrays[1], arrays[2], arrays[3], frictional)
+    for which in range(4):
+        for place in (0, 5, n - 1):
+            for value in (np.nan, np.inf, -np.inf, np.finfo(np.float64).max):
+                a = [x.copy() for x in arrays]
+                a[which].reshape(-1)[2 * place if which != 2 else place] = value
+                want = all(np.all(np.isfinite(x)) for k, x in enumerate(a) if frictional or k != 2)
+                assert kernel._finite(a[0], a[1], a[2], a[3], frictional) == want, (which, place, value)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jamjax.dem import engine, kernel_split
+from jamjax.dem import engine, kernel_cycles, kernel_split
 from jamjax.dem.kernel import LOST_CONTACT, OVERFLOW, _check_compiled_constants, rebuild_sheared, setup
 from jamjax.dem.kernel_step import run_steps
 
@@ -91,15 +91,20 @@ def from_arrays(model: Model, states, a: dict):
     )
 
 
-def _steps(model: Model, a: dict, n_steps: int) -> None:
+def _parts(a: dict) -> int:
+    """Threads each sample runs over (:func:`jamjax.dem.engine.split_parts`)."""
     import numba
 
+    return engine.split_parts(a["pos"].shape[0], a["pos"].shape[1], numba.get_num_threads())
+
+
+def _steps(model: Model, a: dict, n_steps: int) -> None:
     args = (
         int(n_steps), model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"],
         a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.mass, model.prm, model.grid, a["meta"],
         a["status"], a["done"], a["built"],
     )  # fmt: skip
-    parts = engine.split_parts(a["pos"].shape[0], a["pos"].shape[1], numba.get_num_threads())
+    parts = _parts(a)
     if parts > 1:  # fewer samples than threads: one sample after the other, each over `parts` threads
         for b in range(a["pos"].shape[0]):
             kernel_split.run_steps_split(b, parts, *args)
@@ -155,16 +160,15 @@ def affine(model: Model, states, dg: float):
     return from_arrays(model, states, a)
 
 
-def shear(model: Model, states, n_cycles: int, dg: float, n_steps: int, keep: bool = True):
-    """``n_cycles`` x {affine step dg + setup, ``n_steps`` time steps}; stops at the first
-    overflow (the driver redoes the call with larger capacities).
+def _cycles(model: Model, a: dict, n_cycles: int, dg: float, n_steps: int) -> None:
+    kernel_cycles.run_cycles(
+        int(n_cycles), float(dg), int(n_steps), model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"],
+        a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], a["strain"], model.radius, model.mass, model.prm,
+        model.grid, a["meta"], a["status"], a["done"], a["built"],
+    )  # fmt: skip
 
-    Each cycle's setup keeps the list while it holds every touching pair of the sheared cell
-    (``keep``; False: a rebuild every cycle, LAMMPS's run setup after change_box): a rebuild
-    changes no result bit, so both give the same bits (tests/test_dem_kept_lists.py). A list still
-    built at another tilt at the end is rebuilt, so that the state returned passes the plain skin
-    test in its cell, as every state does."""
-    a = to_arrays(model, states)
+
+def _shear_loop(model: Model, a: dict, n_cycles: int, dg: float, n_steps: int, keep: bool) -> None:
     for _ in range(int(n_cycles)):
         _affine(a, float(dg))
         _setup(model, a, keep)
@@ -177,4 +181,22 @@ def shear(model: Model, states, n_cycles: int, dg: float, n_steps: int, keep: bo
         model.frictional, a["pos"], a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.prm,
         model.grid, a["meta"], a["status"], a["built"],
     )  # fmt: skip
+
+
+def shear(model: Model, states, n_cycles: int, dg: float, n_steps: int, keep: bool = True):
+    """``n_cycles`` x {affine step dg + setup, ``n_steps`` time steps}; stops at the first
+    overflow (the driver redoes the call with larger capacities).
+
+    Each cycle's setup keeps the list while it holds every touching pair of the sheared cell
+    (``keep``; False: a rebuild every cycle, LAMMPS's run setup after change_box): a rebuild
+    changes no result bit, so both give the same bits (tests/test_dem_kept_lists.py). A list still
+    built at another tilt at the end is rebuilt, so that the state returned passes the plain skin
+    test in its cell, as every state does. With ``keep`` and one thread per sample the cycles run
+    in one kernel call (:func:`jamjax.dem.kernel_cycles.run_cycles`, the same bits as the host loop
+    ``_shear_loop``, which a sample split over threads takes)."""
+    a = to_arrays(model, states)
+    if keep and _parts(a) == 1:
+        _cycles(model, a, n_cycles, dg, n_steps)
+    else:
+        _shear_loop(model, a, n_cycles, dg, n_steps, keep)
     return from_arrays(model, states, a)

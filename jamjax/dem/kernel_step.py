@@ -209,6 +209,35 @@ def _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, 
         status[b] |= NONFINITE
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def sample_steps(
+    b, n_steps, pairs, work, kick, rmax, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt,
+    radius, mass, prm, grid, meta, status, done, built,
+):  # fmt: skip
+    """``n_steps`` time steps of sample b of the batch arrays from its pair list ``pairs`` (forces of
+    the step before in ``force``, ``torque``); ``rmax``: the largest radius. Returns (stopped: a
+    rebuild overflowed or lost a contact, the pair list, history in it)."""
+    stopped = False
+    lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
+    rebuild = n_steps > 0 and _open_sample(
+        b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional, lim
+    )
+    for s in range(n_steps):
+        if rebuild:
+            stopped, pairs = _rebuild_sample(
+                b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional, built
+            )  # fmt: skip
+            if stopped:
+                break
+            lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
+        rebuild = _step_pass(
+            pos[b], vel[b], omega[b], pairs, radius, side[b], tilt[b], prm, frictional, force[b], torque[b], ref[b],
+            s == n_steps - 1, work, kick, lim,
+        )  # fmt: skip
+        done[b] += 1
+    return stopped, pairs
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def run_steps(
     n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta,
@@ -233,23 +262,8 @@ def run_steps(
         work = work_buffers(partner.shape[2])
         kick = _kick_factors(radius, mass, dt)
         pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
-        stopped = False
-        lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
-        rebuild = n_steps > 0 and _open_sample(
-            b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional, lim
-        )
-        for s in range(n_steps):
-            if rebuild:
-                stopped, pairs = _rebuild_sample(
-                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional,
-                    built,
-                )  # fmt: skip
-                if stopped:
-                    break
-                lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
-            rebuild = _step_pass(
-                pos[b], vel[b], omega[b], pairs, radius, side[b], tilt[b], prm, frictional, force[b], torque[b], ref[b],
-                s == n_steps - 1, work, kick, lim,
-            )  # fmt: skip
-            done[b] += 1
+        stopped, pairs = sample_steps(
+            b, n_steps, pairs, work, kick, rmax, frictional, pos, vel, omega, force, torque, ref, partner, hist, side,
+            tilt, radius, mass, prm, grid, meta, status, done, built,
+        )  # fmt: skip
         _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status)
