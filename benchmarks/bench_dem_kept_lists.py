@@ -9,8 +9,11 @@ protocols' spatial order), then times ``sim.shear`` on a batch of one sample on 
 GAMMA_DOT, for several DEM steps per cycle (the cycle's strain step is GAMMA_DOT dt x steps), the
 three ways alternated ROUNDS times, best of the rounds, with a bit-for-bit check of the end states
 and the rebuilds each made. Writes
-``benchmarks/results/dem_kept_lists.json`` and ``.png``.
-Usage: ``python benchmarks/bench_dem_kept_lists.py [--sizes 2000,16384] [--out STEM]``.
+``benchmarks/results/dem_kept_lists.json`` and ``.png``. ``--split``: one sample on every core,
+the kept cycles on one thread (``kept_serial``, ``kernel_cycles.run_cycles``) against the same
+split over the threads (``kept``, ``kernel_split.split_cycles``), N = 16384 and 65536, into
+``dem_kept_lists_split.json`` and ``.png``.
+Usage: ``python benchmarks/bench_dem_kept_lists.py [--split] [--sizes 2000,16384] [--out STEM]``.
 """
 
 from __future__ import annotations
@@ -31,8 +34,8 @@ GAMMA_DOT = 1e-3
 ROUNDS = 3
 
 
-def child(n: int) -> dict:
-    os.environ["NUMBA_NUM_THREADS"] = "1"
+def child(n: int, split: bool) -> dict:
+    os.environ["NUMBA_NUM_THREADS"] = str(os.cpu_count() if split else 1)
     sys.path.insert(0, str(ROOT))
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import functools
@@ -48,7 +51,7 @@ def child(n: int) -> dict:
     pk, v, w = start(n)
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
     st = jax.block_until_ready(sim.run(dem.stack([sim.init(pk.positions, velocity=v, omega=w)]), 100, chunk=100))
-    shear, cycles_kernel = kernel_host.shear, kernel_host._cycles
+    shear, cycles_kernel, parts = kernel_host.shear, kernel_host._cycles, kernel_host._parts
     total = max(300, int(3e6 // n))  # DEM steps per timed call
 
     def loop(model, a, n_cycles, dg, n_steps):
@@ -57,14 +60,15 @@ def child(n: int) -> dict:
     def timed(name: str, spc: int):
         kernel_host.shear = functools.partial(shear, keep=name != "rebuild")
         kernel_host._cycles = loop if name == "kept_loop" else cycles_kernel
+        kernel_host._parts = (lambda a: 1) if name == "kept_serial" else parts
         cycles = max(1, total // spc)
         c, t = time.process_time(), time.perf_counter()
         out = jax.block_until_ready(sim.shear(st, cycles, GAMMA_DOT * sim.dt * spc, spc))
         wall, cpu = time.perf_counter() - t, time.process_time() - c
-        kernel_host.shear, kernel_host._cycles = shear, cycles_kernel
+        kernel_host.shear, kernel_host._cycles, kernel_host._parts = shear, cycles_kernel, parts
         return wall / (cycles * spc), cpu / (cycles * spc), out, int(out.contacts.builds[0] - st.contacts.builds[0])
 
-    names = ("rebuild", "kept_loop", "kept")
+    names = ("kept_serial", "kept") if split else ("rebuild", "kept_loop", "kept")
     for name in names:
         timed(name, 10)  # compile or load
     rows = []
@@ -79,12 +83,12 @@ def child(n: int) -> dict:
         # the history by pair (the slots of a pair depend on when its list was built)
         leaves = lambda x: (x.position, x.velocity, x.omega, x.force, x.torque)  # noqa: E731
         hist = lambda x: dc.pair_history(dem.unstack(x)[0].contacts)  # noqa: E731
-        h0 = hist(ends["rebuild"])
+        h0 = hist(ends[names[0]])
         same = all(
-            all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(leaves(ends["rebuild"]), leaves(ends[o])))
+            all(np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(leaves(ends[names[0]]), leaves(ends[o])))
             and h0.keys() == (h := hist(ends[o])).keys()
             and all(np.array_equal(h0[k], v) for k, v in h.items())
-            for o in ("kept_loop", "kept")
+            for o in names[1:]
         )
         cycles = max(1, total // spc)
         row = dict(steps_per_cycle=spc, cycles=cycles, same_bits=bool(same), load_average=os.getloadavg())
@@ -92,19 +96,20 @@ def child(n: int) -> dict:
             row[f"{name}_wall_us_per_step"] = 1e6 * wall
             row[f"{name}_cpu_us_per_step"] = 1e6 * cpu
             row[f"{name}_rebuilds_per_cycle"] = builds[name] / cycles
-        row["wall_speedup"] = row["rebuild_wall_us_per_step"] / row["kept_wall_us_per_step"]
-        row["cpu_speedup"] = row["rebuild_cpu_us_per_step"] / row["kept_cpu_us_per_step"]
-        row["loop_wall_speedup"] = row["rebuild_wall_us_per_step"] / row["kept_loop_wall_us_per_step"]
+        base = names[0]
+        row["wall_speedup"] = row[f"{base}_wall_us_per_step"] / row["kept_wall_us_per_step"]
+        row["cpu_speedup"] = row[f"{base}_cpu_us_per_step"] / row["kept_cpu_us_per_step"]
         rows.append(row)
+        text = ", ".join(
+            f"{k} {row[f'{k}_wall_us_per_step']:8.1f} us/step ({row[f'{k}_rebuilds_per_cycle']:.3f} builds/cycle)"
+            for k in names
+        )
         print(
-            f"N = {n:6d}  {spc:3d} steps/cycle: rebuild {row['rebuild_wall_us_per_step']:8.1f} us/step "
-            f"({row['rebuild_rebuilds_per_cycle']:.2f} builds/cycle), kept loop {row['kept_loop_wall_us_per_step']:8.1f}"
-            f" ({row['loop_wall_speedup']:.2f}x), kept {row['kept_wall_us_per_step']:8.1f} "
-            f"({row['kept_rebuilds_per_cycle']:.3f}): {row['wall_speedup']:.2f}x, same bits {same}",
+            f"N = {n:6d}  {spc:3d} steps/cycle: {text}: {row['wall_speedup']:.2f}x, same bits {same}",
             file=sys.stderr,
             flush=True,
         )
-    return dict(n=n, gamma_dot=GAMMA_DOT, dt=float(sim.dt), rows=rows)
+    return dict(n=n, gamma_dot=GAMMA_DOT, dt=float(sim.dt), threads=int(os.environ["NUMBA_NUM_THREADS"]), rows=rows)
 
 
 def plot(res, path):
@@ -116,14 +121,21 @@ def plot(res, path):
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for r in res["results"]:
         x = [row["steps_per_cycle"] for row in r["rows"]]
-        labels = {"rebuild": "rebuild every cycle", "kept_loop": "list kept, host loop", "kept": "list kept, one call"}
-        for name, style in (("rebuild", "o--"), ("kept_loop", "^:"), ("kept", "s-")):
+        labels = {
+            "rebuild": "rebuild every cycle",
+            "kept_loop": "list kept, host loop",
+            "kept_serial": "list kept, one thread",
+            "kept": f"list kept, one call on {r['threads']} thread(s)",
+        }
+        for name, style in (("rebuild", "o--"), ("kept_loop", "^:"), ("kept_serial", "^:"), ("kept", "s-")):
+            if f"{name}_wall_us_per_step" not in r["rows"][0]:
+                continue
             y = [1e3 * row[f"{name}_wall_us_per_step"] / r["n"] for row in r["rows"]]
             ax.plot(x, y, style, label=f"N = {r['n']}, {labels[name]}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("DEM steps per shear cycle")
-    ax.set_ylabel("wall ns per particle-step (one thread)")
+    ax.set_ylabel("wall ns per particle-step")
     ax.set_title(f"finite-rate shear, numba engine ({res['cpu']})", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -131,24 +143,25 @@ def plot(res, path):
 
 
 def main():
+    split = "--split" in sys.argv
     if "--child" in sys.argv:
-        print(json.dumps(child(int(sys.argv[sys.argv.index("--child") + 1]))))
+        print(json.dumps(child(int(sys.argv[sys.argv.index("--child") + 1]), split)))
         return
-    sizes = SIZES
+    sizes = (16384, 65536) if split else SIZES
     if "--sizes" in sys.argv:
         sizes = tuple(int(x) for x in sys.argv[sys.argv.index("--sizes") + 1].split(","))
-    stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_kept_lists"
+    stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_kept_lists" + "_split" * split
     sys.path.insert(0, str(ROOT))
     from jamjax import numba_cpu
 
     res = dict(
         cpu=f"{platform.machine()} {numba_cpu.host_model()}",
         load_average_start=os.getloadavg(),
-        threads=1,
         results=[],
     )
     for n in sizes:
-        out = subprocess.run([sys.executable, __file__, "--child", str(n)], capture_output=True, text=True, check=False)
+        args = [sys.executable, __file__, "--child", str(n)] + ["--split"] * split
+        out = subprocess.run(args, capture_output=True, text=True, check=False)
         sys.stderr.write(out.stderr[-4000:])
         if out.returncode:
             raise SystemExit(f"bench_dem_kept_lists: the child for N = {n} failed")

@@ -50,13 +50,14 @@ def test_a_dry_run_gives_time_and_memory_for_every_bundled_scene(name, nothing_r
 def test_the_model_counts_the_work_of_each_protocol():
     rate = scene_mod.load("frictional-rate-small", ["protocol.shear_rate=1e-4"])
     slow = scene_mod.load("frictional-rate-small", ["protocol.shear_rate=1e-5"])
-    # ten times the DEM steps per cycle: ten times the particle-steps, the same per-cycle overhead
+    # ten times the DEM steps per cycle: each cycle its steps and the setup's force pass, the same
+    # host calls (one per saved chunk of 50 cycles)
     dyn = [
         dict(cost.estimate(s).parts)[k]
         for s, k in ((rate, "10000 cycles x 27 DEM steps"), (slow, "10000 cycles x 268 DEM steps"))
     ]
-    steps = [d - 10000 * cost.CYCLE_S for d in dyn]
-    assert steps[1] / steps[0] == pytest.approx(268 / 27) and dyn[1] > dyn[0]
+    steps = [d - 200 * cost.CYCLE_S for d in dyn]
+    assert steps[1] / steps[0] == pytest.approx(269 / 28) and dyn[1] > dyn[0]
     qs = cost.estimate(
         scene_mod.load("frictional-quasistatic-small", ["protocol.relax=damped", "protocol.max_relax_steps=20000"])
     )

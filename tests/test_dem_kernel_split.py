@@ -104,3 +104,44 @@ def test_a_rebuild_that_overflows_stops_the_split_sample_where_the_serial_kernel
     assert runs[0]["status"][0] & int(dem.OVERFLOW) and runs[0]["done"][0] < 400
     for key in base:
         np.testing.assert_array_equal(runs[1][key], runs[0][key], err_msg=key)
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_shear_cycles_split_over_parts_give_the_bits_of_the_serial_cycles(start, frictional, monkeypatch):
+    """kernel_split.split_cycles (affine step, setup forces split as the steps are, time steps) for
+    1, 2, 3 parts against kernel_cycles.run_cycles (itself the host loop's bits,
+    test_dem_kept_lists.py): every array, through a remap and rebuilds, bit for bit."""
+    from jamjax.dem import kernel_cycles
+
+    sim, st = _state(*start, frictional)
+    model = _model(sim, st, monkeypatch)
+    base = kernel_host.to_arrays(model, st)
+    base["tilt"][:] = 0.49
+    arrays = lambda a: (  # noqa: E731
+        model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"], a["partner"], a["hist"],
+        a["side"], a["tilt"], a["strain"], model.radius, model.mass, model.prm, model.grid, a["meta"], a["status"],
+        a["done"], a["built"],
+    )  # fmt: skip
+    ref = {k: v.copy() for k, v in base.items()}
+    kernel_cycles.run_cycles(40, 1e-3, 5, *arrays(ref))
+    assert ref["tilt"][0] < 0 and ref["meta"][0, 4] - base["meta"][0, 4] >= 2  # a remap, rebuilds
+    for nt in (1, 2, 3):
+        a = {k: v.copy() for k, v in base.items()}
+        kernel_split.split_cycles(0, nt, 40, 1e-3, 5, True, *arrays(a))
+        for k in ref:
+            np.testing.assert_array_equal(a[k], ref[k], err_msg=f"{k}, {nt} parts")
+
+
+def test_the_engine_splits_the_shear_cycles_of_a_sample_smaller_than_the_thread_count(start, monkeypatch):
+    if numba.get_num_threads() < 2:
+        pytest.skip("one numba thread: nothing to split over")
+    sim, st = _state(*start, True)
+    serial = sim.shear(st, 30, 1e-3, 3)
+    calls = []
+    split = kernel_split.split_cycles
+    monkeypatch.setattr(engine, "SPLIT_PART_MIN", 100)
+    monkeypatch.setattr(kernel_split, "split_cycles", lambda *a: calls.append(a[1]) or split(*a))
+    two = sim.shear(st, 30, 1e-3, 3)
+    assert calls and set(calls) == {min(numba.get_num_threads(), 6)}
+    for x, y in zip(jax.tree_util.tree_leaves(two), jax.tree_util.tree_leaves(serial)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -161,11 +161,19 @@ def affine(model: Model, states, dg: float):
 
 
 def _cycles(model: Model, a: dict, n_cycles: int, dg: float, n_steps: int) -> None:
-    kernel_cycles.run_cycles(
-        int(n_cycles), float(dg), int(n_steps), model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"],
-        a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], a["strain"], model.radius, model.mass, model.prm,
-        model.grid, a["meta"], a["status"], a["done"], a["built"],
+    """The shear cycles in one kernel call: the samples on parallel threads, or (fewer samples than
+    threads) one after the other, each split over :func:`_parts` threads."""
+    arrays = (
+        model.frictional, a["pos"], a["vel"], a["omega"], a["force"], a["torque"], a["ref"], a["partner"], a["hist"],
+        a["side"], a["tilt"], a["strain"], model.radius, model.mass, model.prm, model.grid, a["meta"], a["status"],
+        a["done"], a["built"],
     )  # fmt: skip
+    parts = _parts(a)
+    if parts == 1:
+        kernel_cycles.run_cycles(int(n_cycles), float(dg), int(n_steps), *arrays)
+        return
+    for b in range(a["pos"].shape[0]):
+        kernel_split.split_cycles(b, parts, int(n_cycles), float(dg), int(n_steps), True, *arrays)
 
 
 def _shear_loop(model: Model, a: dict, n_cycles: int, dg: float, n_steps: int, keep: bool) -> None:
@@ -191,11 +199,11 @@ def shear(model: Model, states, n_cycles: int, dg: float, n_steps: int, keep: bo
     (``keep``; False: a rebuild every cycle, LAMMPS's run setup after change_box): a rebuild
     changes no result bit, so both give the same bits (tests/test_dem_kept_lists.py). A list still
     built at another tilt at the end is rebuilt, so that the state returned passes the plain skin
-    test in its cell, as every state does. With ``keep`` and one thread per sample the cycles run
-    in one kernel call (:func:`jamjax.dem.kernel_cycles.run_cycles`, the same bits as the host loop
-    ``_shear_loop``, which a sample split over threads takes)."""
+    test in its cell, as every state does. With ``keep`` the cycles run in one kernel call
+    (:func:`jamjax.dem.kernel_cycles.run_cycles`, :func:`jamjax.dem.kernel_split.split_cycles`),
+    the same bits as the host loop ``_shear_loop``."""
     a = to_arrays(model, states)
-    if keep and _parts(a) == 1:
+    if keep:
         _cycles(model, a, n_cycles, dg, n_steps)
     else:
         _shear_loop(model, a, n_cycles, dg, n_steps, keep)

@@ -23,7 +23,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from jamjax.dem.kernel import skin_lim
+from jamjax.dem.kernel import NONFINITE, _finite, _list_holds, _sample_rebuild, skin_lim
+from jamjax.dem.kernel_cycles import _affine_sample
 from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, law_block, pairs_of
 from jamjax.dem.kernel_step import (
     _close_block,
@@ -64,15 +65,16 @@ def _pair_buffers(nt):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, table, gathered, res):
-    """Pass 1 for thread t of nt: the law of its pairs (history increment on), each pair's (fx, fy,
-    tor3) into ``table`` (3, P); ``gathered``, ``res``: that part's buffers (:func:`_pair_buffers`)."""
+def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, update, table, gathered, res):
+    """Pass 1 for thread t of nt: the law of its pairs (the history increment when ``update``, off
+    for setup forces), each pair's (fx, fy, tor3) into ``table`` (3, P); ``gathered``, ``res``: that
+    part's buffers (:func:`_pair_buffers`)."""
     start, pi, pj, radsum, meff, h = pairs
     total = start[pos.shape[0]]
     for p0 in range(total * t // nt, total * (t + 1) // nt, PAIR_BLOCK):
         p1 = min(p0 + PAIR_BLOCK, total * (t + 1) // nt)
         gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, gathered)
-        law_block(p0, p1, gathered, radsum, meff, h, res, prm, frictional, True)
+        law_block(p0, p1, gathered, radsum, meff, h, res, prm, frictional, update)
         for p_ in range(p0, p1):
             p = np.uint64(p_)
             q = np.uint64(p_ - p0)
@@ -82,20 +84,11 @@ def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, friction
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _particle_range(
-    t, nt, pairs, inc, table, pos, vel, omega, radius, side, tilt, prm, frictional, force, torque, ref, last, kick, lim
-):
-    """Pass 2 for thread t of nt: each of its particles' force and torque from ``table`` in the
-    serial order, then its close (:func:`jamjax.dem.kernel_step._step_pass`'s, ``last`` as
-    there; ``lim``: :func:`jamjax.dem.kernel.skin_lim`). Returns the skin test's (big, nan) of its
-    particles."""
+def _sum_range(k0, k1, pairs, inc, table, radius, frictional, force, torque):
+    """Particles k0 <= k < k1: force and torque added up from ``table`` in the serial scatter's
+    order, onto the values in ``force``, ``torque``."""
     start = pairs[0]
     in_start, in_p = inc
-    eta = prm[ETA]
-    dt = prm[DT]
-    n = pos.shape[0]
-    k0 = n * t // nt
-    k1 = n * (t + 1) // nt
     for k_ in range(k0, k1):
         k = np.uint64(k_)
         fx = force[k, 0]
@@ -118,6 +111,22 @@ def _particle_range(
         force[k, 1] = fy
         if frictional:
             torque[k] = tq
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _particle_range(
+    t, nt, pairs, inc, table, pos, vel, omega, radius, side, tilt, prm, frictional, force, torque, ref, last, kick, lim
+):
+    """Pass 2 for thread t of nt: each of its particles' force and torque from ``table`` in the
+    serial order, then its close (:func:`jamjax.dem.kernel_step._step_pass`'s, ``last`` as
+    there; ``lim``: :func:`jamjax.dem.kernel.skin_lim`). Returns the skin test's (big, nan) of its
+    particles."""
+    eta = prm[ETA]
+    dt = prm[DT]
+    n = pos.shape[0]
+    k0 = n * t // nt
+    k1 = n * (t + 1) // nt
+    _sum_range(k0, k1, pairs, inc, table, radius, frictional, force, torque)
     if not last:
         flat = (pos.reshape(2 * n), vel.reshape(2 * n), force.reshape(2 * n), ref.reshape(2 * n))
         return _close_block(k0, k1, flat, omega, torque, kick, eta, dt, lim, side, tilt, frictional, False, False)
@@ -125,7 +134,24 @@ def _particle_range(
     return False, False
 
 
-@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _setup_range(t, nt, pairs, inc, table, vel, radius, eta, frictional, force, torque):
+    """Pass 2 of the setup forces for thread t of nt: each particle's sums from zero, then the drag
+    (:func:`jamjax.dem.kernel._pair_forces`' arithmetic)."""
+    n = vel.shape[0]
+    k0 = n * t // nt
+    k1 = n * (t + 1) // nt
+    for k in range(k0, k1):
+        force[k, 0] = 0.0
+        force[k, 1] = 0.0
+        if frictional:
+            torque[k] = 0.0
+    _sum_range(k0, k1, pairs, inc, table, radius, frictional, force, torque)
+    for k in range(k0, k1):
+        force[k, 0] = force[k, 0] - eta * vel[k, 0]
+        force[k, 1] = force[k, 1] - eta * vel[k, 1]
+
+
 def run_steps_split(
     b, nt, n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, radius, mass, prm, grid,
     meta, status, done, built,
@@ -133,6 +159,21 @@ def run_steps_split(
     """:func:`jamjax.dem.kernel_step.run_steps` for sample ``b`` of the batch arrays alone, each step
     in ``nt`` parts over the numba threads (``numba.get_num_threads()``, given by the host: read
     inside a kernel it would keep numba from caching it); the same bits for every ``nt``."""
+    split_cycles(
+        b, nt, 1, 0.0, n_steps, False, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt,
+        np.zeros(pos.shape[0]), radius, mass, prm, grid, meta, status, done, built,
+    )  # fmt: skip
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
+def split_cycles(
+    b, nt, n_cycles, dg, n_steps, shear, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt,
+    strain, radius, mass, prm, grid, meta, status, done, built,
+):  # fmt: skip
+    """``n_cycles`` x {with ``shear``: the affine step ``dg`` and the setup forces; ``n_steps`` time
+    steps} of sample ``b`` alone over ``nt`` parts, the setup's pair law and sums split as the
+    steps' are: :func:`jamjax.dem.kernel_cycles.run_cycles` for one sample (``shear``), or
+    :func:`run_steps_split` (``n_cycles`` = 1, no shear); the same bits for every ``nt``."""
     dt = prm[DT]
     n = pos.shape[1]
     rmax = np.max(radius)
@@ -143,36 +184,65 @@ def run_steps_split(
     flags = np.zeros((nt, 2), np.bool_)
     gathered, res = _pair_buffers(nt)
     stopped = False
-    lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
-    rebuild = n_steps > 0 and _open_sample(
-        b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional, lim
-    )
-    for s in range(n_steps):
-        if rebuild:
-            stopped, pairs = _rebuild_sample(
-                b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional, built
-            )  # fmt: skip
-            if stopped:
-                break
-            lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
-            inc = incoming(pairs, n)
-            table = np.empty((3, pairs[1].shape[0]))
-        for t in nb.prange(nt):
-            _pair_range(
-                t, nt, pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional, table, gathered[t],
-                res[t],
-            )  # fmt: skip
-        last = s == n_steps - 1
-        for t in nb.prange(nt):
-            flags[t, 0], flags[t, 1] = _particle_range(
-                t, nt, pairs, inc, table, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional,
-                force[b], torque[b], ref[b], last, kick, lim,
-            )  # fmt: skip
-        big = False
-        nan = False
-        for t in range(nt):
-            big = big or flags[t, 0]
-            nan = nan or flags[t, 1]
-        rebuild = big and not nan
-        done[b] += 1
+    for _ in range(n_cycles):
+        if shear:
+            _affine_sample(b, pos, tilt, strain, built, dg)
+            if not _list_holds(pos[b], ref[b], side[b], tilt[b], skin_lim(prm[SKIN], tilt[b], built[b], rmax)):
+                stopped, pairs = _rebuild_sample(
+                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional,
+                    built,
+                )  # fmt: skip
+                if stopped:
+                    break
+                inc = incoming(pairs, n)
+                table = np.empty((3, pairs[1].shape[0]))
+            for t in nb.prange(nt):
+                _pair_range(
+                    t, nt, pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional, False, table,
+                    gathered[t], res[t],
+                )  # fmt: skip
+            for t in nb.prange(nt):
+                _setup_range(t, nt, pairs, inc, table, vel[b], radius, prm[ETA], frictional, force[b], torque[b])
+            if not _finite(pos[b], vel[b], omega[b], force[b], frictional):
+                status[b] |= NONFINITE
+        lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
+        rebuild = n_steps > 0 and _open_sample(
+            b, pos, vel, omega, force, torque, ref, radius, mass, side, tilt, prm, frictional, lim
+        )
+        for s in range(n_steps):
+            if rebuild:
+                stopped, pairs = _rebuild_sample(
+                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional,
+                    built,
+                )  # fmt: skip
+                if stopped:
+                    break
+                lim = skin_lim(prm[SKIN], tilt[b], built[b], rmax)
+                inc = incoming(pairs, n)
+                table = np.empty((3, pairs[1].shape[0]))
+            for t in nb.prange(nt):
+                _pair_range(
+                    t, nt, pairs, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional, True, table,
+                    gathered[t], res[t],
+                )  # fmt: skip
+            last = s == n_steps - 1
+            for t in nb.prange(nt):
+                flags[t, 0], flags[t, 1] = _particle_range(
+                    t, nt, pairs, inc, table, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional,
+                    force[b], torque[b], ref[b], last, kick, lim,
+                )  # fmt: skip
+            big = False
+            nan = False
+            for t in range(nt):
+                big = big or flags[t, 0]
+                nan = nan or flags[t, 1]
+            rebuild = big and not nan
+            done[b] += 1
+        if stopped:
+            break
+        if shear and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
+            status[b] |= NONFINITE
     _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status)
+    if shear and not stopped and built[b] != tilt[b]:
+        built[b] = tilt[b]
+        _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)

@@ -50,9 +50,10 @@ DEM_LOAD = 2.5
 # one sample split over P threads runs SPLIT_EFFICIENCY x P times as fast as on one (0.77-0.86 at P = 2,
 # N = 4096 .. 65,536: benchmarks/results/dem_split.json)
 SPLIT_EFFICIENCY = 0.8
-# each call into the DEM kernels from the host: one finite-rate shear cycle (affine step, setup
-# forces) or one dem-run chunk of outputs.save_every steps (CYCLE_S), one check of a quasi-static
-# relaxation (contact tables, kinetic energy, criteria: CHECK_S)
+# each call into the DEM kernels from the host: the finite-rate shear cycles of one
+# outputs.save_every chunk (one kernel call), a dem-run chunk of outputs.save_every steps, a
+# quasi-static cycle's affine step (CYCLE_S); one check of a quasi-static relaxation (contact
+# tables, kinetic energy, criteria: CHECK_S)
 CYCLE_S = 0.0095
 CHECK_S = 0.016
 # the rigidity analysis (contacts, rattlers, (3,2) pebble game, percolation) of one saved frame of
@@ -242,7 +243,10 @@ def _estimate_dem(scene, label: str) -> Estimate:
     if kind == "finite-rate":
         dt = _dem_dt(cfg)
         spc = max(1, round(pc["dg"] / (float(pc["shear_rate"]) * dt)))
-        parts.append((f"{cycles} cycles x {spc} DEM steps", cycles * (spc * per_step + CYCLE_S)))
+        # each cycle: its steps and the setup's force pass (about one more); the cycles of a saved
+        # chunk in one kernel call, or (a sample split over threads) two calls per cycle
+        calls = 2 * cycles if parts_ > 1 else math.ceil(cycles / oc["save_every"])
+        parts.append((f"{cycles} cycles x {spc} DEM steps", cycles * (spc + 1) * per_step + calls * CYCLE_S))
     else:
         relax = RELAX_STEPS[pc.get("relax", "damped")]
         steps = min(relax, pc["max_relax_steps"])
