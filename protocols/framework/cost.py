@@ -244,8 +244,8 @@ def _estimate_dem(scene, label: str) -> Estimate:
         dt = _dem_dt(cfg)
         spc = max(1, round(pc["dg"] / (float(pc["shear_rate"]) * dt)))
         # each cycle: its steps and the setup's force pass (about one more); the cycles of a saved
-        # chunk in one kernel call, or (a sample split over threads) two calls per cycle
-        calls = 2 * cycles if parts_ > 1 else math.ceil(cycles / oc["save_every"])
+        # chunk in one kernel call
+        calls = math.ceil(cycles / oc["save_every"])
         parts.append((f"{cycles} cycles x {spc} DEM steps", cycles * (spc + 1) * per_step + calls * CYCLE_S))
     else:
         relax = RELAX_STEPS[pc.get("relax", "damped")]
