@@ -6,7 +6,8 @@ lists (``kept``, ``jamjax.dem.kernel_cycles``, what ``sim.shear`` runs on one th
 
 For each N a fresh process prepares the start of ``bench_dem.py`` (phi = 0.81, frictional, the
 protocols' spatial order), then times ``sim.shear`` on a batch of one sample on one thread at
-GAMMA_DOT, for several DEM steps per cycle (the cycle's strain step is GAMMA_DOT dt x steps), the
+GAMMA_DOT, for several DEM steps per cycle (the cycle's strain step is GAMMA_DOT dt x steps), in
+calls of CALL_CYCLES cycles as a run makes them (each with its end-of-call rebuild), the
 three ways alternated ROUNDS times, best of the rounds, with a bit-for-bit check of the end states
 and the rebuilds each made. Writes
 ``benchmarks/results/dem_kept_lists.json`` and ``.png``. ``--split``: one sample on every core,
@@ -32,6 +33,7 @@ SIZES = (2000, 16384)
 STEPS_PER_CYCLE = (1, 3, 10, 30, 100)
 GAMMA_DOT = 1e-3
 ROUNDS = 3
+CALL_CYCLES = 50  # cycles per sim.shear call: the bundled finite-rate scenes' outputs.save_every
 
 
 def child(n: int, split: bool) -> dict:
@@ -52,7 +54,7 @@ def child(n: int, split: bool) -> dict:
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
     st = jax.block_until_ready(sim.run(dem.stack([sim.init(pk.positions, velocity=v, omega=w)]), 100, chunk=100))
     shear, cycles_kernel, parts = kernel_host.shear, kernel_host._cycles, kernel_host._parts
-    total = max(300, int(3e6 // n))  # DEM steps per timed call
+    total = max(300, int(3e6 // n))  # DEM steps per timed run, in calls of at most CALL_CYCLES cycles
 
     def loop(model, a, n_cycles, dg, n_steps):
         kernel_host._shear_loop(model, a, n_cycles, dg, n_steps, True)
@@ -63,7 +65,11 @@ def child(n: int, split: bool) -> dict:
         kernel_host._parts = (lambda a: 1) if name == "kept_serial" else parts
         cycles = max(1, total // spc)
         c, t = time.process_time(), time.perf_counter()
-        out = jax.block_until_ready(sim.shear(st, cycles, GAMMA_DOT * sim.dt * spc, spc))
+        out, left = st, cycles
+        while left:  # as a run calls it: outputs.save_every cycles per call
+            out = sim.shear(out, min(CALL_CYCLES, left), GAMMA_DOT * sim.dt * spc, spc)
+            left -= min(CALL_CYCLES, left)
+        jax.block_until_ready(out)
         wall, cpu = time.perf_counter() - t, time.process_time() - c
         kernel_host.shear, kernel_host._cycles, kernel_host._parts = shear, cycles_kernel, parts
         return wall / (cycles * spc), cpu / (cycles * spc), out, int(out.contacts.builds[0] - st.contacts.builds[0])
@@ -109,7 +115,8 @@ def child(n: int, split: bool) -> dict:
             file=sys.stderr,
             flush=True,
         )
-    return dict(n=n, gamma_dot=GAMMA_DOT, dt=float(sim.dt), threads=int(os.environ["NUMBA_NUM_THREADS"]), rows=rows)
+    threads = int(os.environ["NUMBA_NUM_THREADS"])
+    return dict(n=n, gamma_dot=GAMMA_DOT, dt=float(sim.dt), threads=threads, call_cycles=CALL_CYCLES, rows=rows)
 
 
 def plot(res, path):

@@ -180,11 +180,14 @@ class FrictionalShear(Protocol):
         return self.n_cycles
 
     def estimate(self):
-        """Time two cycles (finite rate) or one check interval (quasi-static) of the real kernel."""
+        """Time one call of the real kernel: finite rate, ``outputs.save_every`` cycles (a run's call,
+        with its rebuild at the end), fewer when that is more than about 300 DEM steps (at least 2);
+        quasi-static, one check interval."""
         n, b = self.sim.radii.shape[0], self.B
         if self.kind == "finite-rate":
-            call = lambda: self.sim.shear(self.states, 2, self.dg, self.steps_per_cycle)  # noqa: E731
-            per_call = 2 * self.steps_per_cycle
+            m = min(self.cfg["outputs"]["save_every"], max(2, -(-300 // self.steps_per_cycle)))
+            call = lambda: self.sim.shear(self.states, m, self.dg, self.steps_per_cycle)  # noqa: E731
+            per_call = m * self.steps_per_cycle
             steps = self.n_cycles * self.steps_per_cycle
         else:
             k = self.cfg["protocol"]["check_every"]

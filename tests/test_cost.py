@@ -56,8 +56,9 @@ def test_the_model_counts_the_work_of_each_protocol():
         dict(cost.estimate(s).parts)[k]
         for s, k in ((rate, "10000 cycles x 27 DEM steps"), (slow, "10000 cycles x 268 DEM steps"))
     ]
-    steps = [d - 200 * cost.CYCLE_S for d in dyn]
-    assert steps[1] / steps[0] == pytest.approx(269 / 28) and dyn[1] > dyn[0]
+    steps = [d - 200 * cost.CYCLE_S for d in dyn]  # then 200 end-of-call rebuilds of REBUILD_STEPS steps each
+    r = 200 * cost.REBUILD_STEPS / 10000
+    assert steps[1] / steps[0] == pytest.approx((269 + r) / (28 + r)) and dyn[1] > dyn[0]
     qs = cost.estimate(
         scene_mod.load("frictional-quasistatic-small", ["protocol.relax=damped", "protocol.max_relax_steps=20000"])
     )

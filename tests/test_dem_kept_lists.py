@@ -4,6 +4,8 @@ rebuild every cycle, far fewer rebuilds, and a list that holds every touching pa
 checked by brute force; the plain Verlet rule, which ignores the affine change of separations,
 misses touching pairs in the same case."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -180,5 +182,40 @@ def test_the_cycles_in_one_kernel_call_are_the_host_loop_bit_for_bit(start, fric
         kernel_host._shear_loop(model, loop, 90, 1e-3, n_steps, keep=True)
         assert fused["tilt"][0] < 0 and fused["meta"][0, 4] - a0["meta"][0, 4] >= 1  # a remap, a rebuild
         for k in fused:
-            np.testing.assert_array_equal(fused[k], loop[k], err_msg=k)
+            assert fused[k].tobytes() == loop[k].tobytes(), k  # signed zeros and NaN bits included
         assert bool(fused["status"][1] & int(dem.NONFINITE)) == bad and fused["status"][0] == 0
+
+
+def test_a_rebuild_that_overflows_in_the_cycles_stops_there_and_the_driver_redoes_the_call(start, monkeypatch):
+    """The candidate slots cut to the widest row of the start: a rebuild inside the cycles
+    overflows. In one kernel call the sample stops where the host loop stops it (every array bit
+    for bit); through sim.shear the driver grows K and redoes the call, and the result is that of
+    a simulator with room from the start."""
+    p, s = start
+    sim, st = _batch(p, s, True, tilt=0.2)
+    st = dem.stack([dem.unstack(st)[0]])
+    fast = dem.stack([dataclasses.replace(dem.unstack(st)[0], velocity=30.0 * np.asarray(st.velocity[0]))])
+    model = _model(sim, fast, monkeypatch)
+    base = kernel_host.to_arrays(model, fast)
+    k = int((base["partner"][0] < N).sum(-1).max())
+    base["partner"] = np.ascontiguousarray(base["partner"][:, :, :k])
+    base["hist"] = np.ascontiguousarray(base["hist"][:, :, :k])
+    fused = {key: v.copy() for key, v in base.items()}
+    loop = {key: v.copy() for key, v in base.items()}
+    kernel_host._cycles(model, fused, 100, 1e-3, 4)
+    kernel_host._shear_loop(model, loop, 100, 1e-3, 4, keep=True)
+    assert fused["status"][0] & int(dem.OVERFLOW) and fused["done"][0] < 400
+    for key in base:
+        assert fused[key].tobytes() == loop[key].tobytes(), key
+    # through the driver: a simulator whose K is the start's widest row, against one with room
+    tight = dem.simulator(p.radii, p.side, sim.params, engine="numba", capacity=k)
+    start_tight = dem.stack(
+        [tight.init(s, tilt=0.2, velocity=np.asarray(fast.velocity[0]), omega=np.asarray(fast.omega[0]))]
+    )
+    k0 = tight.capacities["K"]
+    a, b = tight.shear(start_tight, 100, 1e-3, 4), sim.shear(fast, 100, 1e-3, 4)
+    assert tight.capacities["K"] > k0 and int(a.status[0]) == 0 == int(b.status[0])
+    for name in ("position", "velocity", "omega", "force", "torque", "step"):
+        assert np.asarray(getattr(a, name)).tobytes() == np.asarray(getattr(b, name)).tobytes(), name
+    ha, hb = dc.pair_history(dem.unstack(a)[0].contacts), dc.pair_history(dem.unstack(b)[0].contacts)
+    assert ha.keys() == hb.keys() and all(np.array_equal(ha[q], hb[q]) for q in hb)

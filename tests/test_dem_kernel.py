@@ -219,9 +219,9 @@ def test_the_finiteness_check_finds_every_nan_and_infinity(frictional):
     arrays = [rng.normal(size=(n, 2)), rng.normal(size=(n, 2)), rng.normal(size=n), rng.normal(size=(n, 2))]
     assert kernel._finite(arrays[0], arrays[1], arrays[2], arrays[3], frictional)
     for which in range(4):
-        for place in (0, 5, n - 1):
+        for place in (0, 5, 2 * n - 1) if which != 2 else (0, 5, n - 1):  # x and y components
             for value in (np.nan, np.inf, -np.inf, np.finfo(np.float64).max):
                 a = [x.copy() for x in arrays]
-                a[which].reshape(-1)[2 * place if which != 2 else place] = value
+                a[which].reshape(-1)[place] = value
                 want = all(np.all(np.isfinite(x)) for k, x in enumerate(a) if frictional or k != 2)
                 assert kernel._finite(a[0], a[1], a[2], a[3], frictional) == want, (which, place, value)

@@ -129,7 +129,7 @@ def test_shear_cycles_split_over_parts_give_the_bits_of_the_serial_cycles(start,
         a = {k: v.copy() for k, v in base.items()}
         kernel_split.split_cycles(0, nt, 40, 1e-3, 5, True, *arrays(a))
         for k in ref:
-            np.testing.assert_array_equal(a[k], ref[k], err_msg=f"{k}, {nt} parts")
+            assert a[k].tobytes() == ref[k].tobytes(), f"{k}, {nt} parts"
 
 
 def test_the_engine_splits_the_shear_cycles_of_a_sample_smaller_than_the_thread_count(start, monkeypatch):
@@ -144,4 +144,4 @@ def test_the_engine_splits_the_shear_cycles_of_a_sample_smaller_than_the_thread_
     two = sim.shear(st, 30, 1e-3, 3)
     assert calls and set(calls) == {min(numba.get_num_threads(), 6)}
     for x, y in zip(jax.tree_util.tree_leaves(two), jax.tree_util.tree_leaves(serial)):
-        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes()

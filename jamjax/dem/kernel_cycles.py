@@ -60,9 +60,10 @@ def run_cycles(
     (``kernel.rebuild_sheared``).
 
     Arrays as in :func:`jamjax.dem.kernel_step.run_steps`, and strain (B,). Each setup keeps the
-    list while it holds every touching pair (:func:`jamjax.dem.kernel.skin_lim`). A sample stops
-    at a rebuild that overflows or loses a contact (the driver redoes the call from its input);
-    the others go on to the end (the host loop stops them all: either way the call is redone)."""
+    list while it holds every touching pair (:func:`jamjax.dem.kernel.skin_lim`): the input list
+    is trusted to pass the plain skin test in its cell, as ``run`` trusts it. A sample stops at a
+    rebuild that overflows or loses a contact, mid-cycle (the driver redoes the call from its input
+    unless that sample is also not finite, then it is a failed sample); the others go on to the end."""
     dt = prm[DT]
     rmax = np.max(radius)
     for b in nb.prange(pos.shape[0]):

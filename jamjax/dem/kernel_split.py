@@ -242,7 +242,8 @@ def split_cycles(
             break
         if shear and not _finite(pos[b], vel[b], omega[b], force[b], frictional):
             status[b] |= NONFINITE
-    _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status)
+    if n_cycles > 0:  # (run_cycles checks nothing for no cycles)
+        _finish_sample(b, stopped, pairs, pos, vel, omega, force, hist, frictional, status)
     if shear and not stopped and built[b] != tilt[b]:
         built[b] = tilt[b]
         _sample_rebuild(b, pos, ref, partner, hist, side, tilt, radius, prm, grid, meta, status, frictional)

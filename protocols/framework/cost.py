@@ -55,6 +55,9 @@ SPLIT_EFFICIENCY = 0.8
 # quasi-static cycle's affine step (CYCLE_S); one check of a quasi-static relaxation (contact
 # tables, kinetic energy, criteria: CHECK_S)
 CYCLE_S = 0.0095
+# a neighbour-list rebuild of the numba engine in DEM steps of the same batch (about 8 ms against
+# 0.8 ms a step at N = 16384, 0.6 against 0.1 ms at N = 2000: docs/performance.md)
+REBUILD_STEPS = 10
 CHECK_S = 0.016
 # the rigidity analysis (contacts, rattlers, (3,2) pebble game, percolation) of one saved frame of
 # one sample, seconds per particle (N = 128-256)
@@ -244,9 +247,11 @@ def _estimate_dem(scene, label: str) -> Estimate:
         dt = _dem_dt(cfg)
         spc = max(1, round(pc["dg"] / (float(pc["shear_rate"]) * dt)))
         # each cycle: its steps and the setup's force pass (about one more); the cycles of a saved
-        # chunk in one kernel call
+        # chunk in one kernel call of the numba engine, which keeps the neighbour list across the
+        # cycles and rebuilds it at the call's end (REBUILD_STEPS); the JAX engine rebuilds every cycle
         calls = math.ceil(cycles / oc["save_every"])
-        parts.append((f"{cycles} cycles x {spc} DEM steps", cycles * (spc + 1) * per_step + calls * CYCLE_S))
+        dyn = cycles * (spc + 1) * per_step + calls * (CYCLE_S + REBUILD_STEPS * per_step)
+        parts.append((f"{cycles} cycles x {spc} DEM steps", dyn))
     else:
         relax = RELAX_STEPS[pc.get("relax", "damped")]
         steps = min(relax, pc["max_relax_steps"])
