@@ -50,6 +50,23 @@ def _affine_sample(b, pos, tilt, strain, built, dg):
         built[b] = np.nan
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def cycle_open(
+    b, dg, pairs, rmax, pos, ref, partner, hist, side, tilt, strain, radius, mass, prm, grid, meta, status, frictional,
+    built,
+):  # fmt: skip
+    """A cycle's start for sample b: the affine step ``dg``, then a rebuild unless the list still
+    holds every touching pair (:func:`jamjax.dem.kernel.skin_lim`). Returns (stopped: the rebuild
+    overflowed or lost a contact, rebuilt, the pair list)."""
+    _affine_sample(b, pos, tilt, strain, built, dg)
+    if _list_holds(pos[b], ref[b], side[b], tilt[b], skin_lim(prm[SKIN], tilt[b], built[b], rmax)):
+        return False, False, pairs
+    stopped, pairs = _rebuild_sample(
+        b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional, built
+    )  # fmt: skip
+    return stopped, True, pairs
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy", parallel=True)
 def run_cycles(
     n_cycles, dg, n_steps, frictional, pos, vel, omega, force, torque, ref, partner, hist, side, tilt, strain, radius,
@@ -72,14 +89,12 @@ def run_cycles(
         pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
         stopped = False
         for _ in range(n_cycles):
-            _affine_sample(b, pos, tilt, strain, built, dg)
-            if not _list_holds(pos[b], ref[b], side[b], tilt[b], skin_lim(prm[SKIN], tilt[b], built[b], rmax)):
-                stopped, pairs = _rebuild_sample(
-                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional,
-                    built,
-                )  # fmt: skip
-                if stopped:
-                    break
+            stopped, _, pairs = cycle_open(
+                b, dg, pairs, rmax, pos, ref, partner, hist, side, tilt, strain, radius, mass, prm, grid, meta, status,
+                frictional, built,
+            )  # fmt: skip
+            if stopped:
+                break
             _pair_forces(
                 pairs, work, pos[b], vel[b], omega[b], radius, side[b], tilt[b], prm, frictional, False, force[b],
                 torque[b],

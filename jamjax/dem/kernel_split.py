@@ -23,8 +23,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from jamjax.dem.kernel import NONFINITE, _finite, _list_holds, _sample_rebuild, skin_lim
-from jamjax.dem.kernel_cycles import _affine_sample
+from jamjax.dem.kernel import NONFINITE, _finite, _sample_rebuild, skin_lim
+from jamjax.dem.kernel_cycles import cycle_open
 from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, law_block, pairs_of
 from jamjax.dem.kernel_step import (
     _close_block,
@@ -186,14 +186,13 @@ def split_cycles(
     stopped = False
     for _ in range(n_cycles):
         if shear:
-            _affine_sample(b, pos, tilt, strain, built, dg)
-            if not _list_holds(pos[b], ref[b], side[b], tilt[b], skin_lim(prm[SKIN], tilt[b], built[b], rmax)):
-                stopped, pairs = _rebuild_sample(
-                    b, pairs, pos, ref, partner, hist, side, tilt, radius, mass, prm, grid, meta, status, frictional,
-                    built,
-                )  # fmt: skip
-                if stopped:
-                    break
+            stopped, rebuilt, pairs = cycle_open(
+                b, dg, pairs, rmax, pos, ref, partner, hist, side, tilt, strain, radius, mass, prm, grid, meta, status,
+                frictional, built,
+            )  # fmt: skip
+            if stopped:
+                break
+            if rebuilt:
                 inc = incoming(pairs, n)
                 table = np.empty((3, pairs[1].shape[0]))
             for t in nb.prange(nt):
