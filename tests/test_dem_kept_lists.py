@@ -13,6 +13,7 @@ import jamjax  # noqa: F401
 from jamjax import dem, packing
 from jamjax.dem import contacts as dc
 from jamjax.dem import kernel, kernel_host
+from tests.test_dem_kernel_split import _model
 
 N = 300
 
@@ -33,15 +34,6 @@ def _batch(p, s, frictional, tilt):
         kw = dict(omega=0.3 * rng.normal(size=N)) if frictional else {}
         out.append(sim.init(s, tilt=tilt, velocity=0.05 * rng.normal(size=(N, 2)), **kw))
     return sim, dem.stack(out)
-
-
-def _model(sim, states, monkeypatch):
-    """The engine's :class:`kernel_host.Model` (what its calls pass to the kernels)."""
-    models = []
-    with monkeypatch.context() as m:
-        m.setattr(kernel_host, "_steps", lambda model, a, n: models.append(model))
-        sim.run(states, 1)
-    return models[0]
 
 
 def touching_pairs(pos, side, tilt, radius):

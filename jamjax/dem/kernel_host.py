@@ -177,6 +177,9 @@ def _cycles(model: Model, a: dict, n_cycles: int, dg: float, n_steps: int) -> No
 
 
 def _shear_loop(model: Model, a: dict, n_cycles: int, dg: float, n_steps: int, keep: bool) -> None:
+    """The cycles as a host loop (the affine step in NumPy, then the setup and time-step kernels):
+    with ``keep``, the reference :func:`_cycles` is tested against bit for bit; without, LAMMPS's
+    schedule of a rebuild every cycle (``shear(keep=False)``, for tests and benchmarks)."""
     for _ in range(int(n_cycles)):
         _affine(a, float(dg))
         _setup(model, a, keep)
