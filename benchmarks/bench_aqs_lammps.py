@@ -103,9 +103,9 @@ def aqs_step(mz, nm, bt, x, L, g, dg, k, label="jamjax"):
     """One jamjax AQS step (B = 1); the wall time covers affine step + minimisation."""
     b0, bt0, r0 = nm.stats.builds, bt[0], nm.stats.reallocations
     t, c = time.perf_counter(), time.process_time()
-    s = to_fractional(x, L, g)
+    s = to_fractional(x, L, g, xp=np)  # the cell arithmetic in NumPy, as the AQS scenes' paths
     g = g + dg
-    x = to_cartesian(s, L, g)
+    x = to_cartesian(s, L, g, xp=np)
     res = mz.minimize(x, [L], [g])
     jax.block_until_ready(res.x)
     wall, cpu = time.perf_counter() - t, time.process_time() - c

@@ -46,16 +46,20 @@ class Cell:
         return self.side * self.side
 
 
-def box_matrix(side, tilt) -> jax.Array:
-    """``[[L, g L], [0, L]]`` for scalar or batched ``side``/``tilt`` (float64)."""
-    side = jnp.asarray(side, jnp.float64)
-    tilt = jnp.asarray(tilt, jnp.float64)
-    side, tilt = jnp.broadcast_arrays(side, tilt)
-    zero = jnp.zeros_like(side)
-    return jnp.stack([jnp.stack([side, tilt * side], -1), jnp.stack([zero, side], -1)], -2)
+def box_matrix(side, tilt, xp=jnp) -> jax.Array:
+    """``[[L, g L], [0, L]]`` for scalar or batched ``side``/``tilt`` (float64).
+
+    ``xp``: the array module of this and the other functions here, ``jax.numpy`` (default) or
+    ``numpy``: the same operations, so the same bits (the host loops of the numba engines pass
+    ``numpy`` and save JAX's dispatch of a dozen small operations a step)."""
+    side = xp.asarray(side, xp.float64)
+    tilt = xp.asarray(tilt, xp.float64)
+    side, tilt = xp.broadcast_arrays(side, tilt)
+    zero = xp.zeros_like(side)
+    return xp.stack([xp.stack([side, tilt * side], -1), xp.stack([zero, side], -1)], -2)
 
 
-def remap_fractional(s: jax.Array, tilt: jax.Array):
+def remap_fractional(s: jax.Array, tilt: jax.Array, xp=jnp):
     """Bring the tilt back to [-1/2, 1/2] by lattice-preserving remaps.
 
     Args:
@@ -64,20 +68,21 @@ def remap_fractional(s: jax.Array, tilt: jax.Array):
     Returns:
       ``(s, tilt)`` with the same Cartesian positions (mod the lattice) and |tilt| <= 1/2.
     """
-    tilt = jnp.asarray(tilt)
-    shift = jnp.round(tilt)  # number of whole remaps: g -> g - k, s_x -> s_x + k s_y
+    tilt = xp.asarray(tilt)
+    s = xp.asarray(s)
+    shift = xp.round(tilt)  # number of whole remaps: g -> g - k, s_x -> s_x + k s_y
     tilt = tilt - shift
-    sx = jnp.mod(s[..., 0] + shift[..., None] * s[..., 1], 1.0)
-    return jnp.stack([sx, s[..., 1]], -1), tilt
+    sx = xp.mod(s[..., 0] + shift[..., None] * s[..., 1], 1.0)
+    return xp.stack([sx, s[..., 1]], -1), tilt
 
 
-def shear_cell(cell: Cell, s: jax.Array, dg) -> tuple[Cell, jax.Array]:
+def shear_cell(cell: Cell, s: jax.Array, dg, xp=jnp) -> tuple[Cell, jax.Array]:
     """Affine shear step: strain and tilt grow by ``dg`` at fixed ``s``, then remap if needed.
 
     Works on one cell and s (N, 2) or on a batched cell (fields (B,)) and s (B, N, 2).
     """
     tilt = cell.tilt + dg
-    s, tilt = remap_fractional(s, tilt)
+    s, tilt = remap_fractional(s, tilt, xp)
     return Cell(cell.side, tilt, cell.strain + dg), s
 
 
@@ -99,18 +104,18 @@ def displace(s, dx, side, tilt):
     return jnp.where(s >= 1.0, 0.0, s)
 
 
-def to_cartesian(s, side, tilt):
+def to_cartesian(s, side, tilt, xp=jnp):
     """x = B s for fractional ``s`` (..., 2)."""
-    s = jnp.asarray(s)
+    s = xp.asarray(s)
     x = side * (s[..., 0] + tilt * s[..., 1])
     y = side * s[..., 1]
-    return jnp.stack([x, y], -1)
+    return xp.stack([x, y], -1)
 
 
-def to_fractional(x, side, tilt, wrap: bool = True):
+def to_fractional(x, side, tilt, wrap: bool = True, xp=jnp):
     """s = B^-1 x, wrapped into [0, 1) unless ``wrap=False``."""
-    x = jnp.asarray(x, jnp.float64)
+    x = xp.asarray(x, xp.float64)
     sy = x[..., 1] / side
     sx = x[..., 0] / side - tilt * sy
-    s = jnp.stack([sx, sy], -1)
-    return jnp.mod(s, 1.0) if wrap else s
+    s = xp.stack([sx, sy], -1)
+    return xp.mod(s, 1.0) if wrap else s

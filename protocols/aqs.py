@@ -213,8 +213,8 @@ class AQS(Protocol):
             idx = self.neighbors.build(x, sides, tilts)
             self._relax(MinimizeResult(jnp.asarray(x), idx, p.max_force[k], p.iterations[k], p.converged[k]), p.s[k])
             return
-        cell = Cell(jnp.full(self.B, self.side), jnp.asarray(self.tilt), jnp.asarray(self.strain))
-        cell, self.s = shear_cell(cell, self.s, dg)
+        cell = Cell(np.full(self.B, self.side), np.asarray(self.tilt), np.asarray(self.strain))
+        cell, self.s = shear_cell(cell, np.asarray(self.s), dg, xp=np)  # the arithmetic of the paths
         self.tilt, self.strain = np.asarray(cell.tilt), np.asarray(cell.strain)
         self._relax()
 
@@ -234,9 +234,10 @@ class AQS(Protocol):
         from a path, or a FIRE minimisation of the batch at the current s here."""
         me, B = self.cfg["mechanics"], self.B
         sides, tilts = jnp.full(B, self.side), jnp.asarray(self.tilt)
-        if res is None:
-            res = self.minimizer.minimize(to_cartesian(self.s, sides[:, None], tilts[:, None]), sides, tilts)
-            s = to_fractional(res.x, sides[:, None], tilts[:, None])
+        if res is None:  # the cell arithmetic in NumPy, as the paths (jamjax.minimize.paths)
+            side_b, tilt_b = np.full((B, 1), self.side), np.asarray(self.tilt)[:, None]
+            res = self.minimizer.minimize(to_cartesian(np.asarray(self.s), side_b, tilt_b, xp=np), sides, tilts)
+            s = to_fractional(res.x, side_b, tilt_b, xp=np)
         obs = batched_observables(res.x, self.minimizer.radii, box_matrix(sides, tilts), res.idx, me["contact_tol"])
         obs = {k: np.asarray(v) for k, v in obs.items()}
         self.s = jnp.asarray(s)

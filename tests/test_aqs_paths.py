@@ -72,12 +72,13 @@ def test_shear_paths_give_the_bits_of_the_step_by_step_batch_on_any_thread_count
         assert np.array_equal(getattr(p2, f), getattr(p1, f)), f
         assert np.array_equal(getattr(p2, f)[:, 2], getattr(alone, f)[:, 0]), f
     # the protocol's former loop: affine step of the whole batch, one batched minimisation per step
-    s, tilt = jnp.asarray(s0), jnp.zeros(B)
+    # (the cell arithmetic in NumPy, as the paths and the protocol's step-by-step loop)
+    s, tilt = np.asarray(s0), np.zeros(B)
     for k in range(steps):
-        cell, s = shear_cell(Cell(jnp.full(B, side), tilt, tilt), s, dg)
+        cell, s = shear_cell(Cell(np.full(B, side), tilt, tilt), s, dg, xp=np)
         tilt = cell.tilt
-        r = mz.minimize(to_cartesian(s, side, tilt[:, None]), np.full(B, side), tilt)
-        s = to_fractional(r.x, side, tilt[:, None])
+        r = mz.minimize(to_cartesian(s, side, tilt[:, None], xp=np), np.full(B, side), tilt)
+        s = to_fractional(r.x, side, tilt[:, None], xp=np)
         assert np.array_equal(np.asarray(r.x), p2.x[k])
         assert r.iterations.tolist() == p2.iterations[k].tolist()
     np.testing.assert_allclose(p2.strain[-1], steps * dg, rtol=1e-12)

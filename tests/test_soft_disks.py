@@ -238,3 +238,35 @@ def test_batched_shear_step_equals_single_cells():
         assert float(cell.tilt[b]) == float(c1.tilt) and float(cell.strain[b]) == float(c1.strain)
     assert abs(float(cell.tilt[0]) + 0.499) < 1e-12  # remapped past 1/2, strain kept
     assert float(cell.strain[0]) == pytest.approx(2.501)
+
+
+def test_cell_arithmetic_in_numpy_is_jax_numpy_s_or_the_correctly_rounded_quotient():
+    """``xp=numpy`` (the numba engines' host loops) runs the same operations as jax.numpy: the same
+    bits for the box, x = B s and the shear step with its remap (products, sums, rounding, mod);
+    s = B^-1 x divides by L, which NumPy rounds correctly (checked against Python's float
+    division, element by element) and XLA:CPU does not always (within 1 ulp)."""
+    from jamjax.cell import Cell, shear_cell, to_fractional
+
+    rng = np.random.default_rng(3)
+    s = rng.random((500, 2))
+    s[:4] = [[0.0, 0.0], [1.0 - 2**-53, 0.5], [0.25, 1.0 - 2**-53], [2**-60, 0.75]]
+    for side, tilt, dg in [(7.3, 0.2, 1e-3), (41.0, 0.4999, 2e-3), (12.1, -0.5, -0.3), (5.0, 0.45, 0.7)]:
+        for a, b in [
+            (box_matrix(side, tilt), box_matrix(side, tilt, xp=np)),
+            (box_matrix([side, 2 * side], [tilt, -tilt]), box_matrix([side, 2 * side], [tilt, -tilt], xp=np)),
+            (to_cartesian(s, side, tilt), to_cartesian(s, side, tilt, xp=np)),
+        ]:
+            assert isinstance(b, np.ndarray) and np.asarray(a).tobytes() == b.tobytes()
+        (cj, sj), (cn, sn) = (shear_cell(Cell(side, tilt, 0.1), s, dg, xp=m) for m in (jnp, np))
+        assert np.asarray(sj).tobytes() == sn.tobytes()
+        assert float(cj.tilt) == float(cn.tilt) and float(cj.strain) == float(cn.strain) and abs(float(cn.tilt)) <= 0.5
+        x = to_cartesian(s, side, tilt, xp=np) * 3.0 - 50.0  # outside the cell: the wrap matters
+        got = to_fractional(x, side, tilt, xp=np)
+        for i in range(0, 500, 7):  # Python floats: correctly rounded division, the same steps
+            sy = float(x[i, 1]) / side
+            sx = float(x[i, 0]) / side - tilt * sy
+            assert got[i].tolist() == [sx % 1.0, sy % 1.0]
+        ref, raw = (to_fractional(x, side, tilt, wrap=False, xp=m) for m in (jnp, np))
+        scale = (np.abs(x[:, 0]) + np.abs(x[:, 1])) / side  # the size of the terms of s_x = x / L - g s_y
+        assert np.all(np.abs(np.asarray(ref) - raw) <= 4 * np.spacing(scale)[:, None])
+        assert np.any(np.asarray(ref) != raw)  # else this test would not need the bound

@@ -143,7 +143,7 @@ class NumbaFire:
         x = np.asarray(x, np.float64)
         sides = np.asarray(sides, np.float64)
         tilts = np.asarray(tilts, np.float64)
-        boxes = np.asarray(box_matrix(sides, tilts))
+        boxes = box_matrix(sides, tilts, xp=np)
         idx = self.neighbors.build(x, sides, tilts)
         st = self.kernel.init(x, self._pairs_np(idx, x.shape[0]), boxes, self._radii)
         return st, idx, sides, tilts, boxes
@@ -197,7 +197,7 @@ class NumbaFire:
 
         x, sides, tilts = _one(x, side, tilt)
         k = self.kernel
-        boxes = np.asarray(box_matrix(sides, tilts))
+        boxes = box_matrix(sides, tilts, xp=np)
         with self._lock:
             idx = self.neighbors.build(x, sides, tilts)
         pairs = self._pairs_np(idx, 1)

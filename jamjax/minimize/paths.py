@@ -8,7 +8,9 @@ samples between steps: a pool of ``threads`` takes the next step of whichever sa
 round robin, so the cores stay busy until the last step of the segment (a sample that needs
 many FIRE iterations at one step no longer holds the others back). Each sample's path is a
 function of its own start only: its bits do not depend on the thread count, the batch, or how a
-run is cut into segments. (The list capacity P, shared by the batch, can end a segment larger
+run is cut into segments. The cell arithmetic runs in NumPy (``xp=numpy`` of :mod:`jamjax.cell`: a
+step of JAX's dispatch of a dozen small operations cost about 4 ms, 4 % of a FIRE minimisation
+at N = 2000 and most of one at N = 256). (The list capacity P, shared by the batch, can end a segment larger
 when samples overflow it in another order; the paths do not see P, but sums over a padded list
 of another length, such as the protocol's observables, can then differ in the last bit.)
 """
@@ -78,12 +80,12 @@ def shear_paths(
 
     def step(b):
         sb, tb, gb = cur[b]
-        cell, sb = shear_cell(Cell(side, tb, gb), sb, dg)
+        cell, sb = shear_cell(Cell(side, tb, gb), sb, dg, xp=np)
         tb, gb = float(cell.tilt), float(cell.strain)
-        res = minimizer.minimize_one(to_cartesian(sb, side, tb), side, tb)
+        res = minimizer.minimize_one(to_cartesian(sb, side, tb, xp=np), side, tb)
         k = done[b]
         out.x[k, b] = np.asarray(res.x)[0]
-        out.s[k, b] = np.asarray(to_fractional(out.x[k, b], side, tb))
+        out.s[k, b] = to_fractional(out.x[k, b], side, tb, xp=np)
         out.tilt[k, b], out.strain[k, b] = tb, gb
         out.max_force[k, b], out.iterations[k, b], out.converged[k, b] = (
             res.max_force[0],
