@@ -1,8 +1,8 @@
-"""Finite-rate shear cycles of the numba engine that keep the neighbour list across affine steps
-(jamjax/dem/kernel_host.py ``shear``, the skin rule ``kernel.skin_lim``): the same bits as a
-rebuild every cycle, far fewer rebuilds, and a list that holds every touching pair at every cycle,
-checked by brute force; the plain Verlet rule, which ignores the affine change of separations,
-misses touching pairs in the same case."""
+"""Finite-rate shear cycles that keep the neighbour list across affine steps (numba:
+jamjax/dem/kernel_host.py ``shear``; JAX: jamjax/dem/compiled.py ``_cycles_fn``; the skin rule
+``kernel.skin_lim``): the same bits as a rebuild every cycle, far fewer rebuilds, and a list that
+holds every touching pair at every cycle, checked by brute force; the plain Verlet rule, which
+ignores the affine change of separations, misses touching pairs in the same case."""
 
 import dataclasses
 
@@ -13,6 +13,7 @@ import jamjax  # noqa: F401
 from jamjax import dem, packing
 from jamjax.dem import contacts as dc
 from jamjax.dem import kernel, kernel_host
+from jamjax.dem.integrate import PAIR_BLOCK
 from tests.test_dem_kernel_split import _model
 
 N = 300
@@ -136,9 +137,8 @@ def test_the_skin_limit_is_the_verlet_rule_unsheared_and_rebuilds_past_its_budge
 
 
 def test_the_engine_shear_call_keeps_lists_and_agrees_with_the_jax_reference(start):
-    """sim.shear on both engines from one start: the JAX chunk rebuilds at every cycle's setup,
-    the numba engine keeps its lists; the states agree to round-off and the numba engine built
-    far fewer lists."""
+    """sim.shear on both engines from one start: both keep their lists by the same rule (one
+    sample: the same rebuilds), and the states agree to round-off."""
     p, s = start
     out = {}
     for engine in ("jax", "numba"):
@@ -152,7 +152,56 @@ def test_the_engine_shear_call_keeps_lists_and_agrees_with_the_jax_reference(sta
     for x, y in ((n.position, j.position), (n.velocity, j.velocity), (n.omega, j.omega), (n.force, j.force)):
         x, y = np.asarray(x), np.asarray(y)
         assert np.max(np.abs(x - y)) <= 1e-12 * np.max(np.abs(y))
-    assert bj >= 40 and bn <= 8, (bj, bn)
+    assert bj == bn and 1 <= bn <= 8, (bj, bn)
+
+
+def test_the_jax_skin_limit_is_the_numba_rule():
+    skin, rmax = 0.3, 0.7
+    tilts = [0.25, 0.27, 0.1, -0.3, 0.5, 0.0, 0.21]
+    builts = [0.25, 0.25, 0.12, -0.29, np.nan, 0.3, 0.0]
+    for t, b in zip(tilts, builts):
+        assert float(dc.skin_lim(skin, t, b, rmax)) == kernel.skin_lim(skin, t, b, rmax), (t, b)
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_the_jax_cycles_keep_lists_with_the_bits_of_a_rebuild_every_cycle(start, frictional):
+    """The JAX engine's shear call (lists kept across the affine steps) against its own affine
+    step and run alternated (a rebuild at every setup): 60 cycles of 3 steps across a remap, a
+    batch of two, every array and the history bit for bit, with a tenth of the rebuilds; the
+    state handed back passes the plain skin test in its own cell. (Bit for bit because the list
+    fits one block of ``integrate.PAIR_BLOCK`` pairs: over several blocks JAX's sums follow the
+    pairs' places in the list, which a kept list's stale pairs shift, and agree to round-off.)"""
+    p, s = start
+    sim = dem.simulator(p.radii, p.side, dem.DEMParams(mu=0.5, frictional=frictional), engine="jax")
+    out = []
+    for seed in (1, 2):
+        rng = np.random.default_rng(seed)
+        kw = dict(omega=0.3 * rng.normal(size=N)) if frictional else {}
+        out.append(sim.init(s, tilt=0.46, velocity=0.05 * rng.normal(size=(N, 2)), **kw))
+    st = dem.stack(out)
+    kept = sim.shear(st, 60, 1e-3, 3)
+    every = st
+    for _ in range(60):
+        every = sim.run(sim.affine(every, 1e-3), 3)
+    assert float(kept.cell.tilt[0]) < 0, "the run must cross a remap"
+    names = ["position", "velocity", "force", "step", "status", "cell.tilt", "cell.strain"]
+    names += ["omega", "torque"] if frictional else []
+    assert np.max(np.sum(np.asarray(kept.contacts.partner) < N, axis=(-2, -1))) < PAIR_BLOCK
+    for name in names:
+        x, y = kept, every
+        for part in name.split("."):
+            x, y = getattr(x, part), getattr(y, part)
+        assert np.asarray(x).tobytes() == np.asarray(y).tobytes(), name
+    for x, y in zip(dem.unstack(kept), dem.unstack(every)) if frictional else ():
+        hx, hy = dc.pair_history(x.contacts), dc.pair_history(y.contacts)
+        assert hx.keys() == hy.keys() and len(hy) > 100
+        assert all(np.asarray(hx[k]).tobytes() == np.asarray(hy[k]).tobytes() for k in hy)
+    b0 = np.asarray(st.contacts.builds)
+    built_kept, built_every = np.asarray(kept.contacts.builds) - b0, np.asarray(every.contacts.builds) - b0
+    assert np.all(built_every >= 60) and np.all(built_kept <= 8), (built_kept, built_every)
+    for x in dem.unstack(kept):
+        pos, ref = np.asarray(x.position), np.asarray(x.contacts.reference)
+        assert kernel._list_holds(pos, ref, float(x.cell.side), float(x.cell.tilt), (0.5 * sim.params.skin) ** 2)
 
 
 @pytest.mark.parametrize("frictional", [True, False])

@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jamjax.cell import shear_cell
 from jamjax.dem import contacts as dc
 from jamjax.dem import integrate as ig
 from jamjax.dem.state import DEMState, Status
@@ -105,10 +106,14 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
     def rebuild(p, q, a):
         return open_pairs(p, _each(lambda x: ig.rebuild(p, q, grid, x), close_pairs(p, *a)))
 
-    def body(p, q, carry):
-        st, pairs, hist = carry
+    def body(p, q, carry, rmax=None):
+        st, pairs, hist, built = carry
         st = jax.vmap(lambda x: ig.drift(p, ig.kick(p, q, x)))(st)
-        need = jnp.any(jax.vmap(lambda x: ig.need_rebuild(p, x))(st))
+        if rmax is None:  # the plain rule: every list was built in its current cell
+            need = jnp.any(jax.vmap(lambda x: ig.need_rebuild(p, x))(st))
+        else:
+            need = jnp.any(jax.vmap(lambda x, b: ig.need_rebuild(p, x, kept_lim(p, x, b, rmax)))(st, built))
+            built = jnp.where(need, st.cell.tilt, built)
         st, pairs, hist = jax.lax.cond(need, lambda a: rebuild(p, q, a), lambda a: a, (st, pairs, hist))
         # only what the forces read is sliced per sample
         slim = dataclasses.replace(st, force=None, torque=None, contacts=None, step=None, status=None)
@@ -116,26 +121,60 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
             lambda x, pr, h: ig.pair_forces(p, q, x, pr.i, pr.pf, h, True), slim, pairs, hist
         )
         st = jax.vmap(lambda x: ig.kick(p, q, x))(dataclasses.replace(st, force=f, torque=torque))
-        return dataclasses.replace(st, step=st.step + 1), pairs, hist
+        return dataclasses.replace(st, step=st.step + 1), pairs, hist, built
 
-    def run_chunk(p, q, states, n_steps):
-        carry = jax.lax.fori_loop(0, n_steps, lambda _, a: body(p, q, a), open_pairs(p, states))
-        return jax.vmap(ig.finite)(close_pairs(p, *carry))
+    def run_chunk(p, q, states, n_steps, built=None, rmax=None):
+        """``n_steps`` time steps; with ``built`` (B,), the tilts of the lists' builds, and ``rmax``,
+        the skin test of lists kept across affine steps (:func:`kept_lim`); returns the states, or
+        (the states, built)."""
+        carry = (*open_pairs(p, states), states.cell.tilt if built is None else built)
+        carry = jax.lax.fori_loop(0, n_steps, lambda _, a: body(p, q, a, rmax), carry)
+        out = jax.vmap(ig.finite)(close_pairs(p, *carry[:3]))
+        return out if built is None else (out, carry[3])
 
     return run_chunk
 
 
+def kept_lim(p, state: DEMState, built, rmax):
+    """The skin test's limit of one sample's list built at tilt ``built`` (:func:`jamjax.dem.contacts.skin_lim`)."""
+    return dc.skin_lim(p.skin, state.cell.tilt, built, rmax)
+
+
 def _cycles_fn(grid: dc.Grid, n_pairs: int):
     """Finite-rate shear in one call: ``n_cycles`` times {affine step ``dg`` with setup forces (as
-    LAMMPS ``change_box ... remap`` then ``run``), then ``n_steps`` time steps}."""
+    LAMMPS ``change_box ... remap`` then ``run``), then ``n_steps`` time steps}.
+
+    The neighbour lists are kept across the affine steps while they hold every touching pair of the
+    sheared cell (the rule of :func:`jamjax.dem.kernel.skin_lim`, as the numba engine): the batch is
+    rebuilt at a cycle's setup or a time step only when some sample's list fails that test, and,
+    at the end of the call, where a list was built at another tilt, so that every returned state
+    passes the plain skin test in its own cell. A remapped sample counts as built nowhere. A rebuild
+    changes no touching pair (the slots are sorted), so this is a rebuild every cycle, bit for bit
+    while a sample's list fits one block of :data:`jamjax.dem.integrate.PAIR_BLOCK` pairs; over
+    several blocks the sums follow the pairs' places in the list, which the stale pairs of a kept
+    list shift, and agree to round-off."""
     run_chunk = _chunk_fn(grid, n_pairs)
 
-    def cycles(p, q, states, n_cycles, dg, n_steps):
-        def one(_, st):
-            st = jax.vmap(lambda x: ig.affine(p, q, grid, x, dg))(st)
-            return run_chunk(p, q, st, n_steps)
+    def rebuild_all(p, q, st):
+        return _each(lambda x: ig.rebuild(p, q, grid, x), st)
 
-        return jax.lax.fori_loop(0, n_cycles, one, states)
+    def cycles(p, q, states, n_cycles, dg, n_steps):
+        rmax = jnp.max(q.radius)
+
+        def one(_, carry):
+            st, built = carry
+            cell, s = shear_cell(st.cell, st.position, dg)
+            built = jnp.where(jnp.round(st.cell.tilt + dg) != 0, jnp.nan, built)  # remapped: built nowhere
+            st = dataclasses.replace(st, position=s, cell=cell)
+            need = jnp.any(jax.vmap(lambda x, b: ig.need_rebuild(p, x, kept_lim(p, x, b, rmax)))(st, built))
+            st = jax.lax.cond(need, lambda a: rebuild_all(p, q, a), lambda a: a, st)
+            built = jnp.where(need, st.cell.tilt, built)
+            st = jax.vmap(lambda x: ig.finite(ig.forces(p, q, x, False)))(st)  # the setup forces
+            return run_chunk(p, q, st, n_steps, built, rmax)
+
+        st, built = jax.lax.fori_loop(0, n_cycles, one, (states, states.cell.tilt))
+        stale = jnp.any(built != st.cell.tilt)  # NaN compares unequal: rebuilt
+        return jax.lax.cond(stale, lambda a: rebuild_all(p, q, a), lambda a: a, st)
 
     return cycles
 

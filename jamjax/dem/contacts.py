@@ -193,10 +193,21 @@ def resize(contacts: ContactList, capacity: int) -> ContactList:
     return dataclasses.replace(contacts, partner=partner, history=history)
 
 
-def needs_rebuild(s, side, tilt, contacts: ContactList, skin: float):
-    """Some particle moved more than skin/2 since the last build (same cell)."""
+def needs_rebuild(s, side, tilt, contacts: ContactList, skin: float, lim=None):
+    """Some particle moved more than skin/2 since the last build (same cell); ``lim``: the limit on
+    the squared displacement instead of (skin / 2)^2 (:func:`skin_lim`, a list kept across affine steps)."""
     dx, dy = min_image(s - contacts.reference, side, tilt)
-    return jnp.max(dx * dx + dy * dy) > (0.5 * skin) ** 2
+    return jnp.max(dx * dx + dy * dy) > ((0.5 * skin) ** 2 if lim is None else lim)
+
+
+def skin_lim(skin, tilt, built, rmax):
+    """The skin test's limit of a list built at tilt ``built`` (NaN: unknown) in the cell now at
+    ``tilt``: the rule of :func:`jamjax.dem.kernel.skin_lim` (docstring there) in jax.numpy,
+    ((skin - 2 rmax d) / (1 + d) / 2)^2 with d = |tilt - built|, or -1 (rebuild) when that skin is
+    not positive; exactly (skin / 2)^2 at d = 0 (``tests/test_dem_kept_lists.py`` checks the two)."""
+    d = jnp.abs(tilt - built)
+    s = (skin - 2.0 * rmax * d) / (1.0 + d)
+    return jnp.where(s > 0.0, (0.5 * s) * (0.5 * s), -1.0)
 
 
 def pair_history(contacts: ContactList) -> dict[tuple[int, int], np.ndarray]:

@@ -175,9 +175,9 @@ def simulator(
         """``n_cycles`` x {affine step ``dg`` + setup forces, ``n_steps`` time steps} of a batch.
 
         The same as alternating :func:`affine` and :func:`run` (one jitted call instead of two
-        host round trips per cycle); an overflow redoes the whole call with larger capacities. The
-        numba engine keeps the neighbour list across the cycles while it holds every touching pair
-        of the sheared cell (the same results bit for bit, fewer rebuilds), so, as for :func:`run`,
+        host round trips per cycle); an overflow redoes the whole call with larger capacities. Both
+        engines keep the neighbour list across the cycles while it holds every touching pair of the
+        sheared cell (the same results, bit for bit on the numba engine, fewer rebuilds), so, as for :func:`run`,
         the input's list must be the one the engines left (a state whose positions or cell were
         replaced by hand needs :func:`setup` first)."""
         if int(n_cycles) < 0 or int(n_steps) < 0:

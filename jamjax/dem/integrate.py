@@ -183,8 +183,8 @@ def rebuild(p: DEMParams, q: Particles, grid: dc.Grid, state: DEMState) -> DEMSt
     return dataclasses.replace(state, contacts=cl, status=state.status | bits.astype(jnp.int32))
 
 
-def need_rebuild(p: DEMParams, state: DEMState):
-    return dc.needs_rebuild(state.position, state.cell.side, state.cell.tilt, state.contacts, p.skin)
+def need_rebuild(p: DEMParams, state: DEMState, lim=None):
+    return dc.needs_rebuild(state.position, state.cell.side, state.cell.tilt, state.contacts, p.skin, lim)
 
 
 def finite(state: DEMState) -> DEMState:
