@@ -248,7 +248,7 @@ def _estimate_dem(scene, label: str) -> Estimate:
         spc = max(1, round(pc["dg"] / (float(pc["shear_rate"]) * dt)))
         # each cycle: its steps and the setup's force pass (about one more); the cycles of a saved
         # chunk in one kernel call of the numba engine, which keeps the neighbour list across the
-        # cycles and rebuilds it at the call's end (REBUILD_STEPS); the JAX engine rebuilds every cycle
+        # cycles and rebuilds it at the call's end (REBUILD_STEPS); the JAX engine keeps its lists by the same rule
         calls = math.ceil(cycles / oc["save_every"])
         dyn = cycles * (spc + 1) * per_step + calls * (CYCLE_S + REBUILD_STEPS * per_step)
         parts.append((f"{cycles} cycles x {spc} DEM steps", dyn))
