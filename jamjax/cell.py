@@ -50,8 +50,10 @@ def box_matrix(side, tilt, xp=jnp) -> jax.Array:
     """``[[L, g L], [0, L]]`` for scalar or batched ``side``/``tilt`` (float64).
 
     ``xp``: the array module of this and the other functions here, ``jax.numpy`` (default) or
-    ``numpy``: the same operations, so the same bits (the host loops of the numba engines pass
-    ``numpy`` and save JAX's dispatch of a dozen small operations a step)."""
+    ``numpy``: the same operations, the same bits up to the sign of a zero, except that NumPy's
+    division is correctly rounded and XLA:CPU's by a scalar not always (:func:`to_fractional`;
+    the host loops of the numba engines pass ``numpy`` and save JAX's dispatch of a dozen small
+    operations a step)."""
     side = xp.asarray(side, xp.float64)
     tilt = xp.asarray(tilt, xp.float64)
     side, tilt = xp.broadcast_arrays(side, tilt)

@@ -168,8 +168,8 @@ def test_the_jax_cycles_keep_lists_with_the_bits_of_a_rebuild_every_cycle(start,
     """The JAX engine's shear call (lists kept across the affine steps) against its own affine
     step and run alternated (a rebuild at every setup): 60 cycles of 3 steps across a remap, a
     batch of two, every array and the history bit for bit, with a tenth of the rebuilds; the
-    state handed back passes the plain skin test in its own cell. (Bit for bit because the list
-    fits one block of ``integrate.PAIR_BLOCK`` pairs: over several blocks JAX's sums follow the
+    state handed back passes the plain skin test in its own cell. (Bit for bit because the N K
+    slots fit one block of ``integrate.PAIR_BLOCK``: over several blocks JAX's sums follow the
     pairs' places in the list, which a kept list's stale pairs shift, and agree to round-off.)"""
     p, s = start
     sim = dem.simulator(p.radii, p.side, dem.DEMParams(mu=0.5, frictional=frictional), engine="jax")
@@ -186,7 +186,7 @@ def test_the_jax_cycles_keep_lists_with_the_bits_of_a_rebuild_every_cycle(start,
     assert float(kept.cell.tilt[0]) < 0, "the run must cross a remap"
     names = ["position", "velocity", "force", "step", "status", "cell.tilt", "cell.strain"]
     names += ["omega", "torque"] if frictional else []
-    assert np.max(np.sum(np.asarray(kept.contacts.partner) < N, axis=(-2, -1))) < PAIR_BLOCK
+    assert N * kept.contacts.partner.shape[-1] <= PAIR_BLOCK
     for name in names:
         x, y = kept, every
         for part in name.split("."):

@@ -150,9 +150,9 @@ def _cycles_fn(grid: dc.Grid, n_pairs: int):
     at the end of the call, where a list was built at another tilt, so that every returned state
     passes the plain skin test in its own cell. A remapped sample counts as built nowhere. A rebuild
     changes no touching pair (the slots are sorted), so this is a rebuild every cycle, bit for bit
-    while a sample's list fits one block of :data:`jamjax.dem.integrate.PAIR_BLOCK` pairs; over
-    several blocks the sums follow the pairs' places in the list, which the stale pairs of a kept
-    list shift, and agree to round-off."""
+    while a sample's N K slots fit one block of :data:`jamjax.dem.integrate.PAIR_BLOCK`; beyond,
+    the blocked sums (the setup's over the slots, the steps' over the occupied pairs) follow the
+    pairs' places, which the stale pairs of a kept list shift, and agree to round-off."""
     run_chunk = _chunk_fn(grid, n_pairs)
 
     def rebuild_all(p, q, st):

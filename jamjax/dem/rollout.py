@@ -3,9 +3,9 @@
 :func:`rollout` is a pure function of (params, particles, state): ``jax.grad`` reaches every
 number of :class:`DEMParams` (kn, kt, gn, gt, mu, eta, dt) and the float arrays of the initial
 :class:`DEMState` (position, velocity, omega, the tangential history). It does what
-``Simulator.shear(states, 1, dg, n_steps)`` does (affine step, rebuild, LAMMPS-style setup
-forces, n time steps), except that the candidate list is built **once**, after the affine step,
-and never rebuilt: the run is a fixed sequence of operations that ``lax.scan`` can differentiate
+``Simulator.shear(states, 1, dg, n_steps)`` does (affine step, LAMMPS-style setup forces, n time
+steps; the simulator rebuilds its list where the sheared skin test asks), except that the
+candidate list is built **once**, after the affine step, and never rebuilt: the run is a fixed sequence of operations that ``lax.scan`` can differentiate
 in reverse mode. While no particle moves more than skin/2 the fixed list holds every pair that can
 touch, and the result equals the simulator's to round-off.
 
