@@ -54,17 +54,12 @@ def listed(partner):
     return {(i, int(j)) for i in range(n) for j in partner[i] if j < n}
 
 
-@pytest.mark.parametrize("frictional", [True, False])
-def test_kept_lists_give_the_bits_of_a_rebuild_every_cycle(start, frictional, monkeypatch):
-    """Through 120 cycles of 3 steps with a remap on the way (tilt 0.4 -> past 0.5): every array
-    of the state bit for bit, with about a tenth of the rebuilds."""
-    p, s = start
-    sim, st = _batch(p, s, frictional, tilt=0.4)
-    model = _model(sim, st, monkeypatch)
-    dg = 1e-3
-    kept = kernel_host.shear(model, st, 120, dg, 3, keep=True)
-    every = kernel_host.shear(model, st, 120, dg, 3, keep=False)
-    assert float(kept.tilt[0]) < 0, "the run must cross a remap"
+def _assert_kept_is_every(st, kept, every, frictional, skin, cycles, most_kept_builds):
+    """``kept`` (lists kept) and ``every`` (a rebuild every cycle), both sheared from ``st`` across a
+    remap: every array of the state and the history by pair bit for bit; at least a rebuild a cycle
+    against at most ``most_kept_builds``; the kept state passes the plain skin test in its own cell
+    (what every call assumes)."""
+    assert float(kept.cell.tilt[0]) < 0, "the run must cross a remap"
     names = ["position", "velocity", "force", "step", "status", "cell.tilt", "cell.strain"]
     names += ["omega", "torque"] if frictional else []
     for name in names:
@@ -78,11 +73,23 @@ def test_kept_lists_give_the_bits_of_a_rebuild_every_cycle(start, frictional, mo
         assert all(np.asarray(hx[k]).tobytes() == np.asarray(hy[k]).tobytes() for k in hy)
     b0 = np.asarray(st.contacts.builds)
     built_kept, built_every = np.asarray(kept.contacts.builds) - b0, np.asarray(every.contacts.builds) - b0
-    assert np.all(built_every >= 120) and np.all(built_kept <= 12), (built_kept, built_every)
-    # the state handed back passes the plain skin test in its own cell (what every call assumes)
+    assert np.all(built_every >= cycles) and np.all(built_kept <= most_kept_builds), (built_kept, built_every)
     for x in dem.unstack(kept):
         pos, ref = np.asarray(x.position), np.asarray(x.contacts.reference)
-        assert kernel._list_holds(pos, ref, float(x.side), float(x.tilt), (0.5 * sim.params.skin) ** 2)
+        assert kernel._list_holds(pos, ref, float(x.cell.side), float(x.cell.tilt), (0.5 * skin) ** 2)
+
+
+@pytest.mark.parametrize("frictional", [True, False])
+def test_kept_lists_give_the_bits_of_a_rebuild_every_cycle(start, frictional, monkeypatch):
+    """Through 120 cycles of 3 steps with a remap on the way (tilt 0.4 -> past 0.5): every array
+    of the state bit for bit, with about a tenth of the rebuilds."""
+    p, s = start
+    sim, st = _batch(p, s, frictional, tilt=0.4)
+    model = _model(sim, st, monkeypatch)
+    dg = 1e-3
+    kept = kernel_host.shear(model, st, 120, dg, 3, keep=True)
+    every = kernel_host.shear(model, st, 120, dg, 3, keep=False)
+    _assert_kept_is_every(st, kept, every, frictional, sim.params.skin, 120, 12)
 
 
 def _cycle_by_cycle(model, st, n_cycles, dg, n_steps, plain):
@@ -183,25 +190,8 @@ def test_the_jax_cycles_keep_lists_with_the_bits_of_a_rebuild_every_cycle(start,
     every = st
     for _ in range(60):
         every = sim.run(sim.affine(every, 1e-3), 3)
-    assert float(kept.cell.tilt[0]) < 0, "the run must cross a remap"
-    names = ["position", "velocity", "force", "step", "status", "cell.tilt", "cell.strain"]
-    names += ["omega", "torque"] if frictional else []
     assert N * kept.contacts.partner.shape[-1] <= PAIR_BLOCK
-    for name in names:
-        x, y = kept, every
-        for part in name.split("."):
-            x, y = getattr(x, part), getattr(y, part)
-        assert np.asarray(x).tobytes() == np.asarray(y).tobytes(), name
-    for x, y in zip(dem.unstack(kept), dem.unstack(every)) if frictional else ():
-        hx, hy = dc.pair_history(x.contacts), dc.pair_history(y.contacts)
-        assert hx.keys() == hy.keys() and len(hy) > 100
-        assert all(np.asarray(hx[k]).tobytes() == np.asarray(hy[k]).tobytes() for k in hy)
-    b0 = np.asarray(st.contacts.builds)
-    built_kept, built_every = np.asarray(kept.contacts.builds) - b0, np.asarray(every.contacts.builds) - b0
-    assert np.all(built_every >= 60) and np.all(built_kept <= 8), (built_kept, built_every)
-    for x in dem.unstack(kept):
-        pos, ref = np.asarray(x.position), np.asarray(x.contacts.reference)
-        assert kernel._list_holds(pos, ref, float(x.cell.side), float(x.cell.tilt), (0.5 * sim.params.skin) ** 2)
+    _assert_kept_is_every(st, kept, every, frictional, sim.params.skin, 60, 8)
 
 
 @pytest.mark.parametrize("frictional", [True, False])
