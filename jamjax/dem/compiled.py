@@ -112,8 +112,7 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
         if rmax is None:  # the plain rule: every list was built in its current cell
             need = jnp.any(jax.vmap(lambda x: ig.need_rebuild(p, x))(st))
         else:
-            need = jnp.any(jax.vmap(lambda x, b: ig.need_rebuild(p, x, kept_lim(p, x, b, rmax)))(st, built))
-            built = jnp.where(need, st.cell.tilt, built)
+            need, built = kept_test(p, st, built, rmax)
         st, pairs, hist = jax.lax.cond(need, lambda a: rebuild(p, q, a), lambda a: a, (st, pairs, hist))
         # only what the forces read is sliced per sample
         slim = dataclasses.replace(st, force=None, torque=None, contacts=None, step=None, status=None)
@@ -125,7 +124,7 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
 
     def run_chunk(p, q, states, n_steps, built=None, rmax=None):
         """``n_steps`` time steps; with ``built`` (B,), the tilts of the lists' builds, and ``rmax``,
-        the skin test of lists kept across affine steps (:func:`kept_lim`); returns the states, or
+        the skin test of lists kept across affine steps (:func:`kept_test`); returns the states, or
         (the states, built)."""
         carry = (*open_pairs(p, states), states.cell.tilt if built is None else built)
         carry = jax.lax.fori_loop(0, n_steps, lambda _, a: body(p, q, a, rmax), carry)
@@ -135,9 +134,13 @@ def _chunk_fn(grid: dc.Grid, n_pairs: int):
     return run_chunk
 
 
-def kept_lim(p, state: DEMState, built, rmax):
-    """The skin test's limit of one sample's list built at tilt ``built`` (:func:`jamjax.dem.contacts.skin_lim`)."""
-    return dc.skin_lim(p.skin, state.cell.tilt, built, rmax)
+def kept_test(p, states: DEMState, built, rmax):
+    """(whether the batch needs a rebuild, the build tilts after it): some sample's list, built at
+    tilt ``built`` (B,), fails the skin test of its sheared cell (:func:`jamjax.dem.contacts.skin_lim`);
+    the batch is rebuilt together, so then every build tilt becomes the current one."""
+    lim = jax.vmap(lambda x, b: dc.skin_lim(p.skin, x.cell.tilt, b, rmax))(states, built)
+    need = jnp.any(jax.vmap(lambda x, m: ig.need_rebuild(p, x, m))(states, lim))
+    return need, jnp.where(need, states.cell.tilt, built)
 
 
 def _cycles_fn(grid: dc.Grid, n_pairs: int):
@@ -164,11 +167,10 @@ def _cycles_fn(grid: dc.Grid, n_pairs: int):
         def one(_, carry):
             st, built = carry
             cell, s = shear_cell(st.cell, st.position, dg)
-            built = jnp.where(jnp.round(st.cell.tilt + dg) != 0, jnp.nan, built)  # remapped: built nowhere
+            built = jnp.where(cell.tilt != st.cell.tilt + dg, jnp.nan, built)  # remapped: built nowhere
             st = dataclasses.replace(st, position=s, cell=cell)
-            need = jnp.any(jax.vmap(lambda x, b: ig.need_rebuild(p, x, kept_lim(p, x, b, rmax)))(st, built))
+            need, built = kept_test(p, st, built, rmax)
             st = jax.lax.cond(need, lambda a: rebuild_all(p, q, a), lambda a: a, st)
-            built = jnp.where(need, st.cell.tilt, built)
             st = jax.vmap(lambda x: ig.finite(ig.forces(p, q, x, False)))(st)  # the setup forces
             return run_chunk(p, q, st, n_steps, built, rmax)
 

@@ -177,8 +177,8 @@ def simulator(
         The same as alternating :func:`affine` and :func:`run` (one jitted call instead of two
         host round trips per cycle); an overflow redoes the whole call with larger capacities. Both
         engines keep the neighbour list across the cycles while it holds every touching pair of the
-        sheared cell (the same results, bit for bit on the numba engine, fewer rebuilds), so, as for :func:`run`,
-        the input's list must be the one the engines left (a state whose positions or cell were
+        sheared cell (the same results, bit for bit on the numba engine, fewer rebuilds), so, as
+        for :func:`run`, the input's list must be the one the engines left (a state whose positions or cell were
         replaced by hand needs :func:`setup` first)."""
         if int(n_cycles) < 0 or int(n_steps) < 0:
             raise InputError(f"n_cycles = {n_cycles}, n_steps = {n_steps}: must be >= 0")

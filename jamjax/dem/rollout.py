@@ -5,8 +5,8 @@ number of :class:`DEMParams` (kn, kt, gn, gt, mu, eta, dt) and the float arrays 
 :class:`DEMState` (position, velocity, omega, the tangential history). It does what
 ``Simulator.shear(states, 1, dg, n_steps)`` does (affine step, LAMMPS-style setup forces, n time
 steps; the simulator rebuilds its list where the sheared skin test asks), except that the
-candidate list is built **once**, after the affine step, and never rebuilt: the run is a fixed sequence of operations that ``lax.scan`` can differentiate
-in reverse mode. While no particle moves more than skin/2 the fixed list holds every pair that can
+candidate list is built **once**, after the affine step, and never rebuilt: the run is a fixed
+sequence of operations that ``lax.scan`` can differentiate in reverse mode. While no particle moves more than skin/2 the fixed list holds every pair that can
 touch, and the result equals the simulator's to round-off.
 
 Where the gradient is the derivative. The map from inputs to the final state is piecewise smooth:

@@ -8,10 +8,10 @@ samples between steps: a pool of ``threads`` takes the next step of whichever sa
 round robin, so the cores stay busy until the last step of the segment (a sample that needs
 many FIRE iterations at one step no longer holds the others back). Each sample's path is a
 function of its own start only: its bits do not depend on the thread count, the batch, or how a
-run is cut into segments. The cell arithmetic runs in NumPy (``xp=numpy`` of :mod:`jamjax.cell`: a
-step of JAX's dispatch of a dozen small operations cost about 4 ms, 4 % of a FIRE minimisation
-at N = 2000 and most of one at N = 256). (The list capacity P, shared by the batch, can end a segment larger
-when samples overflow it in another order; the paths do not see P, but sums over a padded list
+run is cut into segments. The cell arithmetic runs in NumPy (``xp=numpy`` of :mod:`jamjax.cell`:
+JAX's dispatch of its dozen small operations cost about 4 ms a step, some 4 % of a strain step
+at N = 2000 and half of one at N = 256). (The list capacity P, shared by the batch, can end a
+segment larger when samples overflow it in another order; the paths do not see P, but sums over a padded list
 of another length, such as the protocol's observables, can then differ in the last bit.)
 """
 
