@@ -14,8 +14,9 @@ import pytest
 
 from jamjax import dem, packing
 from jamjax.dem import contacts as dc
+from jamjax.dem import kernel_law as kl
 
-N = 256
+N = kl.BLOCK + 203  # the fused step's blocks: one full, the last partial
 PARAMS = dict(kn=2.0, kt=2.0, gn=3.0, gt=1.5, mu=0.5, eta=3.0)
 
 
@@ -38,8 +39,6 @@ def random_pairs(rng, m):
 
 @pytest.mark.parametrize("frictional,update", [(True, True), (True, False), (False, True)])
 def test_law_block_lanes_are_the_scalar_law_bit_for_bit(frictional, update):
-    from jamjax.dem import kernel_law as kl
-
     p = dem.DEMParams(frictional=frictional, dt=0.02, **PARAMS).vector()
     rng = np.random.default_rng(7)
     m = 203  # not a multiple of the vector width: the loop's remainder is covered too
@@ -72,7 +71,7 @@ def test_law_block_lanes_are_the_scalar_law_bit_for_bit(frictional, update):
 @pytest.fixture(scope="module")
 def state():
     pk = packing.random_packing(N, 0.84, seed=3)
-    pre = dem.simulator(pk.radii, pk.side, dem.DEMParams(frictional=False))
+    pre = dem.simulator(pk.radii, pk.side, dem.DEMParams(frictional=False), engine="numba")
     s = np.asarray(pre.run(dem.stack([pre.init(pk.positions)]), 300).position[0])
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
     rng = np.random.default_rng(2)
