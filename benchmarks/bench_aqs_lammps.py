@@ -18,8 +18,9 @@ against LAMMPS at tmax 4 and against LAMMPS's faster setting.
 The process pins itself to one CPU and XLA runs single-threaded (LAMMPS is serial): a one-core
 comparison (``BENCH_CORE=k`` picks the core). jamjax compile time is measured apart (a warm-up minimisation before the timed steps).
 Writes ``benchmarks/results/aqs_lammps.json``.
-Usage: ``python benchmarks/bench_aqs_lammps.py [--steps 20] [--quick] [--dt-scan]`` (``--dt-scan``:
-FIRE iterations per step against dt_max alone, ``benchmarks/results/aqs_dt_scan.json``).
+Usage: ``python benchmarks/bench_aqs_lammps.py [--steps 20] [--quick] [--dt-scan] [--fire-scan]`` (``--dt-scan``:
+FIRE iterations per step against dt_max alone, ``benchmarks/results/aqs_dt_scan.json``; ``--fire-scan``:
+against FIRE's other constants and a predictor start, three seeds, ``aqs_fire_scan.json``).
 
 The batch row (goal 4): B samples on all cores against B serial LAMMPS runs packed onto the same
 cores. ``numba-dt0.6-paths`` is what the AQS scenes do (each sample's strain path on its own host
@@ -625,6 +626,96 @@ def dt_scan(a, values=(0.4, 0.5, 0.6, 0.7, 0.8, 0.9), cap=200_000):
     print(f"wrote {path}")
 
 
+# FIRE's constants varied one at a time (Bitzek et al.'s values otherwise), and the predictor start
+FIRE_SCAN = (
+    {},
+    {"alpha_start": 0.05},
+    {"alpha_start": 0.2},
+    {"alpha_start": 0.25},
+    {"f_alpha": 0.98},
+    {"f_alpha": 0.995},
+    {"n_min": 3},
+    {"n_min": 10},
+    {"f_inc": 1.2},
+    {"f_dec": 0.7},
+    {"dt_start": 0.3},
+    {"max_step": 0.15},
+    {"predictor": True},
+)
+
+
+def _scan_path(pk, cfg, a):
+    """One sample's ``a.steps`` AQS steps (dt_max 0.6, numba, one core) with FIRE's constants of
+    ``cfg`` set in the kernel's parameter vector; ``predictor``: each step starts from the affine
+    step plus the last step's non-affine displacement (in fractional coordinates) instead of the
+    affine step alone. Returns (iterations, E/N per step, CPU seconds of the minimisations)."""
+    from jamjax.minimize import _fire_numba
+
+    mz, _, _ = make_minimizer(pk.radii, a.ftol, **ENGINES["numba-dt0.6"])
+    kernel = mz.backend.kernel
+    for name, v in cfg.items():
+        if name == "dt_start":
+            kernel.dt_start = v
+        elif name != "predictor":
+            kernel.prm[_fire_numba.PRM.index(name)] = v
+            if name == "alpha_start":
+                kernel.alpha_start = v
+    side, g = pk.side, float(pk.tilt)
+    x = np.asarray(pk.cartesian())
+    mz.minimize_one(x, side, g)  # compiled, 0 iterations
+    s, ds, its, e, cpu = to_fractional(x, side, g, xp=np), None, [], [], 0.0
+    for _ in range(a.steps):
+        g += a.dg
+        start = s + ds if cfg.get("predictor") and ds is not None else s
+        c = time.process_time()
+        res = mz.minimize_one(to_cartesian(start, side, g, xp=np), side, g)
+        cpu += time.process_time() - c
+        if not res.converged[0]:
+            raise RuntimeError(f"FIRE scan {cfg}: a step did not converge")
+        xn = np.asarray(res.x)[0]
+        sn = to_fractional(xn, side, g, xp=np)
+        ds = sn - s - np.rint(sn - s)
+        s = sn
+        its.append(int(res.iterations[0]))
+        e.append(observe(xn[None], mz.radii, side, g, res.idx)["energy_per_particle"])
+    return its, e, cpu
+
+
+def fire_scan(a, seeds=3):
+    """FIRE iterations per strain step against FIRE's constants and with a predictor start (numba,
+    dt_max 0.6, seeds 0..seeds-1, the same starts and steps; one core):
+    ``benchmarks/results/aqs_fire_scan.json``. Each row also gives, per seed, the first step whose
+    E/N differs from the first row's by more than 1e-12 relative (``a.steps``: none)."""
+    starts = [prepare(a.n, a.phi, seed, a.ftol, a.preshear, a.dg)[0] for seed in range(seeds)]
+    out = {"n": a.n, "phi": a.phi, "dg": a.dg, "steps": a.steps, "f_tol": a.ftol, "seeds": seeds, "rows": []}
+    ref = None
+    for cfg in FIRE_SCAN:
+        runs = [_scan_path(pk, cfg, a) for pk in starts]
+        e = [r[1] for r in runs]
+        ref = ref or e
+        same = [
+            next((k for k in range(a.steps) if abs(x[k] - y[k]) > 1e-12 * abs(y[k])), a.steps) for x, y in zip(e, ref)
+        ]
+        its = sum(sum(r[0]) for r in runs)
+        row = {
+            "change": cfg,
+            "iterations_per_step": its / (seeds * a.steps),
+            "us_per_iteration": 1e6 * sum(r[2] for r in runs) / its,
+            "same_minimum_to_step": same,
+            "iterations": [r[0] for r in runs],
+            "energy_per_particle": e,
+        }
+        out["rows"].append(row)
+        print(
+            f"{cfg or 'Bitzek defaults'}: {row['iterations_per_step']:.1f} iterations per step, "
+            f"{row['us_per_iteration']:.1f} us each, the first row's minima up to step {same}",
+            flush=True,
+        )
+    path = ROOT / "benchmarks" / "results" / "aqs_fire_scan.json"
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=2000)
@@ -648,9 +739,15 @@ def main():
     ap.add_argument("--out", default=None, help="results file (default benchmarks/results/aqs_lammps.json)")
     ap.add_argument("--quick", action="store_true", help="N = 256, 5 steps, results not written")
     ap.add_argument("--dt-scan", action="store_true", help="FIRE iterations against dt_max alone (numba)")
+    ap.add_argument(
+        "--fire-scan", action="store_true", help="FIRE iterations against FIRE's constants and a predictor start"
+    )
     a = ap.parse_args()
     if a.dt_scan:
         dt_scan(a)
+        return
+    if a.fire_scan:
+        fire_scan(a)
         return
     if a.quick:
         a.n, a.steps, a.preshear = 256, 5, 10

@@ -15,7 +15,8 @@ serial LAMMPS processes at once, one per core. Scan: the numba engine's cost per
 from N = 256 to 65536 (one core, settling). Writes ``benchmarks/results/dem_throughput.json``.
 Usage: ``python benchmarks/bench_dem.py [--quick] [--no-jax] [--machine-only]`` (``--no-jax``:
 skip the jax engine's rows, whose compiles take minutes at large N; ``--machine-only``: the
-whole-machine comparison alone, written to ``benchmarks/results/dem_machine.json``).
+whole-machine comparison alone, written to ``benchmarks/results/dem_machine.json`` unless
+``--no-write``, as ``bench_dem_ab.py`` runs it).
 """
 
 from __future__ import annotations
@@ -289,7 +290,7 @@ def main():
     }
     if "--machine-only" in sys.argv:  # the whole-machine comparison alone, into dem_machine.json
         results["whole_machine"] = machine(quick)
-        if not quick:
+        if not quick and "--no-write" not in sys.argv:  # bench_dem_ab.py keeps its own results
             (ROOT / "benchmarks" / "results" / "dem_machine.json").write_text(json.dumps(results, indent=2) + "\n")
         print(json.dumps(results, indent=2))
         return

@@ -101,7 +101,7 @@ def _branch(pos, i, j, side, tilt):
 
 
 # particles per block of :func:`block_forces` (its buffers hold at most BLOCK K pairs, 1 MiB at K = 8).
-# Blocks of 128 kept the buffers in L1/L2, but each block's loops cost some 0.4 us to enter and leave:
+# Blocks of 128 kept the buffers in L1/L2, but each block costs some 0.45 us besides its pairs:
 # 2048 gave the time step 1.07-1.08x at N = 2000 and 1.03-1.05x at N = 16384 (AMD Zen 3, the same bits)
 BLOCK = 2048
 DX, DY, VR1, VR2, WSUM = range(5)  # rows of the gathered ``pair`` buffer
