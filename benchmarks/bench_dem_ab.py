@@ -98,7 +98,9 @@ def main():
             core[name].append(run(tree, ["--worker", "core", "--no-jax", *quick], {cpus[0]}))
             print(f"[one core] {name}: {rows(core[name][-1])}", file=sys.stderr, flush=True)
         for name, tree in trees.items():
-            machine[name].append(run(tree, ["--machine-only", "--no-jax", "--no-write", *quick], set(cpus))["whole_machine"])
+            machine[name].append(
+                run(tree, ["--machine-only", "--no-jax", "--no-write", *quick], set(cpus))["whole_machine"]
+            )
             m = machine[name][-1]
             print(f"[machine] {name}: numba/LAMMPS {m['numba_over_lammps']:.2f}", file=sys.stderr, flush=True)
     table = []
