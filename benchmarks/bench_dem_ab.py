@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -122,8 +123,9 @@ def main():
     for k in trees:
         w = sorted(m["numba_over_lammps"] for m in machine[k])
         c = sorted(m["numba_over_lammps_cpu"] for m in machine[k])
-        out.setdefault("whole_machine_median", {})[k] = {"wall": w[len(w) // 2], "cpu": c[len(c) // 2]}
-        print(f"whole machine {k}: numba / 2 LAMMPS, wall {w} (median {w[len(w) // 2]:.2f}), cpu {c}")
+        # the median of an even count is the mean of the middle two (w[len // 2] was the upper one)
+        out.setdefault("whole_machine_median", {})[k] = {"wall": statistics.median(w), "cpu": statistics.median(c)}
+        print(f"whole machine {k}: numba / 2 LAMMPS, wall {w} (median {statistics.median(w):.2f}), cpu {c}")
     if not quick:
         (ROOT / "benchmarks" / "results" / out_name).write_text(json.dumps(out, indent=2) + "\n")
 

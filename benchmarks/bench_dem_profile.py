@@ -107,7 +107,7 @@ def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, pr
     n, kk = partner.shape
     pairs = kl.pairs_of(partner, hist, radius, mass, fr)
     start, pi, pj = pairs[0], pairs[1], pairs[2]
-    work = kl.work_buffers(kk)
+    work = kl.work_buffers(kk, n)
     # the law alone runs on each block's gathered inputs, gathered once here (as the force pass
     # gathers them); its in-place history update changes values, not the work of its branch-free loop
     nblock = (n + kl.BLOCK - 1) // kl.BLOCK

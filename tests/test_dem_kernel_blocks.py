@@ -43,7 +43,7 @@ def test_law_block_lanes_are_the_scalar_law_bit_for_bit(frictional, update):
     rng = np.random.default_rng(7)
     m = 203  # not a multiple of the vector width: the loop's remainder is covered too
     q = random_pairs(rng, m)
-    pair, res = kl.work_buffers(8)
+    pair, res = kl.work_buffers(8, 256)  # room for 2048 pairs
     pair[kl.DX, :m], pair[kl.DY, :m] = q["dx"], q["dy"]
     pair[kl.VR1, :m], pair[kl.VR2, :m] = q["vr"]
     pair[kl.WSUM, :m] = q["wsum"]

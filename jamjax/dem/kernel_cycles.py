@@ -84,7 +84,7 @@ def run_cycles(
     dt = prm[DT]
     rmax = np.max(radius)
     for b in nb.prange(pos.shape[0]):
-        work = work_buffers(partner.shape[2])
+        work = work_buffers(partner.shape[2], partner.shape[1])
         kick = _kick_factors(radius, mass, dt)
         pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
         stopped = False

@@ -102,16 +102,17 @@ def _branch(pos, i, j, side, tilt):
 
 # particles per block of :func:`block_forces` (its buffers hold at most BLOCK K pairs, 1 MiB at K = 8).
 # Blocks of 128 kept the buffers in L1/L2, but each block costs some 0.45 us besides its pairs:
-# 2048 gave the time step 1.07-1.08x at N = 2000 and 1.03-1.05x at N = 16384 (AMD Zen 3, the same bits)
+# 2048 gave the time step 1.07-1.08x at N = 2000 and 1.02-1.05x at N = 16384 (AMD Zen 3, the same bits)
 BLOCK = 2048
 DX, DY, VR1, VR2, WSUM = range(5)  # rows of the gathered ``pair`` buffer
 FX, FY, TOR3 = range(3)  # rows of the results ``res``
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
-def work_buffers(kk):
-    """The buffers of :func:`block_forces` for K = ``kk`` slots: (pair (5, BLOCK K), res (3, BLOCK K))."""
-    cap = BLOCK * kk
+def work_buffers(kk, n):
+    """The buffers of :func:`block_forces` for K = ``kk`` slots and N = ``n`` particles: (pair (5, C),
+    res (3, C)), C = min(BLOCK, N) K, the most pairs a block can hold."""
+    cap = min(BLOCK, n) * kk
     # rows 4 KiB apart share one L1 set: pad them by a cache line
     row = cap + 8 if (cap * 8) % 4096 == 0 else cap
     return np.empty((5, row)), np.empty((3, row))

@@ -259,7 +259,7 @@ def run_steps(
     dt = prm[DT]
     rmax = np.max(radius)
     for b in nb.prange(nb_):
-        work = work_buffers(partner.shape[2])
+        work = work_buffers(partner.shape[2], partner.shape[1])
         kick = _kick_factors(radius, mass, dt)
         pairs = pairs_of(partner[b], hist[b], radius, mass, frictional)
         stopped, pairs = sample_steps(

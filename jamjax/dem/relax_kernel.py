@@ -79,7 +79,7 @@ def fire_steps(
         alpha = falpha[b]
         n_pos = fnpos[b]
         pairs = kl.pairs_of(partner[b], hist[b], radius, mass, frictional)
-        work = kl.work_buffers(partner.shape[2])
+        work = kl.work_buffers(partner.shape[2], partner.shape[1])
         stopped = False
         for s in range(n_steps):
             p[kn.DT] = dt
