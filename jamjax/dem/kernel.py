@@ -177,8 +177,8 @@ def _forces(pos, vel, omega, partner, hist, radius, mass, side, tilt, prm, frict
     history into ``hist`` (zero where not touching). The arithmetic of ``slot_forces``."""
     pairs = pairs_of(partner, hist, radius, mass, frictional)
     _pair_forces(
-        pairs, work_buffers(partner.shape[1], partner.shape[0]), pos, vel, omega, radius, side, tilt, prm, frictional, update, force,
-        torque,
+        pairs, work_buffers(partner.shape[1], partner.shape[0]), pos, vel, omega, radius, side, tilt, prm, frictional,
+        update, force, torque,
     )  # fmt: skip
     history_to_slots(pairs, hist, frictional)
 
