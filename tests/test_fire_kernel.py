@@ -44,6 +44,29 @@ def test_forces_match_soft_disks_on_a_half_list():
         np.testing.assert_allclose(fk[b], fj, rtol=0, atol=1e-14)
 
 
+@pytest.mark.parametrize("cells", [3, 40_000])
+def test_fixed_images_of_unwrapped_positions_are_the_minimum_images(cells):
+    # each particle moved by whole cells (random integers up to ``cells``): the skin-bounded path
+    # keeps each pair's image as int16 counts, and beyond IMAGE_MAX cells falls back to the minimum
+    # image per evaluation; either way the forces are those of the wrapped positions
+    from jamjax.minimize import _fire_forces
+
+    radii, x, sides, tilts = _batch([0.9], tilts=[0.37])
+    nm = NeighborManager(radii, mode="cell-list")
+    idx = np.asarray(nm.build(x, sides, tilts))
+    boxes = np.asarray(box_matrix(sides, tilts))
+    k = np.random.default_rng(1).integers(-cells, cells + 1, (1, x.shape[1], 2))
+    far = np.asarray(x) + np.einsum("bij,bnj->bni", boxes, k)
+    ref = np.asarray(soft_disks.forces(x[0], jnp.asarray(radii), jnp.asarray(boxes[0]), jnp.asarray(idx[0])))
+    assert np.abs(ref).max() > 0.1
+    nv, _, _, img = _fire_forces.pair_table(far[0], idx[0], np.asarray(radii), sides[0].item(), tilts[0].item())
+    assert img.shape == ((2, nv) if cells < _fire_forces.IMAGE_MAX else (2, 0))
+    assert cells < _fire_forces.IMAGE_MAX or np.abs(k).max() > _fire_forces.IMAGE_MAX
+    fk = fire_kernel.forces(far, idx, boxes, np.asarray(radii), fixed_images=True)
+    # the moved positions keep fewer bits: ~3e-15 at 3 cells of side ~8, ~6e-11 at 40,000
+    np.testing.assert_allclose(fk[0], ref, rtol=0, atol=1e-12 if cells < 10 else 1e-9)
+
+
 @pytest.mark.parametrize("fixed_images", [True, False])
 def test_two_touching_disks_at_one_position_are_named_instead_of_giving_nan(fixed_images):
     # the blocked loop (skin-bounded lists) counts them in its vectorised law, the minimum-image loop

@@ -11,16 +11,24 @@ from numba import prange
 njit = numba.njit(cache=True, nogil=True)
 
 
+IMAGE_MAX = 32767  # the largest image count a pair's int16 entry in :func:`pair_table` holds
+
+
 @njit
 def pair_table(x, pairs, radii, side, tilt):
-    """(nv, q, s2, shift): the number of real pairs (the padding with N comes last), 1 / sigma,
-    sigma^2 and the Cartesian image shift (nv, 2) of each pair's minimum image at x (the FIRE
-    kernels pass x_ref, where the list was built).
+    """(nv, q, s2, img): the number of real pairs (the padding with N comes last), 1 / sigma,
+    sigma^2 and the image counts (2, nv) int16 (kx, ky) of each pair's minimum image at x (the FIRE
+    kernels pass x_ref, where the list was built): the branch vector is x_a - x_b plus the shift
+    (-L (kx + tilt ky), -L ky).
 
     Between rebuilds of a skin-bounded list no particle moves more than skin / 2 from x_ref, so
     the image of a pair taken at x_ref stays the one within reach (two images of j within the
-    cutoff of i would need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use ``shift``
-    instead of a minimum image per pair and evaluation.
+    cutoff of i would need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use the images
+    instead of a minimum image per pair and evaluation. Two int16 counts instead of the two
+    float64 components of the shift make the table 4 B a pair instead of 16: a FIRE iteration
+    1.03x faster at N = 2000 (AMD Zen 3; the same bits). Unwrapped positions more than
+    ``IMAGE_MAX`` cells apart (or not finite) give an empty table (2, 0): :func:`forces_one` then
+    takes the minimum image per evaluation.
     """
     n = radii.shape[0]
     P = pairs.shape[1]
@@ -29,8 +37,9 @@ def pair_table(x, pairs, radii, side, tilt):
         nv += 1
     q = np.empty(nv)
     s2 = np.empty(nv)
-    shift = np.empty((nv, 2))
+    img = np.empty((2, nv), np.int16)
     inv_side = 1.0 / side
+    far = False
     for p in range(nv):
         a = pairs[0, p]
         b = pairs[1, p]
@@ -41,9 +50,12 @@ def pair_table(x, pairs, radii, side, tilt):
         sx = (x[a, 0] - x[b, 0]) * inv_side - tilt * sy
         ky = np.rint(sy)
         kx = np.rint(sx)
-        shift[p, 0] = -side * (kx + tilt * ky)
-        shift[p, 1] = -side * ky
-    return nv, q, s2, shift
+        if abs(kx) <= IMAGE_MAX and abs(ky) <= IMAGE_MAX:
+            img[0, p] = np.int16(kx)
+            img[1, p] = np.int16(ky)
+        else:
+            far = True
+    return nv, q, s2, img[:, :0] if far else img
 
 
 BP = 256  # pairs per block of :func:`forces_one` on a skin-bounded list (its two (2, BP) buffers stay in L1)
@@ -142,14 +154,14 @@ def _first_at_zero_distance(m, p0, d, s2):
 
 
 @njit
-def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
+def forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out):
     """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
     (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). Returns 0, or 1 + the index of a pair
     that touches at zero distance, where the force has no direction (``out`` is then not the
     forces): the kernels never raise, because an exception inside numba's parallel loops is lost
     or garbled; the host names the pair (:func:`jamjax.minimize.fire_kernel.check_codes`). ``fixed``: each pair's image is the
-    ``shift`` of :func:`pair_table` (skin-bounded lists); otherwise the minimum image of the
-    tilted cell per evaluation (all pairs, no skin).
+    one of ``img`` of :func:`pair_table` (skin-bounded lists); otherwise, or when ``img`` is empty,
+    the minimum image of the tilted cell per evaluation (all pairs, no skin).
 
     Per pair: 1 / sigma comes from the table ``q``; the first end's sum is kept in registers while
     it stays the same particle (the list is sorted by it), which breaks the store-to-load chain.
@@ -164,7 +176,7 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
         out[i, 1] = 0.0
     if nv == 0:
         return 0
-    if not fixed:
+    if not fixed or img.shape[1] < nv:
         return _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out)
     d = np.empty((2, BP))
     f = np.empty((2, BP))
@@ -178,8 +190,10 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
             p = np.uint64(p0 + k_)
             a = np.uint64(pairs[0, p])
             b = np.uint64(pairs[1, p])
-            d[0, k] = x[a, 0] - x[b, 0] + shift[p, 0]
-            d[1, k] = x[a, 1] - x[b, 1] + shift[p, 1]
+            kx = np.float64(img[0, p])
+            ky = np.float64(img[1, p])
+            d[0, k] = x[a, 0] - x[b, 0] + -side * (kx + tilt * ky)
+            d[1, k] = x[a, 1] - x[b, 1] + -side * ky
         if _law_block(m, p0, d, q, s2, epsilon, f) > 0:
             return _first_at_zero_distance(m, p0, d, s2)
         for k_ in range(m):
@@ -199,8 +213,8 @@ def forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out):
 def forces_one_sample(x, pairs, box, radii, epsilon, fixed, out):
     """One sample of :func:`forces_batch` on the calling thread; returns :func:`forces_one`'s code."""
     side, tilt = box[0, 0], box[0, 1] / box[0, 0]
-    nv, q, s2, shift = pair_table(x, pairs, radii, side, tilt)
-    return forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, out)
+    nv, q, s2, img = pair_table(x, pairs, radii, side, tilt)
+    return forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
@@ -209,5 +223,5 @@ def forces_batch(x, pairs, boxes, radii, epsilon, fixed, out, code):
     for b in prange(x.shape[0]):
         side = boxes[b, 0, 0]
         tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
-        nv, q, s2, shift = pair_table(x[b], pairs[b], radii, side, tilt)
-        code[b] = forces_one(x[b], pairs[b], nv, q, s2, shift, fixed, side, tilt, epsilon, out[b])
+        nv, q, s2, img = pair_table(x[b], pairs[b], radii, side, tilt)
+        code[b] = forces_one(x[b], pairs[b], nv, q, s2, img, fixed, side, tilt, epsilon, out[b])

@@ -76,7 +76,7 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2, shift = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
+    nv, q, s2, img = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
     f_caller = f
     flipped = False
@@ -100,7 +100,7 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
             stale = True  # the trial step is not taken; the host rebuilds at x
             break
         x, xt = xt, x
-        code = forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, fn)
+        code = forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, fn)
         if code:
             st_i[3] = code
             x, xt = xt, x
@@ -187,7 +187,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2, shift = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
+    nv, q, s2, img = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
     fmax2 = max_f2(f)
     while fmax2 >= f_tol_sq and it < max_iterations:
@@ -250,7 +250,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
             x[i, 1] = x[i, 1] + (new_dt * w1 - back * v[i, 1]) * scale
             v[i, 0] = w0 * scale
             v[i, 1] = w1 * scale
-        code = forces_one(x, pairs, nv, q, s2, shift, fixed, side, tilt, epsilon, f)
+        code = forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, f)
         if code:
             st_i[3] = code
             break

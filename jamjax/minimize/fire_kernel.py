@@ -15,7 +15,7 @@ The arithmetic is that of :mod:`jamjax.minimize.fire` (Bitzek et al. 2006, veloc
 :func:`jamjax.soft_disks.forces` (minimum image of the tilted cell, analytic pair forces on the
 half list), operation by operation, with two differences: the order of the per-particle and
 global sums, and, on a skin-bounded list, each pair's periodic image, taken once per kernel call
-(a shift per pair, :func:`jamjax.minimize._fire_forces.pair_table`) instead of a minimum image per
+(its image counts, :func:`jamjax.minimize._fire_forces.pair_table`) instead of a minimum image per
 evaluation (25-40 % of the force loop at N = 2000). The two engines agree to round-off over the
 first iterations and reach the same minimum.
 
