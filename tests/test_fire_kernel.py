@@ -44,6 +44,34 @@ def test_forces_match_soft_disks_on_a_half_list():
         np.testing.assert_allclose(fk[b], fj, rtol=0, atol=1e-14)
 
 
+def test_forces_with_the_fused_half_kick_are_the_forces_then_the_kick_bit_for_bit():
+    # forces_kick kicks each particle once its force is complete, inside the blocked force loop;
+    # it must give the bits of the forces followed by a separate kick pass, over several blocks
+    from jamjax.minimize import _fire_forces as ff
+
+    radii, x, sides, tilts = _batch([0.9], n=512, tilts=[0.21])
+    rng = np.random.default_rng(3)
+    x = np.asarray(x[0]) + 0.05 * rng.normal(size=(512, 2))
+    side, tilt = sides[0].item(), tilts[0].item()
+    lists = {
+        b: np.asarray(NeighborManager(radii, mode="cell-list", builder=b).build(x[None], sides, tilts))[0]
+        for b in ("jax", "numba")
+    }
+    pairs = lists["numba"]
+    nv, q, s2, img = ff.pair_table(x, pairs, np.asarray(radii), side, tilt)
+    assert nv > 3 * ff.BP and img.shape == (2, nv)
+    assert all(ff.first_below_second(p, int((p[0] < 512).sum())) for p in lists.values())  # both builders
+    v, f = rng.normal(size=(2, 512, 2))
+    out, vt, sums = np.empty((512, 2)), np.empty((512, 2)), np.empty(4)
+    assert ff.forces_kick(x, pairs, nv, q, s2, img, side, tilt, 1.0, out, v, f, 0.05, vt, sums) == 0
+    ref, vt_ref, sums_ref = np.empty((512, 2)), np.empty((512, 2)), np.zeros(4)
+    assert ff.forces_one(x, pairs, nv, q, s2, img, True, side, tilt, 1.0, ref) == 0
+    ff.kick_range(0, 512, v, f, ref, 0.05, vt_ref, sums_ref)
+    assert np.abs(ref).max() > 0.1 and np.array_equal(out, ref)
+    assert np.array_equal(vt, vt_ref) and np.array_equal(sums, sums_ref)
+    assert np.array_equal(vt_ref, v + 0.05 * (f + ref)) and np.isclose(sums_ref[0], np.sum(ref * vt_ref), rtol=1e-12)
+
+
 @pytest.mark.parametrize("cells", [3, 40_000])
 def test_fixed_images_of_unwrapped_positions_are_the_minimum_images(cells):
     # each particle moved by whole cells (random integers up to ``cells``): the skin-bounded path

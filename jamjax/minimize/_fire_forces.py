@@ -153,6 +153,69 @@ def _first_at_zero_distance(m, p0, d, s2):
     return 0
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def kick_range(i0, i1, v, f, fn, hdt, vt, sums):
+    """FIRE's half kick vt_i = v_i + hdt (f_i + fn_i) for i0 <= i < i1, carrying on the sums F.v,
+    |v|^2, |F|^2 and max_i |F_i|^2 of ``sums`` (4,) in particle order (F = fn, v = vt)."""
+    power, vv, ff, fmax2 = sums[0], sums[1], sums[2], sums[3]
+    for i_ in range(i0, i1):
+        i = np.uint64(i_)
+        v0 = v[i, 0] + hdt * (f[i, 0] + fn[i, 0])
+        v1 = v[i, 1] + hdt * (f[i, 1] + fn[i, 1])
+        vt[i, 0] = v0
+        vt[i, 1] = v1
+        power += fn[i, 0] * v0 + fn[i, 1] * v1
+        vv += v0 * v0 + v1 * v1
+        fi = fn[i, 0] * fn[i, 0] + fn[i, 1] * fn[i, 1]
+        ff += fi
+        if fi > fmax2:
+            fmax2 = fi
+    sums[0], sums[1], sums[2], sums[3] = power, vv, ff, fmax2
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, kick, v, f, hdt, vt, sums):
+    """:func:`forces_one` on a skin-bounded list (``out`` zeroed, nv > 0); ``kick``: with
+    :func:`forces_kick`'s half kick of each particle whose force is complete."""
+    d = np.empty((2, BP))
+    fb = np.empty((2, BP))
+    cur = np.uint64(pairs[0, 0])
+    acc0 = 0.0
+    acc1 = 0.0
+    done = 0
+    for p0 in range(0, nv, BP):
+        m = min(BP, nv - p0)
+        for k_ in range(m):
+            k = np.uint64(k_)
+            p = np.uint64(p0 + k_)
+            a = np.uint64(pairs[0, p])
+            b = np.uint64(pairs[1, p])
+            kx = np.float64(img[0, p])
+            ky = np.float64(img[1, p])
+            d[0, k] = x[a, 0] - x[b, 0] + -side * (kx + tilt * ky)
+            d[1, k] = x[a, 1] - x[b, 1] + -side * ky
+        if _law_block(m, p0, d, q, s2, epsilon, fb) > 0:
+            return _first_at_zero_distance(m, p0, d, s2)
+        for k_ in range(m):
+            k = np.uint64(k_)
+            p = np.uint64(p0 + k_)
+            a = np.uint64(pairs[0, p])
+            b = np.uint64(pairs[1, p])
+            if a != cur:
+                acc0, acc1 = _flush(out, cur, acc0, acc1)
+                cur = a
+            acc0, acc1 = _scatter(out, b, fb[0, k], fb[1, k], acc0, acc1)
+        if kick:
+            c = np.int64(cur)  # every particle below the run in progress has its whole force
+            if c > done:
+                kick_range(done, c, v, f, out, hdt, vt, sums)
+                done = c
+    _flush(out, cur, acc0, acc1)
+    if kick:
+        kick_range(done, x.shape[0], v, f, out, hdt, vt, sums)
+    return 0
+
+
 @njit
 def forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out):
     """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
@@ -178,35 +241,36 @@ def forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out):
         return 0
     if not fixed or img.shape[1] < nv:
         return _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out)
-    d = np.empty((2, BP))
-    f = np.empty((2, BP))
-    cur = np.uint64(pairs[0, 0])
-    acc0 = 0.0
-    acc1 = 0.0
-    for p0 in range(0, nv, BP):
-        m = min(BP, nv - p0)
-        for k_ in range(m):
-            k = np.uint64(k_)
-            p = np.uint64(p0 + k_)
-            a = np.uint64(pairs[0, p])
-            b = np.uint64(pairs[1, p])
-            kx = np.float64(img[0, p])
-            ky = np.float64(img[1, p])
-            d[0, k] = x[a, 0] - x[b, 0] + -side * (kx + tilt * ky)
-            d[1, k] = x[a, 1] - x[b, 1] + -side * ky
-        if _law_block(m, p0, d, q, s2, epsilon, f) > 0:
-            return _first_at_zero_distance(m, p0, d, s2)
-        for k_ in range(m):
-            k = np.uint64(k_)
-            p = np.uint64(p0 + k_)
-            a = np.uint64(pairs[0, p])
-            b = np.uint64(pairs[1, p])
-            if a != cur:
-                acc0, acc1 = _flush(out, cur, acc0, acc1)
-                cur = a
-            acc0, acc1 = _scatter(out, b, f[0, k], f[1, k], acc0, acc1)
-    _flush(out, cur, acc0, acc1)
-    return 0
+    return _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, False, out, out, 0.0, out, np.empty(0))
+
+
+@njit
+def first_below_second(pairs, nv):
+    """Whether each of the first nv pairs has its first end below its second (:func:`forces_kick`'s
+    condition: the lists of both builders are so)."""
+    for p in range(nv):
+        if pairs[0, p] >= pairs[1, p]:
+            return False
+    return True
+
+
+@njit
+def forces_kick(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, v, f, hdt, vt, sums):
+    """:func:`forces_one` (into ``out``) on a skin-bounded list (``img`` not empty) whose pairs have
+    their first end below their second (:func:`first_below_second`), fused with FIRE's half kick
+    :func:`kick_range` of all particles into ``vt`` and ``sums``: a particle is kicked once its force
+    is complete, i.e. once the pairs reach a first end above it, so the kick runs in particle order
+    and gives the bits of a separate pass, while the particle's data are still in cache. Returns
+    forces_one's code (``vt`` and ``sums`` are then partial)."""
+    n = x.shape[0]
+    for i in range(n):
+        out[i, 0] = 0.0
+        out[i, 1] = 0.0
+    sums[:] = 0.0
+    if nv == 0:
+        kick_range(0, n, v, f, out, hdt, vt, sums)
+        return 0
+    return _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, True, v, f, hdt, vt, sums)
 
 
 @njit

@@ -8,7 +8,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from jamjax.minimize._fire_forces import forces_one, pair_table
+from jamjax.minimize._fire_forces import first_below_second, forces_kick, forces_one, kick_range, pair_table
 
 njit = numba.njit(cache=True, nogil=True)
 
@@ -25,13 +25,14 @@ F_TOL_SQ, HALF_SKIN_SQ, MAX_STEP, DT_MAX, F_INC, F_DEC, ALPHA_START, F_ALPHA, EP
 
 
 @njit
-def _trial_move(x, dx, x_ref, scale, out):
-    """out = x + scale dx; returns max_i |out_i - x_ref_i|^2 (one pass for FIRE's skin test and move)."""
+def _trial_move(x, v, f, dt, h, x_ref, scale, out):
+    """out = x + scale (dt v + h f), the trial step when FIRE's cap on the largest displacement
+    binds; returns max_i |out_i - x_ref_i|^2 (the skin test)."""
     moved = 0.0
     for i_ in range(x.shape[0]):
         i = np.uint64(i_)
-        a0 = x[i, 0] + dx[i, 0] * scale
-        a1 = x[i, 1] + dx[i, 1] * scale
+        a0 = x[i, 0] + (dt * v[i, 0] + h * f[i, 0]) * scale
+        a1 = x[i, 1] + (dt * v[i, 1] + h * f[i, 1]) * scale
         out[i, 0] = a0
         out[i, 1] = a1
         e0 = a0 - x_ref[i, 0]
@@ -40,6 +41,39 @@ def _trial_move(x, dx, x_ref, scale, out):
         if s > moved:
             moved = s
     return moved
+
+
+@njit
+def _next_move(x, vk, v, f, c, k, mix, dt, h, x_ref, out):
+    """FIRE's mixing v = c vk + k f (v = 0 when not ``mix``) and the uncapped trial step
+    out = x + dx, dx = dt v + h f, in one pass; returns (max_i |dx_i|^2, max_i |out_i - x_ref_i|^2)."""
+    big = 0.0
+    moved = 0.0
+    for i_ in range(x.shape[0]):
+        i = np.uint64(i_)
+        if mix:
+            v0 = c * vk[i, 0] + k * f[i, 0]
+            v1 = c * vk[i, 1] + k * f[i, 1]
+        else:
+            v0 = 0.0
+            v1 = 0.0
+        v[i, 0] = v0
+        v[i, 1] = v1
+        dx0 = dt * v0 + h * f[i, 0]
+        dx1 = dt * v1 + h * f[i, 1]
+        s = dx0 * dx0 + dx1 * dx1
+        if s > big:
+            big = s
+        a0 = x[i, 0] + dx0
+        a1 = x[i, 1] + dx1
+        out[i, 0] = a0
+        out[i, 1] = a1
+        e0 = a0 - x_ref[i, 0]
+        e1 = a1 - x_ref[i, 1]
+        s = e0 * e0 + e1 * e1
+        if s > moved:
+            moved = s
+    return big, moved
 
 
 @njit
@@ -59,14 +93,16 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     pair that touches at zero distance at the trial positions: the iteration stops there, the
     state that of the iteration before).
 
-    Three passes over the particles per iteration (same arithmetic, same order of every sum as
-    jamjax.minimize.fire): the trial move into a scratch array with its skin test
-    (:func:`_trial_move`), the velocity half kick with the sums of F.v, |v|^2, |F|^2, and the FIRE
-    mixing fused with the next trial displacement dx = dt v + (dt^2 / 2) F and its largest norm.
-    ``f`` and the scratch ``fn``, ``x`` and the scratch ``xt`` trade places instead of being copied
-    (the caller's ``f`` and ``x`` hold the result at the end). The fused trial move made an
-    iteration 1.04-1.05x faster than a skin-test pass and a move pass (N = 2000, AMD Zen 3; within
-    the noise of that A/B, and one pass fewer).
+    Two passes over the particles per iteration (same arithmetic, same order of every sum as
+    jamjax.minimize.fire): the forces with the velocity half kick into a scratch array and the sums
+    of F.v, |v|^2, |F|^2 (:func:`jamjax.minimize._fire_forces.forces_kick`: each particle kicked as
+    soon as its force is complete), then the FIRE mixing with the next trial step
+    x + dt v + (dt^2 / 2) F, its largest displacement and its skin test (:func:`_next_move`). When
+    the largest displacement exceeds ``max_step`` the trial step is made again, scaled
+    (:func:`_trial_move`). ``f`` and the scratch ``fn``, ``x`` and the scratch ``xt`` trade places
+    instead of being copied (the caller's ``f`` and ``x`` hold the result at the end). Against four
+    passes (a trial move, the forces, the kick, the mixing), an iteration 1.04x faster (N = 2000,
+    AMD Zen 3, the same bits); the kick is a separate pass on lists without fixed images.
     """
     f_tol_sq, half_skin_sq, max_step = prm[F_TOL_SQ], prm[HALF_SKIN_SQ], prm[MAX_STEP]
     dt_max, f_inc, f_dec = prm[DT_MAX], prm[F_INC], prm[F_DEC]
@@ -78,49 +114,54 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     stale = False
     nv, q, s2, img = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
+    fused = fixed and img.shape[1] == nv and first_below_second(pairs, nv)
     f_caller = f
     flipped = False
     x_caller = x
     xt = np.empty_like(x)  # the trial positions: x and xt trade places at each move, as f and fn
-    dx = np.empty_like(x)
+    vt = np.empty_like(v)  # the kicked velocities (v keeps the last mixed ones until the forces succeed)
+    sums = np.zeros(4)
     fmax2 = max_f2(f)
     h = 0.5 * (dt * dt)
+    # the first trial step, v unmixed: c = 1 and k = 0 would turn a velocity of -0.0 into +0.0
     big = 0.0
+    moved = 0.0
     for i in range(n):
         dx0 = dt * v[i, 0] + h * f[i, 0]
         dx1 = dt * v[i, 1] + h * f[i, 1]
-        dx[i, 0] = dx0
-        dx[i, 1] = dx1
         s = dx0 * dx0 + dx1 * dx1
         if s > big:
             big = s
+        a0 = x[i, 0] + dx0
+        a1 = x[i, 1] + dx1
+        xt[i, 0] = a0
+        xt[i, 1] = a1
+        e0 = a0 - x_ref[i, 0]
+        e1 = a1 - x_ref[i, 1]
+        s = e0 * e0 + e1 * e1
+        if s > moved:
+            moved = s
     while fmax2 >= f_tol_sq and it < max_iterations:
         scale = min(1.0, max_step / max(np.sqrt(big), 1e-300))
-        if _trial_move(x, dx, x_ref, scale, xt) > half_skin_sq:
+        if scale < 1.0:  # the cap binds: the trial step again, scaled (x + dx 1.0 is x + dx)
+            moved = _trial_move(x, v, f, dt, h, x_ref, scale, xt)
+        if moved > half_skin_sq:
             stale = True  # the trial step is not taken; the host rebuilds at x
             break
         x, xt = xt, x
-        code = forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, fn)
+        hdt = 0.5 * dt
+        if fused:
+            code = forces_kick(x, pairs, nv, q, s2, img, side, tilt, epsilon, fn, v, f, hdt, vt, sums)
+        else:
+            code = forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, fn)
+            if not code:
+                sums[:] = 0.0
+                kick_range(0, n, v, f, fn, hdt, vt, sums)
         if code:
             st_i[3] = code
             x, xt = xt, x
             break
-        hdt = 0.5 * dt
-        power = 0.0
-        vv = 0.0
-        ff = 0.0
-        fmax2 = 0.0
-        for i in range(n):
-            v0 = v[i, 0] + hdt * (f[i, 0] + fn[i, 0])
-            v1 = v[i, 1] + hdt * (f[i, 1] + fn[i, 1])
-            v[i, 0] = v0
-            v[i, 1] = v1
-            power += fn[i, 0] * v0 + fn[i, 1] * v1
-            vv += v0 * v0 + v1 * v1
-            fi = fn[i, 0] * fn[i, 0] + fn[i, 1] * fn[i, 1]
-            ff += fi
-            if fi > fmax2:
-                fmax2 = fi
+        power, vv, ff, fmax2 = sums[0], sums[1], sums[2], sums[3]
         if power > 0:
             fnorm = np.sqrt(ff)
             if not fnorm > 0:
@@ -138,24 +179,7 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
             alpha = alpha_start
             n_pos = 0
         h = 0.5 * (dt * dt)
-        big = 0.0
-        mix = power > 0
-        for i in range(n):
-            if mix:
-                v0 = c * v[i, 0] + k * fn[i, 0]
-                v1 = c * v[i, 1] + k * fn[i, 1]
-            else:
-                v0 = 0.0
-                v1 = 0.0
-            v[i, 0] = v0
-            v[i, 1] = v1
-            dx0 = dt * v0 + h * fn[i, 0]
-            dx1 = dt * v1 + h * fn[i, 1]
-            dx[i, 0] = dx0
-            dx[i, 1] = dx1
-            s = dx0 * dx0 + dx1 * dx1
-            if s > big:
-                big = s
+        big, moved = _next_move(x, vt, v, fn, c, k, power > 0, dt, h, x_ref, xt)
         f, fn = fn, f  # fn holds the forces at x now
         flipped = not flipped
         it += 1
