@@ -26,7 +26,7 @@ def pair_table(x, pairs, radii, side, tilt):
     cutoff of i would need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use the images
     instead of a minimum image per pair and evaluation. Two int16 counts instead of the two
     float64 components of the shift make the table 4 B a pair instead of 16: a FIRE iteration
-    1.03x faster at N = 2000 (AMD Zen 3; the same bits). Unwrapped positions more than
+    1.01-1.03x faster at N = 2000 (AMD Zen 3; the same bits). Unwrapped positions more than
     ``IMAGE_MAX`` cells apart (or not finite) give an empty table (2, 0): :func:`forces_one` then
     takes the minimum image per evaluation.
     """
