@@ -60,7 +60,8 @@ def test_forces_with_the_fused_half_kick_are_the_forces_then_the_kick_bit_for_bi
     pairs = lists["numba"]
     nv, q, s2, img = ff.pair_table(x, pairs, np.asarray(radii), side, tilt)
     assert nv > 3 * ff.BP and img.shape == (2, nv)
-    assert all(ff.first_below_second(p, int((p[0] < 512).sum())) for p in lists.values())  # both builders
+    assert all(ff.sorted_half_list(p, int((p[0] < 512).sum())) for p in lists.values())  # both builders
+    assert not ff.sorted_half_list(pairs[::-1], nv) and not ff.sorted_half_list(pairs[:, ::-1][:, -nv:], nv)
     v, f = rng.normal(size=(2, 512, 2))
     out, vt, sums = np.empty((512, 2)), np.empty((512, 2)), np.empty(4)
     assert ff.forces_kick(x, pairs, nv, q, s2, img, side, tilt, 1.0, out, v, f, 0.05, vt, sums) == 0
@@ -69,7 +70,9 @@ def test_forces_with_the_fused_half_kick_are_the_forces_then_the_kick_bit_for_bi
     ff.kick_range(0, 512, v, f, ref, 0.05, vt_ref, sums_ref)
     assert np.abs(ref).max() > 0.1 and np.array_equal(out, ref)
     assert np.array_equal(vt, vt_ref) and np.array_equal(sums, sums_ref)
-    assert np.array_equal(vt_ref, v + 0.05 * (f + ref)) and np.isclose(sums_ref[0], np.sum(ref * vt_ref), rtol=1e-12)
+    assert np.array_equal(vt_ref, v + 0.05 * (f + ref))
+    np.testing.assert_allclose(sums_ref[:3], [np.sum(ref * vt_ref), np.sum(vt_ref**2), np.sum(ref**2)], rtol=1e-12)
+    assert sums_ref[3] == np.max(ref[:, 0] * ref[:, 0] + ref[:, 1] * ref[:, 1])  # a maximum is exact
 
 
 @pytest.mark.parametrize("cells", [3, 40_000])
@@ -120,35 +123,53 @@ def test_two_touching_disks_at_one_position_are_named_instead_of_giving_nan(fixe
 
 @pytest.mark.parametrize("variant", ["fire", "fire2"])
 @pytest.mark.parametrize("threads", [1, 2])
-def test_particles_meeting_during_fire_are_named_and_the_other_samples_are_unharmed(variant, threads):
+@pytest.mark.parametrize("listed", ["all-pairs", "skin"])
+def test_particles_meeting_during_fire_are_named_and_the_other_samples_are_unharmed(variant, threads, listed):
     # equal forces and zero velocities move two coincident disks together: the first trial step's
-    # forces find them; the kernel stops that sample with its code, the host names the pair
+    # forces find them; the kernel stops that sample with its code, the host names the pair. On a
+    # skin-bounded list the Bitzek kernel kicks particles inside the force loop: the pair sits in a
+    # later block, after particles already kicked, and the state must still be the one before
     import numba
 
-    radii, x, sides, tilts = _batch([0.9, 0.9])
+    n, i, j = (64, 3, 7) if listed == "all-pairs" else (512, 403, 410)
+    radii, x, sides, tilts = _batch([0.9, 0.9], n=n)
     x = np.array(x)
     boxes = np.asarray(box_matrix(sides, tilts))
-    k = fire_kernel.FireKernel(1e-12, variant=variant)
-    pairs = fire_kernel.all_pairs(x.shape[1], 2)
+    moved = x.copy()
+    moved[1, j] = moved[1, i]
+    if listed == "all-pairs":
+        k = fire_kernel.FireKernel(1e-12, variant=variant)
+        pairs = fire_kernel.all_pairs(n, 2)
+    else:
+        k = fire_kernel.FireKernel(1e-12, skin=0.4, variant=variant)
+        pairs = np.asarray(NeighborManager(radii, mode="cell-list", builder="numba").build(moved, sides, tilts))
+        at = np.flatnonzero((pairs[1, 0] == i) & (pairs[1, 1] == j))
+        assert at.size == 1 and at[0] >= 2 * 256  # blocks of particles kicked before the pair's
     st = k.init(x, pairs, boxes, radii)
-    st.x[1, 7] = st.x[1, 3]
-    st.f[1, 7] = st.f[1, 3]
-    before = st.x[1].copy()
+    st.x[1], st.x_ref[1] = moved[1], moved[1]
+    st.f[1, j] = st.f[1, i]
+    st.v[1] = np.random.default_rng(0).normal(0.0, 1e-3, (n, 2))
+    st.v[1, j] = st.v[1, i]
+    before = [a[1].copy() for a in (st.x, st.v, st.f)]
     good = k.init(x[:1], pairs[:1], boxes[:1], radii)
     k.apply(good, 50, pairs[:1], boxes[:1], radii)
     old = numba.get_num_threads()
     numba.set_num_threads(threads)
     try:
-        with pytest.raises(CoincidentError, match="sample 1: particles 3 and 7 touch at one position after 0 FIRE"):
+        with pytest.raises(
+            CoincidentError, match=f"sample 1: particles {i} and {j} touch at one position after 0 FIRE"
+        ):
             k.apply(st, 50, pairs, boxes, radii)
     finally:
         numba.set_num_threads(old)
     np.testing.assert_array_equal(st.x[0], good.x[0])  # the other sample ran its 50 iterations
-    if variant == "fire":  # the failed trial step is not taken
-        np.testing.assert_array_equal(st.x[1], before)
+    if variant == "fire":  # the failed trial step is not taken: positions, velocities, forces as before
+        for a, b in zip((st.x, st.v, st.f), before):
+            np.testing.assert_array_equal(a[1], b)
     one = k.init(x, pairs, boxes, radii)
-    one.x[1, 7], one.f[1, 7] = one.x[1, 3], one.f[1, 3]
-    with pytest.raises(CoincidentError, match="sample 1: particles 3 and 7"):
+    one.x[1], one.x_ref[1] = moved[1], moved[1]
+    one.f[1, j], one.v[1] = one.f[1, i], 0.0
+    with pytest.raises(CoincidentError, match=f"sample 1: particles {i} and {j}"):
         k.apply_one(one, 1, 50, pairs[1], boxes[1], radii)
 
 

@@ -28,7 +28,7 @@ def pair_table(x, pairs, radii, side, tilt):
     float64 components of the shift make the table 4 B a pair instead of 16: a FIRE iteration
     1.01-1.03x faster at N = 2000 (AMD Zen 3; the same bits). Unwrapped positions more than
     ``IMAGE_MAX`` cells apart (or not finite) give an empty table (2, 0): :func:`forces_one` then
-    takes the minimum image per evaluation.
+    takes the minimum image per evaluation (the same forces to round-off).
     """
     n = radii.shape[0]
     P = pairs.shape[1]
@@ -55,7 +55,7 @@ def pair_table(x, pairs, radii, side, tilt):
             img[1, p] = np.int16(ky)
         else:
             far = True
-    return nv, q, s2, img[:, :0] if far else img
+    return nv, q, s2, np.empty((2, 0), np.int16) if far else img
 
 
 BP = 256  # pairs per block of :func:`forces_one` on a skin-bounded list (its two (2, BP) buffers stay in L1)
@@ -245,11 +245,11 @@ def forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out):
 
 
 @njit
-def first_below_second(pairs, nv):
-    """Whether each of the first nv pairs has its first end below its second (:func:`forces_kick`'s
-    condition: the lists of both builders are so)."""
+def sorted_half_list(pairs, nv):
+    """Whether the first nv pairs are sorted by their first end and each has its first end below its
+    second (:func:`forces_kick`'s condition; the lists of both builders are so)."""
     for p in range(nv):
-        if pairs[0, p] >= pairs[1, p]:
+        if pairs[0, p] >= pairs[1, p] or (p > 0 and pairs[0, p] < pairs[0, p - 1]):
             return False
     return True
 
@@ -257,7 +257,7 @@ def first_below_second(pairs, nv):
 @njit
 def forces_kick(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, v, f, hdt, vt, sums):
     """:func:`forces_one` (into ``out``) on a skin-bounded list (``img`` not empty) whose pairs have
-    their first end below their second (:func:`first_below_second`), fused with FIRE's half kick
+    their first end below their second (:func:`sorted_half_list`), fused with FIRE's half kick
     :func:`kick_range` of all particles into ``vt`` and ``sums``: a particle is kicked once its force
     is complete, i.e. once the pairs reach a first end above it, so the kick runs in particle order
     and gives the bits of a separate pass, while the particle's data are still in cache. Returns

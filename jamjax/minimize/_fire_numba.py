@@ -8,7 +8,7 @@ import numba
 import numpy as np
 from numba import prange
 
-from jamjax.minimize._fire_forces import first_below_second, forces_kick, forces_one, kick_range, pair_table
+from jamjax.minimize._fire_forces import forces_kick, forces_one, kick_range, pair_table, sorted_half_list
 
 njit = numba.njit(cache=True, nogil=True)
 
@@ -114,7 +114,7 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     stale = False
     nv, q, s2, img = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
-    fused = fixed and img.shape[1] == nv and first_below_second(pairs, nv)
+    fused = fixed and img.shape[1] == nv and sorted_half_list(pairs, nv)
     f_caller = f
     flipped = False
     x_caller = x
