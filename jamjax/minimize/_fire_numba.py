@@ -26,8 +26,9 @@ F_TOL_SQ, HALF_SKIN_SQ, MAX_STEP, DT_MAX, F_INC, F_DEC, ALPHA_START, F_ALPHA, EP
 
 @njit
 def _trial_move(x, v, f, dt, h, x_ref, scale, out):
-    """out = x + scale (dt v + h f), the trial step when FIRE's cap on the largest displacement
-    binds; returns max_i |out_i - x_ref_i|^2 (the skin test)."""
+    """out = x + scale (dt v + h f): a call's first trial step (scale 1), and the trial step made
+    again when FIRE's cap on the largest displacement binds; returns max_i |out_i - x_ref_i|^2 (the
+    skin test)."""
     moved = 0.0
     for i_ in range(x.shape[0]):
         i = np.uint64(i_)
@@ -123,24 +124,14 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     sums = np.zeros(4)
     fmax2 = max_f2(f)
     h = 0.5 * (dt * dt)
-    # the first trial step, v unmixed: c = 1 and k = 0 would turn a velocity of -0.0 into +0.0
-    big = 0.0
-    moved = 0.0
+    big = 0.0  # the first trial step, v as it is
     for i in range(n):
         dx0 = dt * v[i, 0] + h * f[i, 0]
         dx1 = dt * v[i, 1] + h * f[i, 1]
         s = dx0 * dx0 + dx1 * dx1
         if s > big:
             big = s
-        a0 = x[i, 0] + dx0
-        a1 = x[i, 1] + dx1
-        xt[i, 0] = a0
-        xt[i, 1] = a1
-        e0 = a0 - x_ref[i, 0]
-        e1 = a1 - x_ref[i, 1]
-        s = e0 * e0 + e1 * e1
-        if s > moved:
-            moved = s
+    moved = _trial_move(x, v, f, dt, h, x_ref, 1.0, xt)
     while fmax2 >= f_tol_sq and it < max_iterations:
         scale = min(1.0, max_step / max(np.sqrt(big), 1e-300))
         if scale < 1.0:  # the cap binds: the trial step again, scaled (x + dx 1.0 is x + dx)
