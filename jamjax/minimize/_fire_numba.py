@@ -24,6 +24,18 @@ F_TOL_SQ, HALF_SKIN_SQ, MAX_STEP, DT_MAX, F_INC, F_DEC, ALPHA_START, F_ALPHA, EP
 )
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _place(x, x_ref, out, i, d0, d1):
+    """out_i = x_i + (d0, d1); returns |out_i - x_ref_i|^2, the particle's term of the skin test."""
+    a0 = x[i, 0] + d0
+    a1 = x[i, 1] + d1
+    out[i, 0] = a0
+    out[i, 1] = a1
+    e0 = a0 - x_ref[i, 0]
+    e1 = a1 - x_ref[i, 1]
+    return e0 * e0 + e1 * e1
+
+
 @njit
 def _trial_move(x, v, f, dt, h, x_ref, scale, out):
     """out = x + scale (dt v + h f): a call's first trial step (scale 1), and the trial step made
@@ -32,13 +44,7 @@ def _trial_move(x, v, f, dt, h, x_ref, scale, out):
     moved = 0.0
     for i_ in range(x.shape[0]):
         i = np.uint64(i_)
-        a0 = x[i, 0] + (dt * v[i, 0] + h * f[i, 0]) * scale
-        a1 = x[i, 1] + (dt * v[i, 1] + h * f[i, 1]) * scale
-        out[i, 0] = a0
-        out[i, 1] = a1
-        e0 = a0 - x_ref[i, 0]
-        e1 = a1 - x_ref[i, 1]
-        s = e0 * e0 + e1 * e1
+        s = _place(x, x_ref, out, i, (dt * v[i, 0] + h * f[i, 0]) * scale, (dt * v[i, 1] + h * f[i, 1]) * scale)
         if s > moved:
             moved = s
     return moved
@@ -65,13 +71,7 @@ def _next_move(x, vk, v, f, c, k, mix, dt, h, x_ref, out):
         s = dx0 * dx0 + dx1 * dx1
         if s > big:
             big = s
-        a0 = x[i, 0] + dx0
-        a1 = x[i, 1] + dx1
-        out[i, 0] = a0
-        out[i, 1] = a1
-        e0 = a0 - x_ref[i, 0]
-        e1 = a1 - x_ref[i, 1]
-        s = e0 * e0 + e1 * e1
+        s = _place(x, x_ref, out, i, dx0, dx1)
         if s > moved:
             moved = s
     return big, moved
@@ -102,8 +102,9 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     the largest displacement exceeds ``max_step`` the trial step is made again, scaled
     (:func:`_trial_move`). ``f`` and the scratch ``fn``, ``x`` and the scratch ``xt`` trade places
     instead of being copied (the caller's ``f`` and ``x`` hold the result at the end). Against four
-    passes (a trial move, the forces, the kick, the mixing), an iteration 1.04x faster (N = 2000,
-    AMD Zen 3, the same bits); the kick is a separate pass on lists without fixed images.
+    passes (a trial move, the forces, the kick, the mixing), an iteration 1.04x faster in three
+    A/Bs and 0.97-0.98x in two later ones (N = 2000, AMD Zen 3, the same bits: not established);
+    the kick is a separate pass on lists without fixed images or not sorted.
     """
     f_tol_sq, half_skin_sq, max_step = prm[F_TOL_SQ], prm[HALF_SKIN_SQ], prm[MAX_STEP]
     dt_max, f_inc, f_dec = prm[DT_MAX], prm[F_INC], prm[F_DEC]
