@@ -58,15 +58,15 @@ def test_forces_with_the_fused_half_kick_are_the_forces_then_the_kick_bit_for_bi
         for b in ("jax", "numba")
     }
     pairs = lists["numba"]
-    nv, q, s2, img = ff.pair_table(x, pairs, np.asarray(radii), side, tilt)
-    assert nv > 3 * ff.BP and img.shape == (2, nv)
+    nv, q, s2, ab, im = ff.pair_table(x, pairs, np.asarray(radii), side, tilt)
+    assert nv > 3 * ff.BP and im.shape == (nv,)
     assert all(ff.sorted_half_list(p, int((p[0] < 512).sum())) for p in lists.values())  # both builders
     assert not ff.sorted_half_list(pairs[::-1], nv) and not ff.sorted_half_list(pairs[:, ::-1][:, -nv:], nv)
     v, f = rng.normal(size=(2, 512, 2))
     out, vt, sums = np.empty((512, 2)), np.empty((512, 2)), np.empty(4)
-    assert ff.forces_kick(x, pairs, nv, q, s2, img, side, tilt, 1.0, out, v, f, 0.05, vt, sums) == 0
+    assert ff.forces_kick(x, ab, nv, q, s2, im, side, tilt, 1.0, out, v, f, 0.05, vt, sums) == 0
     ref, vt_ref, sums_ref = np.empty((512, 2)), np.empty((512, 2)), np.zeros(4)
-    assert ff.forces_one(x, pairs, nv, q, s2, img, True, side, tilt, 1.0, ref) == 0
+    assert ff.forces_one(x, ab, nv, q, s2, im, True, side, tilt, 1.0, ref) == 0
     ff.kick_range(0, 512, v, f, ref, 0.05, vt_ref, sums_ref)
     assert np.abs(ref).max() > 0.1 and np.array_equal(out, ref)
     assert np.array_equal(vt, vt_ref) and np.array_equal(sums, sums_ref)
@@ -78,7 +78,7 @@ def test_forces_with_the_fused_half_kick_are_the_forces_then_the_kick_bit_for_bi
 @pytest.mark.parametrize("cells", [3, 40_000])
 def test_fixed_images_of_unwrapped_positions_are_the_minimum_images(cells):
     # each particle moved by whole cells (random integers up to ``cells``): the skin-bounded path
-    # keeps each pair's image as int16 counts, and beyond IMAGE_MAX cells falls back to the minimum
+    # keeps each pair's image as two int16 counts, and beyond IMAGE_MAX cells falls back to the minimum
     # image per evaluation; either way the forces are those of the wrapped positions
     from jamjax.minimize import _fire_forces
 
@@ -90,12 +90,39 @@ def test_fixed_images_of_unwrapped_positions_are_the_minimum_images(cells):
     far = np.asarray(x) + np.einsum("bij,bnj->bni", boxes, k)
     ref = np.asarray(soft_disks.forces(x[0], jnp.asarray(radii), jnp.asarray(boxes[0]), jnp.asarray(idx[0])))
     assert np.abs(ref).max() > 0.1
-    nv, _, _, img = _fire_forces.pair_table(far[0], idx[0], np.asarray(radii), sides[0].item(), tilts[0].item())
-    assert img.shape == ((2, nv) if cells < _fire_forces.IMAGE_MAX else (2, 0))
+    nv, _, _, _, im = _fire_forces.pair_table(far[0], idx[0], np.asarray(radii), sides[0].item(), tilts[0].item())
+    assert im.shape == ((nv,) if cells < _fire_forces.IMAGE_MAX else (0,))
     assert cells < _fire_forces.IMAGE_MAX or np.abs(k).max() > _fire_forces.IMAGE_MAX
     fk = fire_kernel.forces(far, idx, boxes, np.asarray(radii), fixed_images=True)
     # the moved positions keep fewer bits: ~3e-15 at 3 cells of side ~8, ~6e-11 at 40,000
     np.testing.assert_allclose(fk[0], ref, rtol=0, atol=1e-12 if cells < 10 else 1e-9)
+
+
+@pytest.mark.parametrize("k", [(1, -1), (32767, -32767), (-32767, 32767), (32768, 0), (0, -32768)])
+def test_pair_images_at_the_int16_bound_are_kept_or_fall_back(k):
+    # a pair whose second disk sits k = (kx, ky) cells away: up to IMAGE_MAX = 32767 its image is kept
+    # (packed as two int16 halves, read back as -k), one cell more gives the empty table of the
+    # minimum-image fallback; either way the force is that of the unshifted pair
+    from jamjax.minimize import _fire_forces as ff
+
+    side, tilt = 10.0, 0.2
+    radii = np.array([0.5, 0.7])
+    box = np.array([[side, tilt * side], [0.0, side]])
+    x = np.array([[1.0, 1.0], [1.5, 1.3]])
+    far = x.copy()
+    far[1] += box @ np.array(k, float)
+    pairs = np.array([[0, 2], [1, 2]], np.int32)  # the pair (0, 1), then the padding N = 2
+    nv, q, s2, ab, im = ff.pair_table(far, pairs, radii, side, tilt)
+    assert nv == 1 and ff._ends(ab[0]) == (0, 1)
+    kept = max(abs(k[0]), abs(k[1])) <= ff.IMAGE_MAX
+    assert im.shape == ((1,) if kept else (0,))
+    assert not kept or ff._image(im[0]) == (-k[0], -k[1])
+    out, ref = np.empty((2, 2)), np.empty((2, 2))
+    assert ff.forces_one(far, ab, nv, q, s2, im, True, side, tilt, 1.0, out) == 0
+    t0 = ff.pair_table(x, pairs, radii, side, tilt)
+    assert ff.forces_one(x, t0[3], 1, t0[1], t0[2], t0[4], True, side, tilt, 1.0, ref) == 0
+    assert ref[0, 0] < -0.1 and np.array_equal(ref[1], -ref[0])  # disk 0 pushed away from disk 1
+    np.testing.assert_allclose(out, ref, rtol=0, atol=1e-9)  # positions ~3e5 keep ~6e-11
 
 
 @pytest.mark.parametrize("fixed_images", [True, False])

@@ -11,24 +11,27 @@ from numba import prange
 njit = numba.njit(cache=True, nogil=True)
 
 
-IMAGE_MAX = 32767  # the largest image count a pair's int16 entry in :func:`pair_table` holds
+IMAGE_MAX = 32767  # the largest image count a pair's packed entry in :func:`pair_table` holds (an int16 half)
 
 
 @njit
 def pair_table(x, pairs, radii, side, tilt):
-    """(nv, q, s2, img): the number of real pairs (the padding with N comes last), 1 / sigma,
-    sigma^2 and the image counts (2, nv) int16 (kx, ky) of each pair's minimum image at x (the FIRE
-    kernels pass x_ref, where the list was built): the branch vector is x_a - x_b plus the shift
-    (-L (kx + tilt ky), -L ky).
+    """(nv, q, s2, ab, im): the number of real pairs of the half list ``pairs`` (2, P) (the padding
+    with N comes last), 1 / sigma and sigma^2 (nv,), each pair's two ends in one word (nv,) uint64
+    (a + 2^32 b, :func:`_ends`), and the image counts (kx, ky) of each pair's minimum image at x
+    (the FIRE kernels pass x_ref, where the list was built) as two int16 halves of one int32 (nv,)
+    (:func:`_image`): the branch vector is x_a - x_b plus the shift (-L (kx + tilt ky), -L ky).
 
     Between rebuilds of a skin-bounded list no particle moves more than skin / 2 from x_ref, so
     the image of a pair taken at x_ref stays the one within reach (two images of j within the
     cutoff of i would need L < 2 r_cut; lists need L > 3 r_cut): the kernels then use the images
     instead of a minimum image per pair and evaluation. Two int16 counts instead of the two
     float64 components of the shift make the table 4 B a pair instead of 16: a FIRE iteration
-    1.01-1.03x faster at N = 2000 (AMD Zen 3; the same bits). Unwrapped positions more than
-    ``IMAGE_MAX`` cells apart (or not finite) give an empty table (2, 0): :func:`forces_one` then
-    takes the minimum image per evaluation (the same forces to round-off).
+    1.01-1.03x faster at N = 2000 (AMD Zen 3; the same bits). One load a pair for both ends and one
+    for both counts, instead of two each: the force loop with its kick 0.90-0.93x the time (the
+    same bits). Unwrapped positions more than ``IMAGE_MAX`` cells apart (or not finite) give an
+    empty image table (0,): :func:`forces_one` then takes the minimum image per evaluation (the
+    same forces to round-off).
     """
     n = radii.shape[0]
     P = pairs.shape[1]
@@ -37,12 +40,14 @@ def pair_table(x, pairs, radii, side, tilt):
         nv += 1
     q = np.empty(nv)
     s2 = np.empty(nv)
-    img = np.empty((2, nv), np.int16)
+    ab = np.empty(nv, np.uint64)
+    im = np.empty(nv, np.int32)
     inv_side = 1.0 / side
     far = False
     for p in range(nv):
         a = pairs[0, p]
         b = pairs[1, p]
+        ab[p] = np.uint64(a) | (np.uint64(b) << np.uint64(32))
         sigma = radii[a] + radii[b]
         q[p] = 1.0 / sigma
         s2[p] = sigma * sigma
@@ -51,11 +56,23 @@ def pair_table(x, pairs, radii, side, tilt):
         ky = np.rint(sy)
         kx = np.rint(sx)
         if abs(kx) <= IMAGE_MAX and abs(ky) <= IMAGE_MAX:
-            img[0, p] = np.int16(kx)
-            img[1, p] = np.int16(ky)
+            im[p] = np.int32((np.int64(kx) & 0xFFFF) | (np.int64(ky) << 16))
         else:
             far = True
-    return nv, q, s2, np.empty((2, 0), np.int16) if far else img
+    return nv, q, s2, ab, np.empty(0, np.int32) if far else im
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _ends(w):
+    """A pair's ends (a, b) from its word of :func:`pair_table`."""
+    return w & np.uint64(0xFFFFFFFF), w >> np.uint64(32)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _image(w):
+    """A pair's image counts (kx, ky) as float64 from its int32 of :func:`pair_table`."""
+    v = np.int64(w)
+    return np.float64(np.int16(v & 0xFFFF)), np.float64(v >> 16)
 
 
 BP = 256  # pairs per block of :func:`forces_one` on a skin-bounded list (its two (2, BP) buffers stay in L1)
@@ -107,10 +124,10 @@ def _scatter(out, b, f0, f1, acc0, acc1):
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
+def _forces_min_image(x, ab, nv, q, s2, side, tilt, epsilon, out):
     """:func:`forces_one` of all pairs (no skin): the minimum image of the tilted cell per pair."""
     inv_side = 1.0 / side
-    cur = np.uint64(pairs[0, 0])
+    cur = _ends(ab[0])[0]
     acc0 = 0.0
     acc1 = 0.0
     xa0 = x[cur, 0]
@@ -119,8 +136,7 @@ def _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out):
         # unsigned indices: numba adds a negative-index check and add per access for signed ones
         # (this loop: 1.2x faster without, measured on AMD Zen 3; the same bits)
         p = np.uint64(p_)
-        a = np.uint64(pairs[0, p])
-        b = np.uint64(pairs[1, p])
+        a, b = _ends(ab[p])
         if a != cur:
             acc0, acc1 = _flush(out, cur, acc0, acc1)
             cur = a
@@ -174,12 +190,12 @@ def kick_range(i0, i1, v, f, fn, hdt, vt, sums):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, kick, v, f, hdt, vt, sums):
+def _blocked(x, ab, nv, q, s2, im, side, tilt, epsilon, out, kick, v, f, hdt, vt, sums):
     """:func:`forces_one` on a skin-bounded list (``out`` zeroed, nv > 0); ``kick``: with
     :func:`forces_kick`'s half kick of each particle whose force is complete."""
     d = np.empty((2, BP))
     fb = np.empty((2, BP))
-    cur = np.uint64(pairs[0, 0])
+    cur = _ends(ab[0])[0]
     acc0 = 0.0
     acc1 = 0.0
     done = 0
@@ -188,10 +204,8 @@ def _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, kick, v, f, hdt
         for k_ in range(m):
             k = np.uint64(k_)
             p = np.uint64(p0 + k_)
-            a = np.uint64(pairs[0, p])
-            b = np.uint64(pairs[1, p])
-            kx = np.float64(img[0, p])
-            ky = np.float64(img[1, p])
+            a, b = _ends(ab[p])
+            kx, ky = _image(im[p])
             d[0, k] = x[a, 0] - x[b, 0] + -side * (kx + tilt * ky)
             d[1, k] = x[a, 1] - x[b, 1] + -side * ky
         if _law_block(m, p0, d, q, s2, epsilon, fb) > 0:
@@ -199,8 +213,7 @@ def _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, kick, v, f, hdt
         for k_ in range(m):
             k = np.uint64(k_)
             p = np.uint64(p0 + k_)
-            a = np.uint64(pairs[0, p])
-            b = np.uint64(pairs[1, p])
+            a, b = _ends(ab[p])
             if a != cur:
                 acc0, acc1 = _flush(out, cur, acc0, acc1)
                 cur = a
@@ -217,13 +230,13 @@ def _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, kick, v, f, hdt
 
 
 @njit
-def forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out):
-    """out = F(x) on the first nv pairs of the half list ``pairs`` (2, P), sorted by the first end
-    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). Returns 0, or 1 + the index of a pair
+def forces_one(x, ab, nv, q, s2, im, fixed, side, tilt, epsilon, out):
+    """out = F(x) on the nv pairs of :func:`pair_table`'s ``ab`` (a half list sorted by the first end
+    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab)). Returns 0, or 1 + the index of a pair
     that touches at zero distance, where the force has no direction (``out`` is then not the
     forces): the kernels never raise, because an exception inside numba's parallel loops is lost
     or garbled; the host names the pair (:func:`jamjax.minimize.fire_kernel.check_codes`). ``fixed``: each pair's image is the
-    one of ``img`` of :func:`pair_table` (skin-bounded lists); otherwise, or when ``img`` is empty,
+    one of ``im`` of :func:`pair_table` (skin-bounded lists); otherwise, or when ``im`` is empty,
     the minimum image of the tilted cell per evaluation (all pairs, no skin).
 
     Per pair: 1 / sigma comes from the table ``q``; the first end's sum is kept in registers while
@@ -239,9 +252,9 @@ def forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out):
         out[i, 1] = 0.0
     if nv == 0:
         return 0
-    if not fixed or img.shape[1] < nv:
-        return _forces_min_image(x, pairs, nv, q, s2, side, tilt, epsilon, out)
-    return _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, False, out, out, 0.0, out, np.empty(0))
+    if not fixed or im.shape[0] < nv:
+        return _forces_min_image(x, ab, nv, q, s2, side, tilt, epsilon, out)
+    return _blocked(x, ab, nv, q, s2, im, side, tilt, epsilon, out, False, out, out, 0.0, out, np.empty(0))
 
 
 @njit
@@ -255,8 +268,8 @@ def sorted_half_list(pairs, nv):
 
 
 @njit
-def forces_kick(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, v, f, hdt, vt, sums):
-    """:func:`forces_one` (into ``out``) on a skin-bounded list (``img`` not empty) whose pairs have
+def forces_kick(x, ab, nv, q, s2, im, side, tilt, epsilon, out, v, f, hdt, vt, sums):
+    """:func:`forces_one` (into ``out``) on a skin-bounded list (``im`` not empty) whose pairs have
     their first end below their second (:func:`sorted_half_list`), fused with FIRE's half kick
     :func:`kick_range` of all particles into ``vt`` and ``sums``: a particle is kicked once its force
     is complete, i.e. once the pairs reach a first end above it, so the kick runs in particle order
@@ -270,15 +283,15 @@ def forces_kick(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, v, f, hdt, v
     if nv == 0:
         kick_range(0, n, v, f, out, hdt, vt, sums)
         return 0
-    return _blocked(x, pairs, nv, q, s2, img, side, tilt, epsilon, out, True, v, f, hdt, vt, sums)
+    return _blocked(x, ab, nv, q, s2, im, side, tilt, epsilon, out, True, v, f, hdt, vt, sums)
 
 
 @njit
 def forces_one_sample(x, pairs, box, radii, epsilon, fixed, out):
     """One sample of :func:`forces_batch` on the calling thread; returns :func:`forces_one`'s code."""
     side, tilt = box[0, 0], box[0, 1] / box[0, 0]
-    nv, q, s2, img = pair_table(x, pairs, radii, side, tilt)
-    return forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, out)
+    nv, q, s2, ab, im = pair_table(x, pairs, radii, side, tilt)
+    return forces_one(x, ab, nv, q, s2, im, fixed, side, tilt, epsilon, out)
 
 
 @numba.njit(parallel=True, cache=True, nogil=True)
@@ -287,5 +300,5 @@ def forces_batch(x, pairs, boxes, radii, epsilon, fixed, out, code):
     for b in prange(x.shape[0]):
         side = boxes[b, 0, 0]
         tilt = boxes[b, 0, 1] / boxes[b, 0, 0]
-        nv, q, s2, img = pair_table(x[b], pairs[b], radii, side, tilt)
-        code[b] = forces_one(x[b], pairs[b], nv, q, s2, img, fixed, side, tilt, epsilon, out[b])
+        nv, q, s2, ab, im = pair_table(x[b], pairs[b], radii, side, tilt)
+        code[b] = forces_one(x[b], ab, nv, q, s2, im, fixed, side, tilt, epsilon, out[b])

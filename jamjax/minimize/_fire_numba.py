@@ -114,9 +114,9 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2, img = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
+    nv, q, s2, ab, im = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
-    fused = fixed and img.shape[1] == nv and sorted_half_list(pairs, nv)
+    fused = fixed and im.shape[0] == nv and sorted_half_list(pairs, nv)
     f_caller = f
     flipped = False
     x_caller = x
@@ -143,9 +143,9 @@ def fire_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max_
         x, xt = xt, x
         hdt = 0.5 * dt
         if fused:
-            code = forces_kick(x, pairs, nv, q, s2, img, side, tilt, epsilon, fn, v, f, hdt, vt, sums)
+            code = forces_kick(x, ab, nv, q, s2, im, side, tilt, epsilon, fn, v, f, hdt, vt, sums)
         else:
-            code = forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, fn)
+            code = forces_one(x, ab, nv, q, s2, im, fixed, side, tilt, epsilon, fn)
             if not code:
                 sums[:] = 0.0
                 kick_range(0, n, v, f, fn, hdt, vt, sums)
@@ -203,7 +203,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
     dt, alpha = st_f[0], st_f[1]
     n_pos, it = st_i[0], st_i[1]
     stale = False
-    nv, q, s2, img = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
+    nv, q, s2, ab, im = pair_table(x_ref, pairs, radii, side, tilt)  # images where the list was built
     fixed = half_skin_sq < np.inf
     fmax2 = max_f2(f)
     while fmax2 >= f_tol_sq and it < max_iterations:
@@ -266,7 +266,7 @@ def fire2_one(x, v, f, fn, st_f, st_i, x_ref, pairs, side, tilt, radii, prm, max
             x[i, 1] = x[i, 1] + (new_dt * w1 - back * v[i, 1]) * scale
             v[i, 0] = w0 * scale
             v[i, 1] = w1 * scale
-        code = forces_one(x, pairs, nv, q, s2, img, fixed, side, tilt, epsilon, f)
+        code = forces_one(x, ab, nv, q, s2, im, fixed, side, tilt, epsilon, f)
         if code:
             st_i[3] = code
             break
