@@ -1,4 +1,4 @@
-"""The CPU model numba tunes its code for, chosen when jamjax is imported.
+"""The CPU model numba tunes its code for, and its SLP vectoriser, chosen when jamjax is imported.
 
 numba compiles for the host's CPU model (``llvmlite.binding.get_host_cpu_name()``) and instruction
 set. On AMD Zen 3 (LLVM's ``znver3``) LLVM's cost model judges no loop with a float64 division worth
@@ -9,11 +9,19 @@ four pairs per instruction and the DEM time step is 1.2x faster (measured on Zen
 docs/performance.md). The bits are the same: without fast-math a vector lane does the scalar
 operations in the scalar order (``tests/test_numba_cpu.py`` runs both builds and compares).
 
-Importing jamjax therefore sets ``NUMBA_CPU_NAME`` from :data:`TUNED` for the hosts listed there,
-before numba compiles anything, unless the user has set ``NUMBA_CPU_NAME`` (kept as it is) or
-``JAMJAX_NUMBA_CPU=host`` (numba's own choice). When numba has already compiled something in this
-process the choice is left alone: the model of a process is fixed at its first compilation. numba's
-on-disk cache keys every kernel by the CPU model and features, so builds for either model never mix.
+numba also leaves LLVM's SLP vectoriser off (``NUMBA_SLP_VECTORIZE=0``; clang runs it at -O2), which
+packs independent scalar operations, such as the x and y components of a particle or a pair, into one
+instruction. On Zen 3 it makes the FIRE kernel's iteration 1.1x faster (the gather of the branch
+vectors, the half kick, the mixing and the trial move) and leaves the DEM time step as it was
+(docs/performance.md); the bits are again the same, for the same reason.
+
+Importing jamjax therefore sets ``NUMBA_CPU_NAME`` from :data:`TUNED` and ``NUMBA_SLP_VECTORIZE=1``
+for the hosts of :data:`SLP`, before numba compiles anything, unless the user has set that variable
+(kept as it is) or ``JAMJAX_NUMBA_CPU=host`` (numba's own choices). When numba has already compiled
+something in this process the choices are left alone: they are fixed at its first compilation.
+numba's on-disk cache keys every kernel by the CPU model and features, so builds for either model
+never mix; it does not key them by the SLP switch, so a cache filled with the switch off serves the
+same bits, without the gain, until it is deleted (``__pycache__/*.nbi``, ``*.nbc``).
 """
 
 from __future__ import annotations
@@ -24,6 +32,8 @@ import sys
 # host CPU models (LLVM's names) whose cost model leaves the DEM's pair law scalar, and the model
 # numba tunes for there instead; only models measured are listed
 TUNED = {"znver3": "skylake"}
+# host CPU models where LLVM's SLP vectoriser is turned on (measured ones only)
+SLP = frozenset({"znver3"})
 OPT_OUT = "JAMJAX_NUMBA_CPU"
 
 
@@ -32,6 +42,13 @@ def choose(host: str, environ, compiled: bool) -> str | None:
     if "NUMBA_CPU_NAME" in environ or environ.get(OPT_OUT, "auto") == "host" or compiled:
         return None
     return TUNED.get(host)
+
+
+def choose_slp(host: str, environ, compiled: bool) -> bool:
+    """Whether to turn numba's SLP vectoriser on for a ``host`` CPU model."""
+    if "NUMBA_SLP_VECTORIZE" in environ or environ.get(OPT_OUT, "auto") == "host" or compiled:
+        return False
+    return host in SLP
 
 
 def _numba_has_compiled() -> bool:
@@ -51,7 +68,8 @@ def host_model() -> str:
 
 
 def apply() -> str:
-    """Set ``NUMBA_CPU_NAME`` where :func:`choose` says so; returns the model numba tunes for."""
+    """Set ``NUMBA_CPU_NAME`` where :func:`choose` says so and ``NUMBA_SLP_VECTORIZE`` where
+    :func:`choose_slp` does; returns the model numba tunes for."""
     value = os.environ.get(OPT_OUT, "auto")
     if value not in ("auto", "host"):
         import warnings
@@ -59,10 +77,24 @@ def apply() -> str:
         warnings.warn(f"{OPT_OUT} = {value!r} is not 'auto' or 'host': numba keeps its own CPU model", stacklevel=2)
         os.environ[OPT_OUT] = "host"
     host = host_model()
-    model = choose(host, os.environ, _numba_has_compiled())
+    compiled = _numba_has_compiled()
+    model = choose(host, os.environ, compiled)
+    slp = choose_slp(host, os.environ, compiled)
+    config = sys.modules.get("numba.core.config")  # numba imported already: it read its settings
     if model is not None:
         os.environ["NUMBA_CPU_NAME"] = model
-        config = sys.modules.get("numba.core.config")  # numba imported already: it read its settings
         if config is not None:
             config.CPU_NAME = model
+    if slp:
+        os.environ["NUMBA_SLP_VECTORIZE"] = "1"
+        if config is not None:
+            config.SLP_VECTORIZE = 1
     return os.environ.get("NUMBA_CPU_NAME", host)
+
+
+def slp_on() -> bool:
+    """Whether numba's SLP vectoriser is on in this process (as far as the environment says)."""
+    config = sys.modules.get("numba.core.config")
+    if config is not None:
+        return bool(config.SLP_VECTORIZE)
+    return os.environ.get("NUMBA_SLP_VECTORIZE", "0") not in ("", "0")
