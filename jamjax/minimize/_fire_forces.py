@@ -231,8 +231,8 @@ def _blocked(x, ab, nv, q, s2, im, side, tilt, epsilon, out, kick, v, f, hdt, vt
 
 @njit
 def forces_one(x, ab, nv, q, s2, im, fixed, side, tilt, epsilon, out):
-    """out = F(x) on the nv pairs of :func:`pair_table`'s ``ab`` (a half list sorted by the first end
-    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab)). Returns 0, or 1 + the index of a pair
+    """out = F(x) on the nv pairs of :func:`pair_table`'s ``ab``, a half list sorted by the first end
+    (soft_disks.forces: f_ab = (eps/s)(1 - r/s) r_hat_ab). Returns 0, or 1 + the index of a pair
     that touches at zero distance, where the force has no direction (``out`` is then not the
     forces): the kernels never raise, because an exception inside numba's parallel loops is lost
     or garbled; the host names the pair (:func:`jamjax.minimize.fire_kernel.check_codes`). ``fixed``: each pair's image is the
