@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-import jamjax  # noqa: E402,F401
+import jamjax  # noqa: E402
 from jamjax import lammps_io, packing, soft_disks  # noqa: E402
 from jamjax.cell import box_matrix, to_cartesian, to_fractional  # noqa: E402
 from jamjax.minimize import Minimizer  # noqa: E402
@@ -848,6 +848,9 @@ def main():
         "core": CORE,
         "xla_flags": os.environ.get("XLA_FLAGS"),
         "jax": jax.__version__,
+        # the numba build: the CPU model and the SLP switch at import (jamjax.numba_cpu)
+        "numba_cpu": jamjax.NUMBA_CPU,
+        "numba_slp": getattr(jamjax, "NUMBA_SLP", False),
         "n": a.n,
         "phi": a.phi,
         "seed": a.seed,

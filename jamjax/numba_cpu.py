@@ -11,17 +11,21 @@ operations in the scalar order (``tests/test_numba_cpu.py`` runs both builds and
 
 numba also leaves LLVM's SLP vectoriser off (``NUMBA_SLP_VECTORIZE=0``; clang runs it at -O2), which
 packs independent scalar operations, such as the x and y components of a particle or a pair, into one
-instruction. On Zen 3 it makes the FIRE kernel's iteration 1.1x faster (the gather of the branch
-vectors, the half kick, the mixing and the trial move) and leaves the DEM time step as it was
-(docs/performance.md); the bits are again the same, for the same reason.
+instruction. On Zen 3 it makes the FIRE kernel's iteration about 1.1x faster (which of its loops gain
+was not taken apart) and leaves the DEM time step as it was (docs/performance.md); the bits are
+again the same, for the same reason.
 
 Importing jamjax therefore sets ``NUMBA_CPU_NAME`` from :data:`TUNED` and ``NUMBA_SLP_VECTORIZE=1``
 for the hosts of :data:`SLP`, before numba compiles anything, unless the user has set that variable
-(kept as it is) or ``JAMJAX_NUMBA_CPU=host`` (numba's own choices). When numba has already compiled
-something in this process the choices are left alone: they are fixed at its first compilation.
+(kept as it is) or ``JAMJAX_NUMBA_CPU=host`` (numba's own choices). Both go into ``os.environ``, so
+child processes inherit them. When numba has already compiled something in this process both
+choices are left alone: the CPU model is fixed at the first compilation, and the SLP switch (which
+numba reads at each compilation) is left as it is too, so that a process does not mix builds.
 numba's on-disk cache keys every kernel by the CPU model and features, so builds for either model
-never mix; it does not key them by the SLP switch, so a cache filled with the switch off serves the
-same bits, without the gain, until it is deleted (``__pycache__/*.nbi``, ``*.nbc``).
+never mix; it does not key them by the SLP switch: a kernel cached with the switch off serves the
+same bits without the gain, and one cached with it on keeps its build when the switch is turned
+off, until the cache is deleted (``__pycache__/*.nbi``, ``*.nbc``). ``jamjax.NUMBA_SLP`` is the
+switch at import, what numba compiles from then on.
 """
 
 from __future__ import annotations
@@ -93,8 +97,12 @@ def apply() -> str:
 
 
 def slp_on() -> bool:
-    """Whether numba's SLP vectoriser is on in this process (as far as the environment says)."""
+    """Whether numba compiles with its SLP vectoriser in this process (its config, or the environment
+    variable as numba reads it: an integer, anything else 0)."""
     config = sys.modules.get("numba.core.config")
     if config is not None:
         return bool(config.SLP_VECTORIZE)
-    return os.environ.get("NUMBA_SLP_VECTORIZE", "0") not in ("", "0")
+    try:
+        return int(os.environ.get("NUMBA_SLP_VECTORIZE", "0")) != 0
+    except ValueError:
+        return False

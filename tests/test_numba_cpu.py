@@ -53,7 +53,7 @@ def test_importing_jamjax_sets_the_model_of_this_host():
 
 
 DEM_RUN = """
-    import sys, numpy as np, numba as nb
+    import re, sys, numpy as np, numba as nb
     from jamjax import dem, packing
     from jamjax.dem import kernel_law as kl
     p = packing.ordered(packing.random_packing(300, 0.84, seed=3))
@@ -75,7 +75,11 @@ DEM_RUN = """
     pair, res = np.zeros((5, 64)), np.zeros((5, 64))
     law(0, 64, pair, np.ones(64), np.ones(64), np.zeros((2, 64)), res, np.asarray(sim.params.vector()), True, True)
     asm = law.inspect_asm(law.signatures[0])
-    print(sum("vdivpd" in ln and "ymm" in ln for ln in asm.splitlines()))
+    from jamjax.minimize import _fire_forces
+    kick = nb.njit(_fire_forces.kick_range.py_func)  # FIRE's half kick: scalar unless SLP packs x and y
+    kick(0, 8, np.zeros((8, 2)), np.zeros((8, 2)), np.zeros((8, 2)), 0.1, np.zeros((8, 2)), np.zeros(4))
+    packed = len(re.findall(r"\\bv\\w+pd\\s+%xmm", kick.inspect_asm(kick.signatures[0])))
+    print(sum("vdivpd" in ln and "ymm" in ln for ln in asm.splitlines()), packed, nb.config.SLP_VECTORIZE)
 """
 
 
@@ -96,7 +100,7 @@ def test_the_vectorised_build_gives_the_scalar_builds_bits(tmp_path):
         "scalar": {"NUMBA_CPU_NAME": "znver3", "NUMBA_LOOP_VECTORIZE": "0", "NUMBA_SLP_VECTORIZE": "0"},
         "slp": {"NUMBA_CPU_NAME": "skylake", "NUMBA_SLP_VECTORIZE": "1"},
     }
-    vec = {}
+    vec, packed, slp = {}, {}, {}
     for name, env in builds.items():
         out = subprocess.run(
             [sys.executable, "-c", code, str(tmp_path / f"{name}.npz")],
@@ -104,8 +108,10 @@ def test_the_vectorised_build_gives_the_scalar_builds_bits(tmp_path):
             capture_output=True, text=True,
         )  # fmt: skip
         assert out.returncode == 0, out.stderr[-2000:]
-        vec[name] = int(out.stdout.strip().splitlines()[-1])
+        vec[name], packed[name], slp[name] = (int(v) for v in out.stdout.strip().splitlines()[-1].split())
     assert vec["vector"] > 0 and vec["slp"] > 0 and vec["scalar"] == 0, vec
+    assert slp == {"vector": 0, "scalar": 0, "slp": 1}, slp  # the switch as each build ran
+    assert packed["slp"] > packed["vector"], packed  # and SLP did pack the half kick's x and y
     a = np.load(tmp_path / "scalar.npz")
     for name in ("vector", "slp"):
         b = np.load(tmp_path / f"{name}.npz")

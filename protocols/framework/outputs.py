@@ -38,7 +38,7 @@ def versions() -> dict:
     import jamjax
 
     out["numba_cpu"] = jamjax.NUMBA_CPU  # the CPU model the numba kernels were tuned for (jamjax.numba_cpu)
-    out["numba_slp"] = jamjax.NUMBA_SLP  # whether LLVM's SLP vectoriser built them (jamjax.numba_cpu)
+    out["numba_slp"] = jamjax.NUMBA_SLP  # LLVM's SLP vectoriser switch at import (kernels cached before keep theirs)
     return out
 
 
