@@ -41,18 +41,20 @@ SLP = frozenset({"znver3"})
 OPT_OUT = "JAMJAX_NUMBA_CPU"
 
 
+def _decided(variable: str, environ, compiled: bool) -> bool:
+    """Whether numba's ``variable`` is not jamjax's to set: the user set it or opted out
+    (``JAMJAX_NUMBA_CPU=host``), or numba has compiled in this process already."""
+    return variable in environ or environ.get(OPT_OUT, "auto") == "host" or compiled
+
+
 def choose(host: str, environ, compiled: bool) -> str | None:
     """The model to tune for on a ``host`` CPU model, or None to leave numba's choice alone."""
-    if "NUMBA_CPU_NAME" in environ or environ.get(OPT_OUT, "auto") == "host" or compiled:
-        return None
-    return TUNED.get(host)
+    return None if _decided("NUMBA_CPU_NAME", environ, compiled) else TUNED.get(host)
 
 
 def choose_slp(host: str, environ, compiled: bool) -> bool:
     """Whether to turn numba's SLP vectoriser on for a ``host`` CPU model."""
-    if "NUMBA_SLP_VECTORIZE" in environ or environ.get(OPT_OUT, "auto") == "host" or compiled:
-        return False
-    return host in SLP
+    return not _decided("NUMBA_SLP_VECTORIZE", environ, compiled) and host in SLP
 
 
 def _numba_has_compiled() -> bool:
