@@ -850,7 +850,7 @@ def main():
         "jax": jax.__version__,
         # the numba build: the CPU model and the SLP switch at import (jamjax.numba_cpu)
         "numba_cpu": jamjax.NUMBA_CPU,
-        "numba_slp": getattr(jamjax, "NUMBA_SLP", False),
+        "numba_slp": jamjax.NUMBA_SLP,
         "n": a.n,
         "phi": a.phi,
         "seed": a.seed,
