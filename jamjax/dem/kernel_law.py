@@ -21,6 +21,7 @@ import math
 import numba as nb
 import numpy as np
 
+from jamjax._prefetch_numba import prefetch_read, prefetch_write
 from jamjax.dem.params import NUMBERS
 
 # indices into the parameter vector ``prm`` (:meth:`jamjax.dem.params.DEMParams.vector`, the order
@@ -104,6 +105,13 @@ def _branch(pos, i, j, side, tilt):
 # Blocks of 128 kept the buffers in L1/L2, but each block costs some 0.45 us besides its pairs:
 # 2048 gave the time step 1.07-1.08x at N = 2000 and 1.02-1.05x at N = 16384 (AMD Zen 3, the same bits)
 BLOCK = 2048
+# from this many particles on, a sample's time step prefetches its pairs' second ends (:func:`gather_block`).
+# A sample's arrays and pair list take about 340 B a particle: from 131,072 on they outgrow the 32 MiB
+# L3 of the machine measured (AMD Zen 3), and the gather then waits on memory for the second ends,
+# whose order the hardware prefetchers do not follow (N = 262,144 and 1,048,576: the step 0.80x the
+# time). Below, where they come from cache, the prefetches only cost (N = 16384: 1.16x the time).
+FAR_MIN_N = 131072
+AHEAD = 64  # pairs ahead of the gather that its prefetches reach (16: 0.86x, 32: 0.93x, 128: 0.87x at N = 262,144)
 DX, DY, VR1, VR2, WSUM = range(5)  # rows of the gathered ``pair`` buffer
 FX, FY, TOR3 = range(3)  # rows of the results ``res``
 
@@ -213,12 +221,20 @@ def law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair):
-    """The inputs of :func:`law_block` for the pairs p0 <= p < p1 into ``pair[:, p - p0]``: the
-    branch vector, the relative velocity and R_i w_i + R_j w_j (zero when frictionless)."""
+def _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far, force, torque):
+    """The loop of :func:`gather_block`; ``far`` a constant in each copy."""
     for p_ in range(p0, p1):
         p = np.uint64(p_)  # unsigned indices: numba adds no negative-index wraparound (see _law_loop)
         q = np.uint64(p_ - p0)
+        if far:  # the second end AHEAD pairs on: what this gather and the scatter will want of it
+            jf = pj[np.uint64(min(p_ + AHEAD, p1 - 1))]
+            prefetch_read(pos, jf)
+            prefetch_read(vel, jf)
+            prefetch_read(radius, jf)
+            prefetch_write(force, jf)
+            if frictional:
+                prefetch_read(omega, jf)
+                prefetch_write(torque, jf)
         i = pi[p]
         j = pj[p]
         dx, dy = _branch(pos, i, j, side, tilt)
@@ -229,11 +245,26 @@ def gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional
         pair[WSUM, q] = radius[i] * omega[i] + radius[j] * omega[j] if frictional else 0.0
 
 
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far, force, torque):
+    """The inputs of :func:`law_block` for the pairs p0 <= p < p1 into ``pair[:, p - p0]``: the
+    branch vector, the relative velocity and R_i w_i + R_j w_j (zero when frictionless).
+
+    ``far`` (a sample of :data:`FAR_MIN_N` particles or more): prefetch the second end's position,
+    velocity, spin and radius and, for the scatter after the law, its force and torque, ``AHEAD``
+    pairs before the gather reaches them. The arithmetic is the same either way (the same bits)."""
+    if far:
+        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, True, force, torque)
+    else:
+        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, False, force, torque)
+
+
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
 def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, frictional, update, force, torque, work):
     """Add the contact forces and torques of the pairs of particles i0 <= i < i1 (partners j > i,
     the pair list ``pairs`` of :func:`pairs_of`) to ``force`` and ``torque``; write their new
-    history (zero where not touching).
+    history (zero where not touching). The gather prefetches (:func:`gather_block`) in samples of
+    :data:`FAR_MIN_N` particles or more.
 
     Three loops without a data-dependent branch: gather each pair's branch vector and relative
     velocities (:func:`gather_block`), :func:`law_block` on them (vectorised), scatter the forces
@@ -245,7 +276,8 @@ def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fricti
     pair, res = work
     p0 = start[i0]
     p1 = start[i1]
-    gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair)
+    far = pos.shape[0] >= FAR_MIN_N
+    gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far, force, torque)
     law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update)
     for p_ in range(p0, p1):
         p = np.uint64(p_)

@@ -73,7 +73,9 @@ def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, friction
     total = start[pos.shape[0]]
     for p0 in range(total * t // nt, total * (t + 1) // nt, PAIR_BLOCK):
         p1 = min(p0 + PAIR_BLOCK, total * (t + 1) // nt)
-        gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, gathered)
+        gather_block(  # no prefetch here (not measured): pos, omega stand in for force, torque
+            p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, gathered, False, pos, omega
+        )
         law_block(p0, p1, gathered, radsum, meff, h, res, prm, frictional, update)
         for p_ in range(p0, p1):
             p = np.uint64(p_)
