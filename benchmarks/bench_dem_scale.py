@@ -9,9 +9,13 @@ call (state conversion, the first rebuild) drop out. Memory: the bytes of the DE
 particle and the peak resident set of the process. Writes
 ``benchmarks/results/dem_scale.json`` and ``dem_scale.png``.
 Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576] [--no-random] [--out STEM]
-[--before FILE]`` (``--no-random``: the protocols' order only; ``--out``: results as STEM.json and
-STEM.png, default ``dem_scale``; ``--before``: another run's results file, drawn in the figure too);
-``--replot STEM [--before FILE]`` redraws STEM.png from STEM.json without running.
+[--before FILE] [--repeats R] [--against TREE]`` (``--no-random``: the protocols' order only;
+``--out``: results as STEM.json and STEM.png, default ``dem_scale``; ``--before``: another run's
+results file, drawn in the figure too; ``--repeats``: R fresh processes per N and order, the median
+reported, default 1; ``--against``: another checkout of jamjax, e.g. a ``git worktree`` of an
+earlier commit, whose own copy of this script runs each child right after this tree's, alternated,
+its rows saved as ``against_rows`` and drawn as "before"); ``--replot STEM [--before FILE]`` redraws
+STEM.png from STEM.json without running.
 """
 
 from __future__ import annotations
@@ -68,29 +72,55 @@ def child(n: int, order: str = "ordered") -> dict:
     )
 
 
+def _arg(flag: str, default=None):
+    return sys.argv[sys.argv.index(flag) + 1] if flag in sys.argv else default
+
+
+def _run_child(tree: pathlib.Path, n: int, order: str, env: dict) -> dict:
+    out = subprocess.run(
+        [sys.executable, str(tree / "benchmarks" / "bench_dem_scale.py"), "--child", str(n), order],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _median_row(runs: list) -> dict:
+    """The run of median cost (the lower middle of an even count), with every run's cost kept."""
+    cost = sorted(r["ns_per_particle_step"] for r in runs)
+    row = dict(next(r for r in runs if r["ns_per_particle_step"] == cost[(len(cost) - 1) // 2]))
+    row["ns_per_particle_step_runs"] = [r["ns_per_particle_step"] for r in runs]
+    return row
+
+
 def main():
-    max_n = int(sys.argv[sys.argv.index("--max-n") + 1]) if "--max-n" in sys.argv else SIZES[-1]
+    max_n = int(_arg("--max-n", SIZES[-1]))
+    repeats = int(_arg("--repeats", 1))
+    against = pathlib.Path(_arg("--against")).resolve() if "--against" in sys.argv else None
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
-    rows, unordered = [], []
+    rows, unordered, against_rows = [], [], []
     for n in (s for s in SIZES if s <= max_n):
         random = SORT_MIN_N <= n <= RANDOM_MAX_N and "--no-random" not in sys.argv
         for order in ("ordered", "random") if random else ("ordered",):
-            out = subprocess.run(
-                [sys.executable, __file__, "--child", str(n), order],
-                env=env,
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-            r = json.loads(out.stdout.strip().splitlines()[-1])
+            runs, other = [], []
+            for _ in range(repeats):
+                runs.append(_run_child(ROOT, n, order, env))
+                if against is not None and order == "ordered":
+                    other.append(_run_child(against, n, order, env))
+            r = _median_row(runs)
             (rows if order == "ordered" else unordered).append(r)
             print(
-                f"N = {n:7d} {order:8s}: {r['ns_per_particle_step']:6.1f} ns per particle-step (CPU, differenced; "
-                f"{r['ns_per_particle_step_one_call']:.1f} in one call of {r['steps'][1]} steps), "
-                f"state {r['state_bytes_per_particle']:.0f} B per particle, peak RSS {r['peak_rss_mb']:.0f} MB"
+                f"N = {n:7d} {order:8s}: {r['ns_per_particle_step']:6.1f} ns per particle-step (CPU, differenced, "
+                f"median of {repeats}; {r['ns_per_particle_step_one_call']:.1f} in one call of {r['steps'][1]} "
+                f"steps), state {r['state_bytes_per_particle']:.0f} B per particle, peak RSS {r['peak_rss_mb']:.0f} MB"
             )
+            if other:
+                against_rows.append(_median_row(other))
+                print(f"            {against.name}: {against_rows[-1]['ns_per_particle_step']:6.1f} ns")
     low = min(r["ns_per_particle_step"] for r in rows)
-    stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_scale"
+    stem = _arg("--out", "dem_scale")
     from bench_dem_ab import cpu_model
 
     import jamjax
@@ -106,22 +136,31 @@ def main():
         max_over_min=max(r["ns_per_particle_step"] for r in rows) / low,
         max_over_min_to_65536=max(r["ns_per_particle_step"] for r in rows if r["n"] <= 65536) / low,
         peak_rss_bytes_per_particle_largest=rows[-1]["peak_rss_mb"] * 2**20 / rows[-1]["n"],
+        repeats=repeats,
     )
+    if against is not None:
+        lo = min(r["ns_per_particle_step"] for r in against_rows)
+        res.update(
+            against=str(against),
+            against_rows=against_rows,
+            against_max_over_min=max(r["ns_per_particle_step"] for r in against_rows) / lo,
+        )
     print(
         f"max / min cost per particle-step: {res['max_over_min']:.2f} (N <= 65536: {res['max_over_min_to_65536']:.2f})"
     )
     RES.mkdir(parents=True, exist_ok=True)
     (RES / f"{stem}.json").write_text(json.dumps(res, indent=1))
-    plot(stem, res, _before())
+    plot(stem, res, _before(res))
 
 
-def _before() -> dict | None:
-    """The results file given by ``--before`` (a path), drawn next to this run's curve."""
-    return (
-        json.loads(pathlib.Path(sys.argv[sys.argv.index("--before") + 1]).read_text())
-        if "--before" in sys.argv
-        else None
-    )
+def _before(res: dict | None = None) -> dict | None:
+    """The results file given by ``--before`` (a path), drawn next to this run's curve; else the
+    ``--against`` tree's rows of ``res``, if any."""
+    if "--before" in sys.argv:
+        return json.loads(pathlib.Path(_arg("--before")).read_text())
+    if res and res.get("against_rows"):
+        return dict(rows=res["against_rows"], tree=pathlib.Path(res["against"]).name)
+    return None
 
 
 def plot(stem: str, res: dict, before: dict | None = None) -> None:
@@ -173,6 +212,7 @@ if __name__ == "__main__":
         print(json.dumps(child(int(sys.argv[i + 1]), *sys.argv[i + 2 : i + 3])))
     elif "--replot" in sys.argv:  # redraw STEM.png from STEM.json, nothing run
         stem = sys.argv[sys.argv.index("--replot") + 1]
-        plot(stem, json.loads((RES / f"{stem}.json").read_text()), _before())
+        res = json.loads((RES / f"{stem}.json").read_text())
+        plot(stem, res, _before(res))
     else:
         main()
