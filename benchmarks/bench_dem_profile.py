@@ -108,6 +108,7 @@ def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, pr
     pairs = kl.pairs_of(partner, hist, radius, mass, fr)
     start, pi, pj = pairs[0], pairs[1], pairs[2]
     work = kl.work_buffers(kk, n)
+    far = n >= kl.FAR_MIN_N  # the gather prefetches as block_forces has it do at this N
     # the law alone runs on each block's gathered inputs, gathered once here (as the force pass
     # gathers them); its in-place history update changes values, not the work of its branch-free loop
     nblock = (n + kl.BLOCK - 1) // kl.BLOCK
@@ -115,7 +116,9 @@ def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, pr
     for b in range(nblock):
         i0 = b * kl.BLOCK
         i1 = min(i0 + kl.BLOCK, n)
-        kl.gather_block(start[i0], start[i1], pi, pj, pos, vel, omega, radius, side, tilt, fr, gathered[b])
+        kl.gather_block(
+            start[i0], start[i1], pi, pj, pos, vel, omega, radius, side, tilt, fr, gathered[b], far, force, torque
+        )
     for _ in range(m):
         for b in range(nblock):
             i0 = b * kl.BLOCK
@@ -123,7 +126,9 @@ def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, pr
             if part == 1:
                 kl.law_block(start[i0], start[i1], gathered[b], pairs[3], pairs[4], pairs[5], work[1], prm, fr, True)
             elif part == 2:
-                kl.gather_block(start[i0], start[i1], pi, pj, pos, vel, omega, radius, side, tilt, fr, work[0])
+                kl.gather_block(
+                    start[i0], start[i1], pi, pj, pos, vel, omega, radius, side, tilt, fr, work[0], far, force, torque
+                )
             else:
                 kl.block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fr, True, force, torque, work)
 

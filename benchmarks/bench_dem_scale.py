@@ -12,10 +12,11 @@ Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576] [--no-random] [-
 [--before FILE] [--repeats R] [--against TREE]`` (``--no-random``: the protocols' order only;
 ``--out``: results as STEM.json and STEM.png, default ``dem_scale``; ``--before``: another run's
 results file, drawn in the figure too; ``--repeats``: R fresh processes per N and order, the median
-reported, default 1; ``--against``: another checkout of jamjax, e.g. a ``git worktree`` of an
-earlier commit, whose own copy of this script runs each child right after this tree's, alternated,
-its rows saved as ``against_rows`` and drawn as "before"); ``--replot STEM [--before FILE]`` redraws
-STEM.png from STEM.json without running.
+reported (the lower middle of an even R), default 1; ``--against``: another checkout of jamjax, e.g.
+a ``git worktree`` of an earlier commit, whose own copy of this script runs each ordered child right
+after this tree's, its rows saved as ``against_rows`` and drawn as "before"); ``--replot STEM
+[--before FILE]`` redraws STEM.png from STEM.json without running (with the stored ``against_rows``
+when there is no ``--before``).
 """
 
 from __future__ import annotations

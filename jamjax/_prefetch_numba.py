@@ -1,8 +1,11 @@
 """Software prefetch for numba kernels: ``prefetch_read(a, i)`` and ``prefetch_write(a, i)`` ask the
 core to bring the cache line of ``a[i]`` (the first element of row i of a 2D array) towards L1
 ahead of its use, for a later read or a later write; LLVM's ``llvm.prefetch`` (x86: prefetcht0,
-prefetchw). A hint only: no result changes, an address past the array is not touched (the
-callers pass valid indices). Importing this module imports numba.
+prefetchw). A hint only: no result changes, and a prefetch never faults, whatever the address (the
+callers pass valid indices all the same). The intrinsic's name is that of LLVM with opaque
+pointers (numba 0.68's llvmlite). numba's on-disk cache does not follow edits of this module into
+the kernels that inline it: after editing it, delete ``jamjax/dem/__pycache__/*.nbi`` and
+``*.nbc``. Importing this module imports numba.
 """
 
 from llvmlite import ir

@@ -229,10 +229,13 @@ def test_the_finiteness_check_finds_every_nan_and_infinity(frictional):
 
 @pytest.mark.slow  # about 11 minutes on a 2-core machine, the JAX engine at N = 131,072 most of it
 def test_a_sample_large_enough_to_prefetch_agrees_with_jax():
-    """From kernel_law.FAR_MIN_N particles on, the numba time step prefetches its pairs' second ends:
-    a sample of that size, sheared and stirred, against the JAX engine over time steps with
-    rebuilds. (The default run has the prefetching gather against the plain one bit for bit,
-    test_dem_kernel_blocks.py.)"""
+    """From kernel_law.FAR_MIN_N particles on, the one-thread numba time step prefetches its pairs'
+    second ends: a sample of that size in a tilted cell, with random velocities and spins, against
+    the JAX engine over time steps with rebuilds. One thread, so that the sample is not split over
+    threads (kernel_split, which does not prefetch). (The default run has the prefetching gather
+    against the plain one bit for bit, test_dem_kernel_blocks.py.)"""
+    import numba
+
     from jamjax.dem import kernel_law
 
     n = kernel_law.FAR_MIN_N
@@ -241,9 +244,14 @@ def test_a_sample_large_enough_to_prefetch_agrees_with_jax():
     s = np.asarray(pre.run(dem.stack([pre.init(p.positions)]), 100).position[0])
     rng = np.random.default_rng(3)
     v, w = 0.5 * rng.normal(size=(n, 2)), 0.5 * rng.normal(size=n)
-    sj, sn = sims(p)
-    bj, bn = (dem.stack([x.init(s, tilt=0.1, velocity=v, omega=w)]) for x in (sj, sn))
-    builds0 = int(np.asarray(bn.contacts.builds)[0])
-    bj, bn = sj.run(bj, 30), sn.run(bn, 30)
+    threads = numba.get_num_threads()
+    try:
+        sj, sn = sims(p, threads=1)
+        bj, bn = (dem.stack([x.init(s, tilt=0.1, velocity=v, omega=w)]) for x in (sj, sn))
+        builds0 = int(np.asarray(bn.contacts.builds)[0])
+        bj, bn = sj.run(bj, 30), sn.run(bn, 30)
+        assert numba.get_num_threads() == 1
+    finally:
+        numba.set_num_threads(threads)
     assert int(np.asarray(bn.contacts.builds)[0]) - builds0 >= 2, "the run must hold rebuilds"
     assert_agree(bn, bj)

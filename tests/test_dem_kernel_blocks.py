@@ -167,8 +167,10 @@ def test_vectorised_close_of_a_block_is_the_scalar_passes_bit_for_bit(case):
 @pytest.mark.parametrize("frictional", [True, False])
 def test_prefetching_gather_is_the_plain_gather_bit_for_bit(frictional):
     """``gather_block`` with ``far`` (the prefetches of the second ends, taken from FAR_MIN_N
-    particles on) gathers what it gathers without, the block's last AHEAD pairs included (their
-    prefetch index is clamped to the block)."""
+    particles on) gathers what it gathers without, over a whole pair list and over a block inside
+    it; its prefetch index stays inside the block (a bounds-checked copy of the loop)."""
+    import numba
+
     rng = np.random.default_rng(5)
     n, m = 500, 3 * kl.AHEAD + 17
     pi = np.sort(rng.integers(0, n - 1, m)).astype(np.uint32)
@@ -177,13 +179,17 @@ def test_prefetching_gather_is_the_plain_gather_bit_for_bit(frictional):
     omega, radius = rng.normal(size=n), rng.uniform(0.5, 0.7, n)
     force, torque = rng.normal(size=(n, 2)), rng.normal(size=n)
     keep = force.copy(), torque.copy()
-    out = {}
-    for far in (False, True):
-        pair, _ = kl.work_buffers(8, n)
-        pair[:] = np.nan
-        kl.gather_block(0, m, pi, pj, pos, vel, omega, radius, 30.0, 0.13, frictional, pair, far, force, torque)
-        out[far] = pair[:, :m].copy()
-    assert np.all(np.isfinite(out[False]))
-    np.testing.assert_array_equal(out[True], out[False])
+    checked = numba.njit(boundscheck=True)(kl._gather_loop.py_func)
+    for p0, p1 in ((0, m), (17, m - 5)):
+        out = {}
+        for far in (False, True):
+            pair, _ = kl.work_buffers(8, n)
+            pair[:] = np.nan
+            args = (p0, p1, pi[:p1], pj[:p1], pos, vel, omega, radius, 30.0, 0.13, frictional, pair, far, force, torque)
+            kl.gather_block(*args)
+            out[far] = pair[:, : p1 - p0].copy()
+            checked(*args)  # an index past pj[:p1] raises IndexError here
+        assert np.all(np.isfinite(out[False]))
+        np.testing.assert_array_equal(out[True], out[False])
     np.testing.assert_array_equal(force, keep[0])  # a prefetch for a write writes nothing
     np.testing.assert_array_equal(torque, keep[1])

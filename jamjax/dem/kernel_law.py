@@ -105,13 +105,16 @@ def _branch(pos, i, j, side, tilt):
 # Blocks of 128 kept the buffers in L1/L2, but each block costs some 0.45 us besides its pairs:
 # 2048 gave the time step 1.07-1.08x at N = 2000 and 1.02-1.05x at N = 16384 (AMD Zen 3, the same bits)
 BLOCK = 2048
-# from this many particles on, a sample's time step prefetches its pairs' second ends (:func:`gather_block`).
-# A sample's arrays and pair list take about 340 B a particle: from 131,072 on they outgrow the 32 MiB
-# L3 of the machine measured (AMD Zen 3), and the gather then waits on memory for the second ends,
-# whose order the hardware prefetchers do not follow (N = 262,144 and 1,048,576: the step 0.80x the
-# time). Below, where they come from cache, the prefetches only cost (N = 16384: 1.16x the time).
+# from this many particles on, a sample's one-thread time step prefetches its pairs' second ends
+# (:func:`gather_block`; one sample split over threads, :mod:`jamjax.dem.kernel_split`, does not). The
+# gather reads the second ends in the pair list's order, which the hardware prefetchers do not follow;
+# once they come from memory rather than the L3 (32 MiB on the machine measured, AMD Zen 3), the gather
+# waits on them. Measured against no prefetch: N = 262,144 and 1,048,576 0.80x the time, 65,536 0.96x,
+# 16384 1.16x (with 32 pairs ahead); 131,072 itself was not measured
 FAR_MIN_N = 131072
-AHEAD = 64  # pairs ahead of the gather that its prefetches reach (16: 0.86x, 32: 0.93x, 128: 0.87x at N = 262,144)
+# pairs ahead of the gather that its prefetches reach: 16, 32, 64, 128 gave 0.86, 0.93, 0.80, 0.87x
+# the time at N = 262,144, their ranges overlapping
+AHEAD = 64
 DX, DY, VR1, VR2, WSUM = range(5)  # rows of the gathered ``pair`` buffer
 FX, FY, TOR3 = range(3)  # rows of the results ``res``
 
@@ -251,8 +254,10 @@ def gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional
     branch vector, the relative velocity and R_i w_i + R_j w_j (zero when frictionless).
 
     ``far`` (a sample of :data:`FAR_MIN_N` particles or more): prefetch the second end's position,
-    velocity, spin and radius and, for the scatter after the law, its force and torque, ``AHEAD``
-    pairs before the gather reaches them. The arithmetic is the same either way (the same bits)."""
+    velocity, radius and, for the scatter after the law, its force (frictional: its spin, and its
+    torque for the scatter), ``AHEAD`` pairs before the gather reaches them, or the block's last
+    pair. The arithmetic is the same either way (the same bits); ``force``, ``torque`` are only
+    prefetched, never read or written here."""
     if far:
         _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, True, force, torque)
     else:
