@@ -108,7 +108,7 @@ def _loop_forces(m, pos, vel, omega, partner, hist, radius, mass, side, tilt, pr
     pairs = kl.pairs_of(partner, hist, radius, mass, fr)
     start, pi, pj = pairs[0], pairs[1], pairs[2]
     work = kl.work_buffers(kk, n)
-    far = n >= kl.FAR_MIN_N  # the gather prefetches as block_forces has it do at this N
+    far = kl.prefetches(n)  # the gather prefetches as block_forces has it do at this N
     # the law alone runs on each block's gathered inputs, gathered once here (as the force pass
     # gathers them); its in-place history update changes values, not the work of its branch-free loop
     nblock = (n + kl.BLOCK - 1) // kl.BLOCK

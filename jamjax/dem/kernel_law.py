@@ -224,6 +224,12 @@ def law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def prefetches(n):
+    """Whether the time step of a sample of ``n`` particles prefetches (:data:`FAR_MIN_N`)."""
+    return n >= FAR_MIN_N
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far, force, torque):
     """The loop of :func:`gather_block`; ``far`` a constant in each copy."""
     for p_ in range(p0, p1):
@@ -281,7 +287,7 @@ def block_forces(i0, i1, pairs, pos, vel, omega, radius, side, tilt, prm, fricti
     pair, res = work
     p0 = start[i0]
     p1 = start[i1]
-    far = pos.shape[0] >= FAR_MIN_N
+    far = prefetches(pos.shape[0])
     gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far, force, torque)
     law_block(p0, p1, pair, radsum, meff, h, res, prm, frictional, update)
     for p_ in range(p0, p1):
