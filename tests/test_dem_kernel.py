@@ -153,6 +153,36 @@ def test_rebuild_is_the_pure_build_bit_for_bit(start, k):
     assert np.any(a["hist"][0] != 0)
 
 
+def test_a_rebuild_carries_history_from_old_rows_out_of_order(start):
+    """The rebuild merges each row with its old one when the old row is ascending (the contract);
+    an old row out of order (its slots shuffled, history with them) takes the slot-by-slot search
+    and carries the same history: the bits of the pure build from the ordered list."""
+    from jamjax.dem import kernel, kernel_host
+
+    p, s = start
+    sj, _ = sims(p)
+    st = dem.unstack(sj.run(two_states(sj, s), 60))[0]
+    rng = np.random.default_rng(7)
+    st = dataclasses.replace(st, position=np.mod(np.asarray(st.position) + 0.01 * rng.normal(size=(N, 2)), 1.0))
+    grid = dc.make_grid(p.side, p.radii, sj.params.skin, 64)
+    ref = dc.build(st.position, st.side, st.tilt, sj.particles.radius, sj.params.skin, grid, st.contacts)
+    model = kernel_host.Model(sj.params, p.radii, np.asarray(sj.particles.mass), grid.nx, grid.ny)
+    a = kernel_host.to_arrays(model, dem.stack([st]))
+    rows = np.flatnonzero((a["partner"][0] < N).sum(1) >= 2)[::2]  # every other row with two partners or more
+    assert rows.size > 10 and np.any(a["hist"][0][rows] != 0)
+    for i in rows:
+        o = rng.permutation(a["partner"].shape[2])
+        a["partner"][0, i], a["hist"][0, i] = a["partner"][0, i, o], a["hist"][0, i, o]
+    assert not all(np.all(np.diff(a["partner"][0, i]) >= 0) for i in rows)
+    lost = kernel._sample_rebuild(
+        0, a["pos"], a["ref"], a["partner"], a["hist"], a["side"], a["tilt"], model.radius, model.prm, model.grid,
+        a["meta"], a["status"], True,
+    )  # fmt: skip
+    assert not lost and not bool(ref.lost)
+    np.testing.assert_array_equal(a["partner"][0], np.asarray(ref.partner))
+    np.testing.assert_array_equal(a["hist"][0], np.asarray(ref.history))
+
+
 def test_overflow_grows_the_capacity_and_agrees(start):
     p, s = start
     sj, _ = sims(p)

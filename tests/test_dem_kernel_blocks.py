@@ -167,8 +167,9 @@ def test_vectorised_close_of_a_block_is_the_scalar_passes_bit_for_bit(case):
 @pytest.mark.parametrize("frictional", [True, False])
 def test_prefetching_gather_is_the_plain_gather_bit_for_bit(frictional):
     """``gather_block`` with ``far`` (the prefetches of the second ends, taken from FAR_MIN_N
-    particles on) gathers what it gathers without, over a whole pair list and over a block inside
-    it; its prefetch index stays inside the block (a bounds-checked copy of the loop)."""
+    particles on) gathers what it gathers without, and so does ``gather_pairs`` (the split pass's,
+    reads prefetched only), over a whole pair list and over a block inside it; the prefetch index
+    stays inside the block (a bounds-checked copy of the loop)."""
     import numba
 
     rng = np.random.default_rng(5)
@@ -182,14 +183,19 @@ def test_prefetching_gather_is_the_plain_gather_bit_for_bit(frictional):
     checked = numba.njit(boundscheck=True)(kl._gather_loop.py_func)
     for p0, p1 in ((0, m), (17, m - 5)):
         out = {}
-        for far in (False, True):
+        for kind in ("plain", "far", "pairs"):
             pair, _ = kl.work_buffers(8, n)
             pair[:] = np.nan
-            args = (p0, p1, pi[:p1], pj[:p1], pos, vel, omega, radius, 30.0, 0.13, frictional, pair, far, force, torque)
-            kl.gather_block(*args)
-            out[far] = pair[:, : p1 - p0].copy()
-            checked(*args)  # an index past pj[:p1] raises IndexError here
-        assert np.all(np.isfinite(out[False]))
-        np.testing.assert_array_equal(out[True], out[False])
+            args = (p0, p1, pi[:p1], pj[:p1], pos, vel, omega, radius, 30.0, 0.13, frictional, pair)
+            if kind == "pairs":
+                kl.gather_pairs(*args, True)
+                checked(*args, True, False, pos, omega)  # an index past pj[:p1] raises IndexError here
+            else:
+                kl.gather_block(*args, kind == "far", force, torque)
+                checked(*args, kind == "far", kind == "far", force, torque)
+            out[kind] = pair[:, : p1 - p0].copy()
+        assert np.all(np.isfinite(out["plain"]))
+        np.testing.assert_array_equal(out["far"], out["plain"])
+        np.testing.assert_array_equal(out["pairs"], out["plain"])
     np.testing.assert_array_equal(force, keep[0])  # a prefetch for a write writes nothing
     np.testing.assert_array_equal(torque, keep[1])

@@ -65,6 +65,35 @@ def test_every_number_of_parts_gives_the_bits_of_the_serial_kernel(start, fricti
             np.testing.assert_array_equal(a[k], ref[k], err_msg=f"{k}, {nt} parts")
 
 
+def test_a_sample_large_enough_to_prefetch_splits_with_the_bits_of_the_serial_kernel(start, monkeypatch):
+    """From FAR_MIN_N particles on both kernels prefetch the second ends (the split pass reads only):
+    the relaxed start tiled 15 x 15 (135,000 disks), 40 steps with a rebuild, the same bits in 1,
+    2 and 3 parts as the serial kernel."""
+    from jamjax.dem import kernel_law
+
+    p, s = start
+    t = 15
+    tile = np.stack(np.meshgrid(np.arange(t), np.arange(t), indexing="ij"), -1).reshape(-1, 1, 2)
+    big_s = ((s[None] + tile) / t).reshape(-1, 2)
+    radii = np.tile(np.asarray(p.radii), t * t)
+    assert kernel_law.prefetches(radii.size)
+    sim = dem.simulator(radii, t * p.side, dem.DEMParams(mu=0.5), engine="numba")
+    rng = np.random.default_rng(3)
+    st = dem.stack(
+        [sim.init(big_s, velocity=0.3 * rng.normal(size=big_s.shape), omega=0.5 * rng.normal(size=radii.size))]
+    )
+    model = _model(sim, st, monkeypatch)
+    ref = kernel_host.to_arrays(model, st)
+    run_steps(*_args(model, ref, 40))
+    assert ref["meta"][0, 4] > int(np.asarray(st.contacts.builds)[0]), "the run must hold a rebuild"
+    assert (np.abs(ref["hist"]).max(-1) > 0).sum() > 10_000
+    for nt in (1, 2, 3):
+        a = kernel_host.to_arrays(model, st)
+        kernel_split.run_steps_split(0, nt, *_args(model, a, 40))
+        for k in ref:
+            np.testing.assert_array_equal(a[k], ref[k], err_msg=f"{k}, {nt} parts")
+
+
 def test_the_engine_splits_a_sample_smaller_than_the_thread_count_with_the_same_bits(start, monkeypatch):
     if numba.get_num_threads() < 2:
         pytest.skip("one numba thread: nothing to split over")

@@ -88,7 +88,7 @@ def test_the_vectorised_build_gives_the_scalar_builds_bits(tmp_path):
     """Tuned for skylake the pair law runs four pairs per instruction; the reference build is tuned
     for znver3 with LLVM's loop and SLP vectorisers off (scalar on any host); a third build adds the
     SLP vectoriser to the first. Each build compiles afresh into its own cache folder (numba's cache
-    keys kernels by CPU model and features, not by the vectoriser switches). 300 DEM steps and 10
+    keys kernels by CPU model and features, not by the vectoriser switches), the three at once. 300 DEM steps and 10
     shear cycles, and a FIRE minimisation on the numba engine's skin-bounded list: the same bits."""
     import llvmlite.binding as ll
 
@@ -100,15 +100,21 @@ def test_the_vectorised_build_gives_the_scalar_builds_bits(tmp_path):
         "scalar": {"NUMBA_CPU_NAME": "znver3", "NUMBA_LOOP_VECTORIZE": "0", "NUMBA_SLP_VECTORIZE": "0"},
         "slp": {"NUMBA_CPU_NAME": "skylake", "NUMBA_SLP_VECTORIZE": "1"},
     }
-    vec, packed, slp = {}, {}, {}
-    for name, env in builds.items():
-        out = subprocess.run(
+    runs = {  # the three builds compile at once (each is minutes of compiling on one core)
+        name: subprocess.Popen(
             [sys.executable, "-c", code, str(tmp_path / f"{name}.npz")],
             env={**os.environ, **env, "NUMBA_CACHE_DIR": str(tmp_path / f"cache-{name}")},
-            capture_output=True, text=True,
-        )  # fmt: skip
-        assert out.returncode == 0, out.stderr[-2000:]
-        vec[name], packed[name], slp[name] = (int(v) for v in out.stdout.strip().splitlines()[-1].split())
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for name, env in builds.items()
+    }
+    vec, packed, slp = {}, {}, {}
+    for name, run in runs.items():
+        stdout, stderr = run.communicate()
+        assert run.returncode == 0, stderr[-2000:]
+        vec[name], packed[name], slp[name] = (int(v) for v in stdout.strip().splitlines()[-1].split())
     assert vec["vector"] > 0 and vec["slp"] > 0 and vec["scalar"] == 0, vec
     assert slp == {"vector": 0, "scalar": 0, "slp": 1}, slp  # the switch as each build ran
     assert packed["slp"] > packed["vector"], packed  # and SLP did pack the half kick's x and y

@@ -230,20 +230,22 @@ def prefetches(n):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far, force, torque):
-    """The loop of :func:`gather_block`; ``far`` a constant in each copy."""
+def _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far, scatter, force, torque):
+    """The loop of :func:`gather_block` and :func:`gather_pairs`; ``far``, ``scatter`` constants in each copy."""
     for p_ in range(p0, p1):
         p = np.uint64(p_)  # unsigned indices: numba adds no negative-index wraparound (see _law_loop)
         q = np.uint64(p_ - p0)
-        if far:  # the second end AHEAD pairs on: what this gather and the scatter will want of it
+        if far:  # the second end AHEAD pairs on: what this gather (and the scatter) will want of it
             jf = pj[np.uint64(min(p_ + AHEAD, p1 - 1))]
             prefetch_read(pos, jf)
             prefetch_read(vel, jf)
             prefetch_read(radius, jf)
-            prefetch_write(force, jf)
+            if scatter:
+                prefetch_write(force, jf)
             if frictional:
                 prefetch_read(omega, jf)
-                prefetch_write(torque, jf)
+                if scatter:
+                    prefetch_write(torque, jf)
         i = pi[p]
         j = pj[p]
         dx, dy = _branch(pos, i, j, side, tilt)
@@ -265,9 +267,20 @@ def gather_block(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional
     pair. The arithmetic is the same either way (the same bits); ``force``, ``torque`` are only
     prefetched, never read or written here."""
     if far:
-        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, True, force, torque)
+        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, True, True, force, torque)
     else:
-        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, False, force, torque)
+        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, False, False, force, torque)
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def gather_pairs(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, far):
+    """:func:`gather_block` for a pass that does not scatter (:mod:`jamjax.dem.kernel_split`'s
+    pair pass, whose forces go to a per-pair table): with ``far`` it prefetches only what it reads
+    of the second ends. The same bits either way."""
+    if far:
+        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, True, False, pos, omega)
+    else:
+        _gather_loop(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, pair, False, False, pos, omega)
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")

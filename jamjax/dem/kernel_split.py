@@ -25,7 +25,7 @@ import numpy as np
 
 from jamjax.dem.kernel import NONFINITE, _finite, _sample_rebuild, skin_lim
 from jamjax.dem.kernel_cycles import cycle_open
-from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_block, law_block, pairs_of
+from jamjax.dem.kernel_law import DT, ETA, SKIN, gather_pairs, law_block, pairs_of, prefetches
 from jamjax.dem.kernel_step import (
     _close_block,
     _close_last,
@@ -71,11 +71,10 @@ def _pair_range(t, nt, pairs, pos, vel, omega, radius, side, tilt, prm, friction
     part's buffers (:func:`_pair_buffers`)."""
     start, pi, pj, radsum, meff, h = pairs
     total = start[pos.shape[0]]
+    far = prefetches(pos.shape[0])
     for p0 in range(total * t // nt, total * (t + 1) // nt, PAIR_BLOCK):
         p1 = min(p0 + PAIR_BLOCK, total * (t + 1) // nt)
-        gather_block(  # no prefetch here (not measured): pos, omega stand in for force, torque
-            p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, gathered, False, pos, omega
-        )
+        gather_pairs(p0, p1, pi, pj, pos, vel, omega, radius, side, tilt, frictional, gathered, far)
         law_block(p0, p1, gathered, radsum, meff, h, res, prm, frictional, update)
         for p_ in range(p0, p1):
             p = np.uint64(p_)
