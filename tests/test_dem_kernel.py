@@ -262,7 +262,8 @@ def test_a_sample_large_enough_to_prefetch_agrees_with_jax():
     """From kernel_law.FAR_MIN_N particles on, the one-thread numba time step prefetches its pairs'
     second ends: a sample of that size in a tilted cell, with random velocities and spins, against
     the JAX engine over time steps with rebuilds. One thread, so that the sample is not split over
-    threads (kernel_split, which does not prefetch). (The default run has the prefetching gather
+    threads (kernel_split's pair pass prefetches only its reads: this test covers the serial gather's
+    prefetch, the scatter's write prefetches included). (The default run has the prefetching gather
     against the plain one bit for bit, test_dem_kernel_blocks.py.)"""
     import numba
 

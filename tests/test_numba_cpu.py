@@ -111,10 +111,16 @@ def test_the_vectorised_build_gives_the_scalar_builds_bits(tmp_path):
         for name, env in builds.items()
     }
     vec, packed, slp = {}, {}, {}
-    for name, run in runs.items():
-        stdout, stderr = run.communicate()
-        assert run.returncode == 0, stderr[-2000:]
-        vec[name], packed[name], slp[name] = (int(v) for v in stdout.strip().splitlines()[-1].split())
+    try:
+        for name, run in runs.items():
+            stdout, stderr = run.communicate()
+            assert run.returncode == 0, stderr[-2000:]
+            vec[name], packed[name], slp[name] = (int(v) for v in stdout.strip().splitlines()[-1].split())
+    finally:  # a failed build leaves no other compiling on
+        for run in runs.values():
+            if run.poll() is None:
+                run.kill()
+                run.wait()
     assert vec["vector"] > 0 and vec["slp"] > 0 and vec["scalar"] == 0, vec
     assert slp == {"vector": 0, "scalar": 0, "slp": 1}, slp  # the switch as each build ran
     assert packed["slp"] > packed["vector"], packed  # and SLP did pack the half kick's x and y

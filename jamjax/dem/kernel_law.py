@@ -105,12 +105,13 @@ def _branch(pos, i, j, side, tilt):
 # Blocks of 128 kept the buffers in L1/L2, but each block costs some 0.45 us besides its pairs:
 # 2048 gave the time step 1.07-1.08x at N = 2000 and 1.02-1.05x at N = 16384 (AMD Zen 3, the same bits)
 BLOCK = 2048
-# from this many particles on, a sample's one-thread time step prefetches its pairs' second ends
-# (:func:`gather_block`; one sample split over threads, :mod:`jamjax.dem.kernel_split`, does not). The
+# from this many particles on, a sample's time step prefetches its pairs' second ends (:func:`gather_block`;
+# one sample split over threads, :mod:`jamjax.dem.kernel_split`, its reads only: :func:`gather_pairs`). The
 # gather reads the second ends in the pair list's order, which the hardware prefetchers do not follow;
 # once they come from memory rather than the L3 (32 MiB on the machine measured, AMD Zen 3), the gather
 # waits on them. Measured against no prefetch: N = 262,144 and 1,048,576 0.80x the time, 65,536 0.96x,
-# 16384 1.16x (with 32 pairs ahead); 131,072 itself was not measured
+# 16384 1.16x (with 32 pairs ahead); 131,072 itself was not measured; the split pass at 262,144 on
+# 2 threads 0.90x (0.99x in a run beside another job)
 FAR_MIN_N = 131072
 # pairs ahead of the gather that its prefetches reach: 16, 32, 64, 128 gave 0.86, 0.93, 0.80, 0.87x
 # the time at N = 262,144, their ranges overlapping
