@@ -19,10 +19,12 @@ default, the number of cores, overridable with ``NUMBA_NUM_THREADS`` or the simu
   in one kernel call;
 * :mod:`jamjax.dem.kernel_split`: the same time loop for one sample over several threads (a
   batch smaller than the thread count), the same bits;
-* here: the rebuild (the candidate list of :func:`jamjax.dem.contacts.build`: pairs j > i
-  within R_i + R_j + skin from a 3 x 3 cell stencil or all pairs, partners sorted ascending,
-  history carried by partner index, ``overflow`` when a particle has more than K candidates,
-  ``lost`` when a touching pair still within reach finds no slot); setup (rebuild, then the
+* :mod:`jamjax.dem.kernel_rebuild`: the rebuild (the candidate list of
+  :func:`jamjax.dem.contacts.build`: pairs j > i within R_i + R_j + skin from a 3 x 3 cell stencil
+  or all pairs, partners sorted ascending, history carried by partner index, ``overflow`` when a
+  particle has more than K candidates, ``lost`` when a touching pair still within reach finds no
+  slot);
+* here: the rebuild of a sample of the batch (its counts and status bits); setup (rebuild, then the
   forces without the history increment, LAMMPS run setup; in finite-rate cycles the rebuild only
   where a list built at an earlier tilt no longer holds every touching pair, :func:`skin_lim`);
   the per-slot table of
@@ -48,7 +50,6 @@ import math
 import numba as nb
 import numpy as np
 
-from jamjax._cells_numba import above, bin_cells, within
 from jamjax.dem.kernel_law import (
     BLOCK,
     DT,
@@ -67,6 +68,7 @@ from jamjax.dem.kernel_law import (
     pairs_of,
     work_buffers,
 )
+from jamjax.dem.kernel_rebuild import _rebuild
 from jamjax.dem.state import Status
 
 # Generated from their one definition (module-level ints: numba compiles them in as constants).
@@ -92,92 +94,6 @@ def _check_compiled_constants() -> None:
             f"numba's cache of jamjax/dem/kernel.py holds the constants {held}, the source {want} (the parameter "
             f"order or the status bits changed without kernel.py): delete jamjax/dem/__pycache__/kernel.*.nbi/.nbc"
         )
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _ascending(row, n):
-    """Whether a partner row (K,) holds its partners below ``n`` strictly ascending, with ``n``
-    (empty) only after them: the list's contract (:class:`jamjax.dem.contacts.ContactList`)."""
-    prev = -1
-    for k in range(row.shape[0]):
-        j = row[k]
-        if j < n:
-            if j <= prev:
-                return False
-            prev = j
-        else:
-            prev = n
-    return True
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
-def _carry_row(i, n, partner, hist, old_p, old_h):
-    """Row i's new history: each new partner's old slot values, zero for a new partner. Both rows
-    ascending (the contract): one merge; otherwise a search of the old row for each."""
-    kk = partner.shape[1]
-    merge = _ascending(old_p, n)
-    o = 0
-    for k in range(kk):
-        j = partner[i, k]
-        h0 = 0.0
-        h1 = 0.0
-        if j < n:
-            if merge:
-                while o < kk and old_p[o] < j:
-                    o += 1
-                if o < kk and old_p[o] == j:
-                    h0 = old_h[o, 0]
-                    h1 = old_h[o, 1]
-            else:
-                for q in range(kk):
-                    if old_p[q] == j:
-                        h0 = old_h[q, 0]
-                        h1 = old_h[q, 1]
-                        break
-        hist[i, k, 0] = h0
-        hist[i, k, 1] = h1
-
-
-@nb.njit(cache=True, fastmath=False, error_model="numpy")
-def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
-    """Rebuild one sample's list in place (partner (N, K), hist (N, K, 2)), row by row: each row's
-    old partners and history are kept aside only while that row is rebuilt (no copy of the lists).
-
-    Returns (max_candidates, max_cell, overflow, lost)."""
-    n, kk = partner.shape
-    buf = np.empty(n, np.int32)
-    old_p = np.empty(kk, partner.dtype)
-    old_h = np.empty((kk, 2))
-    cid, start, order, max_cell = bin_cells(pos, nx, ny)
-    max_cand = 0
-    lost = False
-    for i in range(n):
-        m = above(pos, i, side, tilt, radius, skin, nx, ny, cid, start, order, buf)
-        if m > max_cand:
-            max_cand = m
-        if frictional:
-            for o in range(kk):
-                old_p[o] = partner[i, o]
-                old_h[o, 0] = hist[i, o, 0]
-                old_h[o, 1] = hist[i, o, 1]
-        for k in range(kk):
-            partner[i, k] = buf[k] if k < m else n
-        if not frictional:
-            continue
-        _carry_row(i, n, partner, hist, old_p, old_h)
-        # a touching pair still within reach must have found its slot
-        for o in range(kk):
-            j = old_p[o]
-            if j < n and (old_h[o, 0] != 0.0 or old_h[o, 1] != 0.0):
-                if within(pos, i, j, side, tilt, radius, skin):
-                    found = False
-                    for k in range(kk):
-                        if partner[i, k] == j:
-                            found = True
-                            break
-                    if not found:
-                        lost = True
-    return max_cand, max_cell, max_cand > kk, lost
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy")
