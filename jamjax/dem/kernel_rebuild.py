@@ -30,6 +30,15 @@ def _ascending(row, n):
 
 
 @nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
+def _slot(row, j):
+    """The first slot of ``row`` (K,) that holds partner ``j``, or -1."""
+    for k in range(row.shape[0]):
+        if row[k] == j:
+            return k
+    return -1
+
+
+@nb.njit(cache=True, fastmath=False, error_model="numpy", inline="always")
 def _carry_row(i, n, partner, hist, old_p, old_h):
     """Row i's new history: each new partner's old slot values, zero for a new partner. Both rows
     ascending (the contract): one merge; otherwise a search of the old row for each."""
@@ -48,11 +57,10 @@ def _carry_row(i, n, partner, hist, old_p, old_h):
                     h0 = old_h[o, 0]
                     h1 = old_h[o, 1]
             else:
-                for q in range(kk):
-                    if old_p[q] == j:
-                        h0 = old_h[q, 0]
-                        h1 = old_h[q, 1]
-                        break
+                q = _slot(old_p, j)
+                if q >= 0:
+                    h0 = old_h[q, 0]
+                    h1 = old_h[q, 1]
         hist[i, k, 0] = h0
         hist[i, k, 1] = h1
 
@@ -88,12 +96,6 @@ def _rebuild(pos, side, tilt, radius, skin, nx, ny, partner, hist, frictional):
         for o in range(kk):
             j = old_p[o]
             if j < n and (old_h[o, 0] != 0.0 or old_h[o, 1] != 0.0):
-                if within(pos, i, j, side, tilt, radius, skin):
-                    found = False
-                    for k in range(kk):
-                        if partner[i, k] == j:
-                            found = True
-                            break
-                    if not found:
-                        lost = True
+                if within(pos, i, j, side, tilt, radius, skin) and _slot(partner[i], j) < 0:
+                    lost = True
     return max_cand, max_cell, max_cand > kk, lost
