@@ -5,11 +5,17 @@ prepares the start of ``bench_dem.py`` (random disks at phi = 0.81 relaxed by 20
 steps, small random velocities and spins; in the spatial order the DEM protocols use from
 N = 4096 on, and, for comparison, in random order), warms the engine up, then times two run lengths
 m1 < m2 and reports the CPU-time difference per particle-step, so that the fixed costs of a
-call (state conversion, the first rebuild) drop out. Memory: the bytes of the DEM state per
+call (state conversion, the first rebuild) drop out. The run lengths are m1 = max(100, 4e6 / N)
+and 3 m1 settling steps, so small N are timed over thousands of steps long after the start and
+large N over its first few hundred, when the disks move most and the list is rebuilt most often.
+``--sheared RATE`` times every N over the same steps instead: SHEAR_WARMUP steps sheared at RATE
+from the start (an affine step every SHEAR_CYCLE steps, ``sim.shear``), then SHEAR_STEPS sheared
+steps differenced, the best of three of each (of more at small N: at least 4e6 particle-steps).
+Both modes record the rebuilds a step in the timed window. Memory: the bytes of the DEM state per
 particle and the peak resident set of the process. Writes
 ``benchmarks/results/dem_scale.json`` and ``dem_scale.png``.
 Usage: ``python benchmarks/bench_dem_scale.py [--max-n 1048576] [--no-random] [--out STEM]
-[--before FILE] [--repeats R] [--against TREE]`` (``--no-random``: the protocols' order only;
+[--before FILE] [--repeats R] [--against TREE] [--sheared RATE]`` (``--no-random``: the protocols' order only;
 ``--out``: results as STEM.json and STEM.png, default ``dem_scale``; ``--before``: another run's
 results file, drawn in the figure too; ``--repeats``: R fresh processes per N and order, the median
 reported (the lower middle of an even R), default 1; ``--against``: another checkout of jamjax, e.g.
@@ -36,7 +42,12 @@ RANDOM_MAX_N = 262144  # the random-order comparison stops here (it only shows w
 SORT_MIN_N = 4096  # jamjax.packing.SORT_MIN_N: from here on the protocols' random starts are ordered
 
 
-def child(n: int, order: str = "ordered") -> dict:
+SHEAR_CYCLE = 100  # --sheared: an affine step every SHEAR_CYCLE time steps, as bench_dem.py's sheared case
+SHEAR_WARMUP = 2000  # --sheared: steps sheared from the start before the timed window, the same for every N
+SHEAR_STEPS = (200, 600)  # --sheared: the two run lengths differenced, the same for every N
+
+
+def child(n: int, order: str = "ordered", rate: str = "") -> dict:
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     sys.path.insert(0, str(ROOT))
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -50,15 +61,32 @@ def child(n: int, order: str = "ordered") -> dict:
     sim = dem.simulator(pk.radii, pk.side, dem.DEMParams(**PARAMS), engine="numba")
     st = dem.stack([sim.init(pk.positions, velocity=v, omega=w)])
     st = jax.block_until_ready(sim.run(st, 100, chunk=100))  # compile, grow capacities
-    m1 = max(100, int(4e6 // n))
-    m2 = 3 * m1
+    if rate:  # the same steps of every N: sheared from the start, then timed from one state
+        dg = float(rate) * sim.dt * SHEAR_CYCLE
+
+        def steps(s, m):
+            return sim.shear(s, m // SHEAR_CYCLE, dg, SHEAR_CYCLE)
+
+        st = jax.block_until_ready(steps(st, SHEAR_WARMUP))
+        (m1, m2) = SHEAR_STEPS
+        tries = max(3, -(-4_000_000 // (n * m2)))  # at least 4e6 particle-steps of each length at small N
+    else:  # settling: short runs timed long after the start at small N, early in it at large N
+
+        def steps(s, m):
+            return sim.run(s, m, chunk=m)
+
+        m1, tries = max(100, int(4e6 // n)), 2
+        m2 = 3 * m1
+    builds0 = int(np.asarray(st.contacts.builds)[0])
 
     def cpu(m):
         c = time.process_time()
-        jax.block_until_ready(sim.run(st, m, chunk=m))
-        return time.process_time() - c
+        out = jax.block_until_ready(steps(st, m))
+        return time.process_time() - c, int(np.asarray(out.contacts.builds)[0]) - builds0
 
-    t = {m: min(cpu(m) for _ in range(2)) for m in (m1, m2)}
+    timed = {m: [cpu(m) for _ in range(tries)] for m in (m1, m2)}
+    t = {m: min(c for c, _ in timed[m]) for m in (m1, m2)}
+    builds = {m: timed[m][0][1] for m in (m1, m2)}
     state_bytes = sum(np.asarray(a).nbytes for a in jax.tree_util.tree_leaves(st))
     return dict(
         n=n,
@@ -67,6 +95,8 @@ def child(n: int, order: str = "ordered") -> dict:
         cpu_s=[t[m1], t[m2]],
         ns_per_particle_step=1e9 * (t[m2] - t[m1]) / ((m2 - m1) * n),
         ns_per_particle_step_one_call=1e9 * t[m2] / (m2 * n),
+        rebuilds_per_step=(builds[m2] - builds[m1]) / (m2 - m1),
+        shear_rate=float(rate) if rate else None,
         state_bytes_per_particle=state_bytes / n,
         peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         contact_capacity=int(np.asarray(st.contacts.capacity)),
@@ -78,8 +108,9 @@ def _arg(flag: str, default=None):
 
 
 def _run_child(tree: pathlib.Path, n: int, order: str, env: dict) -> dict:
+    rate = [_arg("--sheared")] if "--sheared" in sys.argv else []
     out = subprocess.run(
-        [sys.executable, str(tree / "benchmarks" / "bench_dem_scale.py"), "--child", str(n), order],
+        [sys.executable, str(tree / "benchmarks" / "bench_dem_scale.py"), "--child", str(n), order, *rate],
         env=env,
         capture_output=True,
         text=True,
@@ -100,6 +131,14 @@ def main():
     max_n = int(_arg("--max-n", SIZES[-1]))
     repeats = int(_arg("--repeats", 1))
     against = pathlib.Path(_arg("--against")).resolve() if "--against" in sys.argv else None
+    if "--sheared" in sys.argv:
+        try:
+            if not float(_arg("--sheared")) > 0:
+                raise ValueError
+        except (TypeError, ValueError):
+            sys.exit(f"--sheared {_arg('--sheared')}: give the shear rate, a number > 0 (e.g. --sheared 1e-4)")
+        if against is not None and "SHEAR_WARMUP" not in (against / "benchmarks" / "bench_dem_scale.py").read_text():
+            sys.exit(f"--against {against}: its bench_dem_scale.py has no --sheared mode; compare settling runs")
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
     rows, unordered, against_rows = [], [], []
     for n in (s for s in SIZES if s <= max_n):
@@ -138,6 +177,7 @@ def main():
         max_over_min_to_65536=max(r["ns_per_particle_step"] for r in rows if r["n"] <= 65536) / low,
         peak_rss_bytes_per_particle_largest=rows[-1]["peak_rss_mb"] * 2**20 / rows[-1]["n"],
         repeats=repeats,
+        shear_rate=float(_arg("--sheared")) if "--sheared" in sys.argv else None,
     )
     if against is not None:
         lo = min(r["ns_per_particle_step"] for r in against_rows)
@@ -196,7 +236,8 @@ def plot(stem: str, res: dict, before: dict | None = None) -> None:
             label=f"before ({before.get('tree', 'earlier run')})",
         )
     ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label="1.3 x minimum")
-    ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="DEM cost against N (phi = 0.81, mu = 1)")
+    how = f"sheared at {res['shear_rate']:g}" if res.get("shear_rate") else "settling"
+    ax.set(xlabel="N", ylabel="CPU ns per particle-step", title=f"DEM cost against N (phi = 0.81, mu = 1, {how})")
     ax.set_ylim(0, None)
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -210,7 +251,7 @@ if __name__ == "__main__":
         sys.exit(0)
     if "--child" in sys.argv:
         i = sys.argv.index("--child")
-        print(json.dumps(child(int(sys.argv[i + 1]), *sys.argv[i + 2 : i + 3])))
+        print(json.dumps(child(int(sys.argv[i + 1]), *sys.argv[i + 2 : i + 4])))
     elif "--replot" in sys.argv:  # redraw STEM.png from STEM.json, nothing run
         stem = sys.argv[sys.argv.index("--replot") + 1]
         res = json.loads((RES / f"{stem}.json").read_text())
