@@ -1,4 +1,4 @@
-"""Does a long sheared run undo the start's spatial order? The numba DEM cost before and after strain 1.
+"""Does a long sheared run undo the start's spatial order? The numba DEM cost before, during and after it.
 
 For each N, one process pinned to one core (``NUMBA_NUM_THREADS=1``) prepares bench_dem's start
 (random disks at phi = 0.81 relaxed by 200 frictionless steps, put in the protocols' Morton order),
@@ -8,8 +8,9 @@ times a settling run (CPU ns per particle-step, two run lengths differenced as i
 records how far the particles moved from their start (non-affinely, in the cell's fractional
 coordinates, in small-disk diameters), how many of each particle's partners are within 64 places
 of it in memory (the locality the order gives), and the two costs. Writes
-``benchmarks/results/dem_order.json``.
-Usage: ``python benchmarks/bench_dem_order.py [--sizes 65536,262144] [--rate 1e-3]``.
+``benchmarks/results/STEM.json`` (``--out STEM``, default ``dem_order``).
+Usage: ``python benchmarks/bench_dem_order.py [--sizes 65536,262144] [--rate 1e-3] [--strain 1]
+[--out STEM]``.
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def locality(partner, n):
     return float(np.mean(np.abs(partner[occ] - i[occ]) <= 64))
 
 
-def child(n: int, rate: float) -> dict:
+def child(n: int, rate: float, strain: float = 1.0) -> dict:
     os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
     sys.path.insert(0, str(ROOT))
     sys.path.insert(0, str(ROOT / "benchmarks"))
@@ -63,10 +64,13 @@ def child(n: int, rate: float) -> dict:
     before = cost(st)
     loc0 = locality(np.asarray(st.contacts.partner[0]), n)
     s0 = np.asarray(st.position[0])
-    cycles = int(round(1.0 / (rate * sim.dt * CYCLE)))
+    cycles = int(round(strain / (rate * sim.dt * CYCLE)))
+    jax.block_until_ready(sim.shear(st, 1, rate * sim.dt * CYCLE, CYCLE))  # compiled before it is timed
+    builds0 = int(np.asarray(st.contacts.builds)[0])
     c = time.process_time()
     sheared = jax.block_until_ready(sim.shear(st, cycles, rate * sim.dt * CYCLE, CYCLE))
     shear_cpu = time.process_time() - c
+    shear_builds = int(np.asarray(sheared.contacts.builds)[0]) - builds0
     # each remap of the tilt past 1/2 added s_y to s_x (the same physical positions): undo them, so
     # that d is the non-affine displacement in the cell's fractional coordinates
     remaps = int(round(float(sheared.strain[0]) - float(sheared.tilt[0])))
@@ -81,6 +85,8 @@ def child(n: int, rate: float) -> dict:
         strain=float(sheared.strain[0]),
         steps=cycles * CYCLE,
         shear_cpu_s=shear_cpu,
+        ns_per_particle_step_sheared=1e9 * shear_cpu / (cycles * CYCLE * n),
+        rebuilds_per_step_sheared=shear_builds / (cycles * CYCLE),
         ns_per_particle_step_start=before,
         ns_per_particle_step_after_strain=after,
         after_over_start=after / before,
@@ -98,11 +104,15 @@ def main():
         for x in (sys.argv[sys.argv.index("--sizes") + 1] if "--sizes" in sys.argv else "65536,262144").split(",")
     ]
     rate = float(sys.argv[sys.argv.index("--rate") + 1]) if "--rate" in sys.argv else 1e-3
+    strain = float(sys.argv[sys.argv.index("--strain") + 1]) if "--strain" in sys.argv else 1.0
+    stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_order"
+    if not (rate > 0 and strain > 0):
+        sys.exit(f"--rate {rate}, --strain {strain}: both must be > 0")
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
     rows = []
     for n in sizes:
         out = subprocess.run(
-            [sys.executable, __file__, "--child", str(n), str(rate)],
+            [sys.executable, __file__, "--child", str(n), str(rate), str(strain)],
             env=env,
             capture_output=True,
             text=True,
@@ -114,12 +124,23 @@ def main():
             f"N = {n}: {r['ns_per_particle_step_start']:.1f} ns at the start, "
             f"{r['ns_per_particle_step_after_strain']:.1f} after strain {r['strain']:.2f} "
             f"({r['after_over_start']:.2f}x); rms non-affine displacement {r['rms_nonaffine_displacement_in_small_diameters']:.2f} d; "
-            f"partners within 64 places {r['partners_within_64_start']:.3f} -> {r['partners_within_64_after']:.3f}",
+            f"partners within 64 places {r['partners_within_64_start']:.3f} -> {r['partners_within_64_after']:.3f}; "
+            f"the sheared run {r['ns_per_particle_step_sheared']:.1f} ns, {r['rebuilds_per_step_sheared']:.4f} rebuilds a step",
             flush=True,
         )
     RES.mkdir(parents=True, exist_ok=True)
-    res = dict(engine="numba", one_core=True, load_average=os.getloadavg(), rows=rows)
-    (RES / "dem_order.json").write_text(json.dumps(res, indent=1) + "\n")
+    cost = [r["ns_per_particle_step_sheared"] for r in rows]
+    res = dict(
+        engine="numba",
+        one_core=True,
+        load_average=os.getloadavg(),
+        rate=rate,
+        strain=strain,
+        sheared_max_over_min=max(cost) / min(cost),
+        rows=rows,
+    )
+    print(f"the sheared runs' cost, max / min over the sizes: {res['sheared_max_over_min']:.2f}")
+    (RES / f"{stem}.json").write_text(json.dumps(res, indent=1) + "\n")
 
 
 if __name__ == "__main__":
@@ -128,6 +149,6 @@ if __name__ == "__main__":
         sys.exit(0)
     if "--child" in sys.argv:
         i = sys.argv.index("--child")
-        print(json.dumps(child(int(sys.argv[i + 1]), float(sys.argv[i + 2]))))
+        print(json.dumps(child(int(sys.argv[i + 1]), *map(float, sys.argv[i + 2 : i + 4]))))
     else:
         main()
