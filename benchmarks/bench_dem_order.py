@@ -3,11 +3,15 @@
 For each N, one process pinned to one core (``NUMBA_NUM_THREADS=1``) prepares bench_dem's start
 (random disks at phi = 0.81 relaxed by 200 frictionless steps, put in the protocols' Morton order),
 times a settling run (CPU ns per particle-step, two run lengths differenced as in
-``bench_dem_scale.py``), shears the sample to a strain of 1 at ``--rate`` (an affine step every
-100 time steps, ``sim.shear``), and times the same settling run again on the sheared state. It
-records how far the particles moved from their start (non-affinely, in the cell's fractional
-coordinates, in small-disk diameters), how many of each particle's partners are within 64 places
-of it in memory (the locality the order gives), and the two costs. Writes
+``bench_dem_scale.py``), shears the sample to a strain of ``--strain`` (default 1; one cycle at
+least) at ``--rate`` (an affine step every 100 time steps, in one ``sim.shear`` call, compiled
+before it is timed), and times the same settling run again on the sheared state. It records how
+far the particles moved from their start (non-affinely, in the cell's fractional coordinates, in
+small-disk diameters), how many of each particle's partners are within 64 places of it in memory
+(the locality the order gives), the two settling costs, and the sheared run's own cost (CPU ns per
+particle-step, its affine steps and setups included) and rebuilds a step, with the largest cost
+over the smallest across the sizes (goal 2 of docs/performance.md asks it over a long sheared
+run). Writes
 ``benchmarks/results/STEM.json`` (``--out STEM``, default ``dem_order``).
 Usage: ``python benchmarks/bench_dem_order.py [--sizes 65536,262144] [--rate 1e-3] [--strain 1]
 [--out STEM]``.
@@ -16,6 +20,7 @@ Usage: ``python benchmarks/bench_dem_order.py [--sizes 65536,262144] [--rate 1e-
 from __future__ import annotations
 
 import json
+import math
 import os
 import pathlib
 import subprocess
@@ -64,7 +69,7 @@ def child(n: int, rate: float, strain: float = 1.0) -> dict:
     before = cost(st)
     loc0 = locality(np.asarray(st.contacts.partner[0]), n)
     s0 = np.asarray(st.position[0])
-    cycles = int(round(strain / (rate * sim.dt * CYCLE)))
+    cycles = max(1, int(round(strain / (rate * sim.dt * CYCLE))))
     jax.block_until_ready(sim.shear(st, 1, rate * sim.dt * CYCLE, CYCLE))  # compiled before it is timed
     builds0 = int(np.asarray(st.contacts.builds)[0])
     c = time.process_time()
@@ -98,16 +103,27 @@ def child(n: int, rate: float, strain: float = 1.0) -> dict:
     )
 
 
+def _arg(flag: str, default=None):
+    """The value after ``flag`` on the command line (``default`` without the flag)."""
+    if flag not in sys.argv:
+        return default
+    if sys.argv.index(flag) + 1 == len(sys.argv):
+        sys.exit(f"{flag}: give its value after it (see --help)")
+    return sys.argv[sys.argv.index(flag) + 1]
+
+
 def main():
-    sizes = [
-        int(x)
-        for x in (sys.argv[sys.argv.index("--sizes") + 1] if "--sizes" in sys.argv else "65536,262144").split(",")
-    ]
-    rate = float(sys.argv[sys.argv.index("--rate") + 1]) if "--rate" in sys.argv else 1e-3
-    strain = float(sys.argv[sys.argv.index("--strain") + 1]) if "--strain" in sys.argv else 1.0
-    stem = sys.argv[sys.argv.index("--out") + 1] if "--out" in sys.argv else "dem_order"
-    if not (rate > 0 and strain > 0):
-        sys.exit(f"--rate {rate}, --strain {strain}: both must be > 0")
+    try:
+        sizes = [int(x) for x in _arg("--sizes", "65536,262144").split(",")]
+    except ValueError:
+        sys.exit(f"--sizes {_arg('--sizes')}: give particle counts separated by commas (e.g. 65536,262144)")
+    try:
+        rate, strain = float(_arg("--rate", "1e-3")), float(_arg("--strain", "1"))
+        if not (0 < rate < math.inf and 0 < strain < math.inf):
+            raise ValueError
+    except ValueError:
+        sys.exit(f"--rate {_arg('--rate', '1e-3')}, --strain {_arg('--strain', '1')}: both must be finite numbers > 0")
+    stem = _arg("--out", "dem_order")
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
     rows = []
     for n in sizes:

@@ -1,4 +1,4 @@
-"""DEM cost and memory against N (numba engine, one core, settling, one sample).
+"""DEM cost and memory against N (numba engine, one core, settling or sheared, one sample).
 
 For each N from 256 to 1,048,576 a fresh process pinned to one core (``NUMBA_NUM_THREADS=1``)
 prepares the start of ``bench_dem.py`` (random disks at phi = 0.81 relaxed by 200 frictionless
@@ -8,9 +8,10 @@ m1 < m2 and reports the CPU-time difference per particle-step, so that the fixed
 call (state conversion, the first rebuild) drop out. The run lengths are m1 = max(100, 4e6 / N)
 and 3 m1 settling steps, so small N are timed over thousands of steps long after the start and
 large N over its first few hundred, when the disks move most and the list is rebuilt most often.
-``--sheared RATE`` times every N over the same steps instead: SHEAR_WARMUP steps sheared at RATE
-from the start (an affine step every SHEAR_CYCLE steps, ``sim.shear``), then SHEAR_STEPS sheared
-steps differenced, the best of three of each (of more at small N: at least 4e6 particle-steps).
+``--sheared RATE`` times every N over the same steps instead: after the 100 warm-up steps,
+SHEAR_WARMUP steps sheared at RATE (an affine step every SHEAR_CYCLE steps, ``sim.shear``), then
+SHEAR_STEPS sheared steps differenced, the best of three of each (of more at small N, so that the
+longer run's tries add up to at least 4e6 particle-steps).
 Both modes record the rebuilds a step in the timed window. Memory: the bytes of the DEM state per
 particle and the peak resident set of the process. Writes
 ``benchmarks/results/dem_scale.json`` and ``dem_scale.png``.
@@ -28,6 +29,7 @@ when there is no ``--before``).
 from __future__ import annotations
 
 import json
+import math
 import os
 import pathlib
 import resource
@@ -43,7 +45,7 @@ SORT_MIN_N = 4096  # jamjax.packing.SORT_MIN_N: from here on the protocols' rand
 
 
 SHEAR_CYCLE = 100  # --sheared: an affine step every SHEAR_CYCLE time steps, as bench_dem.py's sheared case
-SHEAR_WARMUP = 2000  # --sheared: steps sheared from the start before the timed window, the same for every N
+SHEAR_WARMUP = 2000  # --sheared: steps sheared after the warm-up, before the timed window, the same for every N
 SHEAR_STEPS = (200, 600)  # --sheared: the two run lengths differenced, the same for every N
 
 
@@ -69,7 +71,7 @@ def child(n: int, order: str = "ordered", rate: str = "") -> dict:
 
         st = jax.block_until_ready(steps(st, SHEAR_WARMUP))
         (m1, m2) = SHEAR_STEPS
-        tries = max(3, -(-4_000_000 // (n * m2)))  # at least 4e6 particle-steps of each length at small N
+        tries = max(3, -(-4_000_000 // (n * m2)))  # the longer run's tries: at least 4e6 particle-steps
     else:  # settling: short runs timed long after the start at small N, early in it at large N
 
         def steps(s, m):
@@ -104,7 +106,11 @@ def child(n: int, order: str = "ordered", rate: str = "") -> dict:
 
 
 def _arg(flag: str, default=None):
-    return sys.argv[sys.argv.index(flag) + 1] if flag in sys.argv else default
+    if flag not in sys.argv:
+        return default
+    if sys.argv.index(flag) + 1 == len(sys.argv):
+        sys.exit(f"{flag}: give its value after it (see --help)")
+    return sys.argv[sys.argv.index(flag) + 1]
 
 
 def _run_child(tree: pathlib.Path, n: int, order: str, env: dict) -> dict:
@@ -133,10 +139,10 @@ def main():
     against = pathlib.Path(_arg("--against")).resolve() if "--against" in sys.argv else None
     if "--sheared" in sys.argv:
         try:
-            if not float(_arg("--sheared")) > 0:
+            if not 0 < float(_arg("--sheared")) < math.inf:
                 raise ValueError
-        except (TypeError, ValueError):
-            sys.exit(f"--sheared {_arg('--sheared')}: give the shear rate, a number > 0 (e.g. --sheared 1e-4)")
+        except ValueError:
+            sys.exit(f"--sheared {_arg('--sheared')}: give the shear rate, a finite number > 0 (e.g. --sheared 1e-4)")
         if against is not None and "SHEAR_WARMUP" not in (against / "benchmarks" / "bench_dem_scale.py").read_text():
             sys.exit(f"--against {against}: its bench_dem_scale.py has no --sheared mode; compare settling runs")
     env = dict(os.environ, NUMBA_NUM_THREADS="1", XLA_FLAGS="--xla_cpu_multi_thread_eigen=false")
@@ -237,7 +243,7 @@ def plot(stem: str, res: dict, before: dict | None = None) -> None:
         )
     ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label="1.3 x minimum")
     how = f"sheared at {res['shear_rate']:g}" if res.get("shear_rate") else "settling"
-    ax.set(xlabel="N", ylabel="CPU ns per particle-step", title=f"DEM cost against N (phi = 0.81, mu = 1, {how})")
+    ax.set(xlabel="N", ylabel="CPU ns per particle-step", title=f"DEM cost against N ({how})")
     ax.set_ylim(0, None)
     ax.legend(fontsize=8)
     fig.tight_layout()
