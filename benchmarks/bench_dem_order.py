@@ -103,16 +103,9 @@ def child(n: int, rate: float, strain: float = 1.0) -> dict:
     )
 
 
-def _arg(flag: str, default=None):
-    """The value after ``flag`` on the command line (``default`` without the flag)."""
-    if flag not in sys.argv:
-        return default
-    if sys.argv.index(flag) + 1 == len(sys.argv):
-        sys.exit(f"{flag}: give its value after it (see --help)")
-    return sys.argv[sys.argv.index(flag) + 1]
-
-
 def main():
+    from bench_dem_scale import _arg  # the value after a flag, one line when it is missing
+
     try:
         sizes = [int(x) for x in _arg("--sizes", "65536,262144").split(",")]
     except ValueError:
