@@ -11,10 +11,14 @@ small-disk diameters), how many of each particle's partners are within 64 places
 (the locality the order gives), the two settling costs, and the sheared run's own cost (CPU ns per
 particle-step, its affine steps and setups included) and rebuilds a step, with the largest cost
 over the smallest across the sizes (goal 2 of docs/performance.md asks it over a long sheared
-run). Writes
-``benchmarks/results/STEM.json`` (``--out STEM``, default ``dem_order``).
+run), and the process's peak resident memory (MiB, and bytes per particle). Writes
+``benchmarks/results/STEM.json`` and the figure ``STEM.png`` (``--out STEM``, default
+``dem_order``): the sheared run's cost against N, the settling costs before and after it, and
+1.3 x the smallest sheared cost.
 Usage: ``python benchmarks/bench_dem_order.py [--sizes 65536,262144] [--rate 1e-3] [--strain 1]
-[--out STEM]``.
+[--out STEM]``; ``python benchmarks/bench_dem_order.py --figure STEM[,STEM2...] [--out NAME]``
+redraws the figure from saved results, several runs' sheared costs on one plot (``NAME.png``,
+default the first STEM), running nothing.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ import json
 import math
 import os
 import pathlib
+import resource
 import subprocess
 import sys
 import time
@@ -100,6 +105,8 @@ def child(n: int, rate: float, strain: float = 1.0) -> dict:
         ),
         partners_within_64_start=loc0,
         partners_within_64_after=locality(np.asarray(sheared.contacts.partner[0]), n),
+        peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # Linux: KiB
+        peak_rss_bytes_per_particle=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / n,
     )
 
 
@@ -150,6 +157,55 @@ def main():
     )
     print(f"the sheared runs' cost, max / min over the sizes: {res['sheared_max_over_min']:.2f}")
     (RES / f"{stem}.json").write_text(json.dumps(res, indent=1) + "\n")
+    plot(stem, [res])
+
+
+def plot(name: str, runs: list[dict]) -> None:
+    """NAME.png: each run's sheared cost against N (the first run's settling costs dotted), with
+    1.3 x the smallest sheared cost of the first run."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for k, res in enumerate(runs):
+        n = [r["n"] for r in res["rows"]]
+        cost = [r["ns_per_particle_step_sheared"] for r in res["rows"]]
+        ax.semilogx(n, cost, "os^v"[k % 4] + "-", label=f"sheared run, strain {res['strain']:g} at {res['rate']:.0e}")
+        if k == 0:
+            low = min(cost)
+            for key, how in (("start", "settling, at the start"), ("after_strain", "settling, after the strain")):
+                ax.semilogx(n, [r[f"ns_per_particle_step_{key}"] for r in res["rows"]], ".:", lw=0.8, label=how)
+    ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label="1.3 x the smallest sheared cost")
+    ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="numba DEM cost over a long sheared run (one core)")
+    ax.set_ylim(0, None)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(RES / f"{name}.png", dpi=120)
+    print(f"wrote {RES / (name + '.png')}")
+
+
+def figure() -> None:
+    """``--figure STEM[,STEM2...]``: the plot of saved results, nothing run."""
+    from bench_dem_scale import _arg
+
+    stems = _arg("--figure").split(",")
+    keys = ("n", "ns_per_particle_step_sheared", "ns_per_particle_step_start", "ns_per_particle_step_after_strain")
+    runs = []
+    for stem in stems:
+        path = RES / f"{stem}.json"
+        if not path.is_file():
+            sys.exit(f"--figure {stem}: no {path.relative_to(ROOT)}; give the STEM of a saved run (--out STEM)")
+        try:
+            res = json.loads(path.read_text())
+            ok = {"rows", "strain", "rate"} <= res.keys() and all(k in r for r in res["rows"] for k in keys)
+        except (ValueError, AttributeError, TypeError):
+            ok = False
+        if not ok:
+            sys.exit(f"--figure {stem}: {path.relative_to(ROOT)} is not a result of this script (rows, strain, rate)")
+        runs.append(res)
+    plot(_arg("--out", stems[0]), runs)
 
 
 if __name__ == "__main__":
@@ -159,5 +215,7 @@ if __name__ == "__main__":
     if "--child" in sys.argv:
         i = sys.argv.index("--child")
         print(json.dumps(child(int(sys.argv[i + 1]), *map(float, sys.argv[i + 2 : i + 4]))))
+    elif "--figure" in sys.argv:
+        figure()
     else:
         main()
