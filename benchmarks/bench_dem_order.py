@@ -157,27 +157,32 @@ def main():
     )
     print(f"the sheared runs' cost, max / min over the sizes: {res['sheared_max_over_min']:.2f}")
     (RES / f"{stem}.json").write_text(json.dumps(res, indent=1) + "\n")
-    plot(stem, [res])
+    plot(stem, [res], [stem])
 
 
-def plot(name: str, runs: list[dict]) -> None:
+def plot(name: str, runs: list[dict], stems: list[str]) -> None:
     """NAME.png: each run's sheared cost against N (the first run's settling costs dotted), with
-    1.3 x the smallest sheared cost of the first run."""
+    1.3 x the smallest sheared cost of the first run; each run's line names its STEM."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    for k, res in enumerate(runs):
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for k, (res, stem) in enumerate(zip(runs, stems)):
         n = [r["n"] for r in res["rows"]]
         cost = [r["ns_per_particle_step_sheared"] for r in res["rows"]]
-        ax.semilogx(n, cost, "os^v"[k % 4] + "-", label=f"sheared run, strain {res['strain']:g} at {res['rate']:.0e}")
+        ax.semilogx(
+            n, cost, "os^v"[k % 4] + "-", label=f"{stem}: sheared, strain {res['strain']:g} at {res['rate']:.0e}"
+        )
         if k == 0:
             low = min(cost)
-            for key, how in (("start", "settling, at the start"), ("after_strain", "settling, after the strain")):
+            for key, how in (
+                ("start", f"{stem}: settling, at the start"),
+                ("after_strain", f"{stem}: settling, after"),
+            ):
                 ax.semilogx(n, [r[f"ns_per_particle_step_{key}"] for r in res["rows"]], ".:", lw=0.8, label=how)
-    ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label="1.3 x the smallest sheared cost")
+    ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label=f"1.3 x the smallest sheared cost of {stems[0]}")
     ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="numba DEM cost over a long sheared run (one core)")
     ax.set_ylim(0, None)
     ax.legend(fontsize=7)
@@ -205,7 +210,7 @@ def figure() -> None:
         if not ok:
             sys.exit(f"--figure {stem}: {path.relative_to(ROOT)} is not a result of this script (rows, strain, rate)")
         runs.append(res)
-    plot(_arg("--out", stems[0]), runs)
+    plot(_arg("--out", stems[0]), runs, stems)
 
 
 if __name__ == "__main__":
