@@ -17,8 +17,9 @@ run), and the process's peak resident memory (MiB, and bytes per particle). Writ
 1.3 x the smallest sheared cost.
 Usage: ``python benchmarks/bench_dem_order.py [--sizes 65536,262144] [--rate 1e-3] [--strain 1]
 [--out STEM]``; ``python benchmarks/bench_dem_order.py --figure STEM[,STEM2...] [--out NAME]``
-redraws the figure from saved results, several runs' sheared costs on one plot (``NAME.png``,
-default the first STEM), running nothing.
+redraws the figure from saved results, running nothing: each run's sheared cost and its own 1.3 x
+line, the first run's settling costs (``NAME.png``; one STEM: STEM.png by default, several: give
+``--out``).
 """
 
 from __future__ import annotations
@@ -161,55 +162,70 @@ def main():
 
 
 def plot(name: str, runs: list[dict], stems: list[str]) -> None:
-    """NAME.png: each run's sheared cost against N (the first run's settling costs dotted), with
-    1.3 x the smallest sheared cost of the first run; each run's line names its STEM."""
+    """NAME.png: each run's sheared cost against N and 1.3 x its own smallest sheared cost (dashed,
+    in the run's colour), each named by its STEM; the first run's settling costs dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    fig, ax = plt.subplots(figsize=(6.5, 4.4))
     for k, (res, stem) in enumerate(zip(runs, stems)):
         n = [r["n"] for r in res["rows"]]
         cost = [r["ns_per_particle_step_sheared"] for r in res["rows"]]
-        ax.semilogx(
+        (line,) = ax.semilogx(
             n, cost, "os^v"[k % 4] + "-", label=f"{stem}: sheared, strain {res['strain']:g} at {res['rate']:.0e}"
         )
+        ax.axhline(1.3 * min(cost), color=line.get_color(), ls="--", lw=0.8, label=f"{stem}: 1.3 x its smallest")
         if k == 0:
-            low = min(cost)
             for key, how in (
                 ("start", f"{stem}: settling, at the start"),
                 ("after_strain", f"{stem}: settling, after"),
             ):
                 ax.semilogx(n, [r[f"ns_per_particle_step_{key}"] for r in res["rows"]], ".:", lw=0.8, label=how)
-    ax.axhline(1.3 * low, color="k", ls="--", lw=0.8, label=f"1.3 x the smallest sheared cost of {stems[0]}")
     ax.set(xlabel="N", ylabel="CPU ns per particle-step", title="numba DEM cost over a long sheared run (one core)")
     ax.set_ylim(0, None)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6.5)
     fig.tight_layout()
     fig.savefig(RES / f"{name}.png", dpi=120)
     print(f"wrote {RES / (name + '.png')}")
 
 
+KEYS = ("n", "ns_per_particle_step_sheared", "ns_per_particle_step_start", "ns_per_particle_step_after_strain")
+
+
+def _saved(stem: str) -> dict:
+    """The results STEM.json of a run of this script, or exit with one line saying what is wrong."""
+    if not stem or "/" in stem or stem.startswith("."):
+        sys.exit(f"--figure {stem!r}: give the STEM of a saved run in benchmarks/results (--out STEM), no path")
+    path = RES / f"{stem}.json"
+    try:
+        res = json.loads(path.read_text())
+        rows = res["rows"]
+        ok = len(rows) > 0 and all(
+            isinstance(res[k], (int, float)) and math.isfinite(res[k]) for k in ("strain", "rate")
+        )
+        ok = ok and all(isinstance(r[k], (int, float)) and math.isfinite(r[k]) for r in rows for k in KEYS)
+    except FileNotFoundError:
+        sys.exit(f"--figure {stem}: no benchmarks/results/{stem}.json; give the STEM of a saved run (--out STEM)")
+    except OSError as e:
+        sys.exit(f"--figure {stem}: benchmarks/results/{stem}.json cannot be read ({e.strerror})")
+    except (ValueError, KeyError, TypeError, AttributeError):
+        ok = False
+    if not ok:
+        sys.exit(f"--figure {stem}: benchmarks/results/{stem}.json is not a result of this script (rows, strain, rate)")
+    return res
+
+
 def figure() -> None:
-    """``--figure STEM[,STEM2...]``: the plot of saved results, nothing run."""
+    """``--figure STEM[,STEM2...]``: the plot of saved results, nothing run; several runs need ``--out``
+    (so that no run's own figure is overwritten)."""
     from bench_dem_scale import _arg
 
     stems = _arg("--figure").split(",")
-    keys = ("n", "ns_per_particle_step_sheared", "ns_per_particle_step_start", "ns_per_particle_step_after_strain")
-    runs = []
-    for stem in stems:
-        path = RES / f"{stem}.json"
-        if not path.is_file():
-            sys.exit(f"--figure {stem}: no {path.relative_to(ROOT)}; give the STEM of a saved run (--out STEM)")
-        try:
-            res = json.loads(path.read_text())
-            ok = {"rows", "strain", "rate"} <= res.keys() and all(k in r for r in res["rows"] for k in keys)
-        except (ValueError, AttributeError, TypeError):
-            ok = False
-        if not ok:
-            sys.exit(f"--figure {stem}: {path.relative_to(ROOT)} is not a result of this script (rows, strain, rate)")
-        runs.append(res)
+    if len(stems) > 1 and "--out" not in sys.argv:
+        sys.exit(f"--figure {','.join(stems)}: several runs on one plot need --out NAME (the figure NAME.png)")
+    runs = [_saved(stem) for stem in stems]
     plot(_arg("--out", stems[0]), runs, stems)
 
 
