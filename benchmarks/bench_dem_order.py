@@ -90,6 +90,7 @@ def child(n: int, rate: float, strain: float = 1.0) -> dict:
     d = s1 - s0
     d -= np.rint(d)
     after = cost(sheared)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # bytes (Linux gives KiB)
     return dict(
         n=n,
         rate=rate,
@@ -106,8 +107,8 @@ def child(n: int, rate: float, strain: float = 1.0) -> dict:
         ),
         partners_within_64_start=loc0,
         partners_within_64_after=locality(np.asarray(sheared.contacts.partner[0]), n),
-        peak_rss_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # Linux: KiB
-        peak_rss_bytes_per_particle=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / n,
+        peak_rss_mib=peak / 2**20,
+        peak_rss_bytes_per_particle=peak / n,
     )
 
 
