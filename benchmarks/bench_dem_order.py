@@ -203,10 +203,8 @@ def _saved(stem: str) -> dict:
     try:
         res = json.loads(path.read_text())
         rows = res["rows"]
-        ok = len(rows) > 0 and all(
-            isinstance(res[k], (int, float)) and math.isfinite(res[k]) for k in ("strain", "rate")
-        )
-        ok = ok and all(isinstance(r[k], (int, float)) and math.isfinite(r[k]) for r in rows for k in KEYS)
+        values = [res["strain"], res["rate"], *(r[k] for r in rows for k in KEYS)]
+        ok = len(rows) > 0 and all(isinstance(x, (int, float)) and math.isfinite(x) for x in values)
     except FileNotFoundError:
         sys.exit(f"--figure {stem}: no benchmarks/results/{stem}.json; give the STEM of a saved run (--out STEM)")
     except OSError as e:
